@@ -1,0 +1,35 @@
+"""Baseline strategy: spread the remaining energy evenly, TM just enough for the thermal limit."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..plant import Command
+from ..track import Track
+from .base import Observation
+
+
+class EvenSpreadStrategy:
+    """Honest heuristic with no foresight and no attack mode.
+
+    BE_lap = (remaining energy - reserve) / laps left, clipped to the BE range; TM is the lowest
+    value whose eq.-2 heating over the remaining laps keeps T(N) <= T_max.
+    """
+
+    name = "baseline"
+
+    def __init__(self, reserve_kwh: float = 0.0):
+        self.reserve_kwh = reserve_kwh
+
+    def decide(self, track: Track, obs: Observation) -> Command:
+        st = obs.state
+        laps_left = max(obs.laps_left, 1)
+        energy_kwh = st.soc * track.battery_kwh - self.reserve_kwh
+        be = np.clip(energy_kwh / laps_left, track.be_lap_min_kwh, track.be_lap_max_kwh)
+        headroom_c = track.battery_temp_max_c - st.battery_temp_c
+        ratio = headroom_c / (laps_left * track.temp_rise_c_per_lap)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tm = np.log(np.clip(ratio, 1e-12, None)) / np.log(track.thermal_base)
+        tm = np.clip(np.nan_to_num(tm, nan=track.thermal_mode_max), track.thermal_mode_min,
+                     track.thermal_mode_max)
+        return Command(be, tm, np.zeros(st.batch, dtype=np.int64))
