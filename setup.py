@@ -30,6 +30,7 @@ setup(
     install_requires=[
         "setuptools",
         "numpy>=1.24",
+        "scipy>=1.11",
         "pyyaml>=6",
         "mcap>=1.1",
         "mcap-ros2-support>=0.5",

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from .cli_common import (add_scenario_args, add_track_arg, per_lap_table, summary_line,
-                         track_and_scenario, write_json)
+from .cli_common import (
+    add_scenario_args,
+    add_track_arg,
+    per_lap_table,
+    summary_line,
+    track_and_scenario,
+    write_json,
+)
 from .scenarios import ScenarioBatch
 from .simulator import simulate
 from .strategies import registry

@@ -10,8 +10,10 @@ the environment for a node subprocess::
 
 from __future__ import annotations
 
+import atexit
 import os
 import random
+import shutil
 import sys
 import tempfile
 
@@ -44,10 +46,11 @@ def pid_domain_id(pid: int | None = None) -> int:
 
 
 def _default_log_dir() -> str:
-    """Return this process's ROS log folder, made on first use (a fresh temp folder)."""
+    """Return this process's ROS log folder: a temp folder made on first use, removed at exit."""
     global _log_dir
     if _log_dir is None:
         _log_dir = tempfile.mkdtemp(prefix="fe_strategy_ros_log_")
+        atexit.register(shutil.rmtree, _log_dir, ignore_errors=True)
     return _log_dir
 
 
@@ -65,7 +68,8 @@ def ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) ->
     - ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (always: no multicast off the machine);
     - ``ROS_DOMAIN_ID``: ``domain_id`` if given, else the one in ``base``, else
       :func:`pid_domain_id` (so every call in one process agrees and its nodes see each other);
-    - ``ROS_LOG_DIR``: kept if set in ``base``, else a temp folder made once per process;
+    - ``ROS_LOG_DIR``: kept if set in ``base``, else a temp folder made once per process and
+      removed when it exits (set ``ROS_LOG_DIR`` yourself to keep the logs);
     - ``AMENT_PREFIX_PATH``: the running interpreter's prefix (the venv) put first, so
       ``ament_index_python`` finds the packages installed there;
     - ``PYTHONUNBUFFERED=1`` so child output arrives line by line.

@@ -193,9 +193,24 @@ def track_to_dict(track: Track) -> dict[str, Any]:
     }
 
 
-def save_track(track: Track, path: str | Path, header: str = "") -> None:
-    """Write a track YAML (``header`` lines become ``#`` comments at the top)."""
+def save_track(track: Track, path: str | Path, header: str = "",
+               extra: dict[str, Any] | None = None) -> None:
+    """Write a track YAML (``header`` lines become ``#`` comments at the top).
+
+    ``extra`` adds informational top-level keys (e.g. ``reconstruction``) that the loader keeps
+    in :func:`track_metadata` but the plant never reads.
+    """
     lines = [f"# {h}".rstrip() for h in header.strip().splitlines()] if header else []
-    body = yaml.safe_dump(track_to_dict(track), sort_keys=False, width=100,
-                          default_flow_style=None)
+    data = track_to_dict(track)
+    data.update(extra or {})
+    body = yaml.safe_dump(data, sort_keys=False, width=100, default_flow_style=None)
     Path(path).write_text("\n".join(lines) + ("\n" if lines else "") + body)
+
+
+def track_metadata(path: str | Path, key: str) -> Any:
+    """An informational top-level block of a track file (``None`` when absent)."""
+    p = Path(path)
+    if not p.exists() and (TRACKS_DIR / f"{p.name}.yaml").exists():
+        p = TRACKS_DIR / f"{p.name}.yaml"
+    data = yaml.safe_load(p.read_text())
+    return data.get(key) if isinstance(data, dict) else None

@@ -5,7 +5,6 @@ import os
 import sys
 
 import pytest
-
 from builtin_interfaces.msg import Time
 from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
 from rclpy.serialization import deserialize_message, serialize_message

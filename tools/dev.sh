@@ -8,7 +8,8 @@
 #   eval "$(bash tools/dev.sh shell-env)"  export the project environment into this shell
 #
 # Every subcommand runs setup first. Setup is skipped when .venv/.setup-stamp holds the hash of the
-# setup inputs (tools/requirements*.txt, msg_defs/, setup.py, package.xml, this script).
+# setup inputs (tools/requirements*.txt, msg_defs/, setup.py, package.xml, this script, the
+# names of the files in config/).
 # Progress messages go to stderr; each setup step's full output goes to build/setup-logs/.
 set -euo pipefail
 
@@ -35,9 +36,13 @@ inputs_hash() {
     files="$(cd "$REPO" && {
         find tools -maxdepth 1 -type f -name 'requirements*.txt'
         find msg_defs -type f
-        printf '%s\n' setup.py package.xml tools/dev.sh
+        printf '%s\n' setup.py package.xml tools/dev.sh tools/link_data_files.py
     } | LC_ALL=C sort)"
-    (cd "$REPO" && printf '%s\n' "$files" | tr '\n' '\0' | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
+    # config/ names only (they are linked into .venv/share; contents are read in place).
+    (cd "$REPO" && {
+        printf '%s\n' "$files" | tr '\n' '\0' | xargs -0 sha256sum
+        find config -type f 2>/dev/null | LC_ALL=C sort
+    } | sha256sum | cut -d' ' -f1)
 }
 
 setup_is_current() {
@@ -134,9 +139,11 @@ do_setup() {
     run_step 5a-cmake-build cmake --build "$MSG_BUILD" -j2
     run_step 5b-cmake-install cmake --install "$MSG_BUILD"
 
-    say "[setup 6/6] pip install -e . (fe_strategy_ros, editable)"
-    run_step 6-pip-editable "$VENV/bin/python" -m pip install --progress-bar off \
+    say "[setup 6/6] pip install -e . (fe_strategy_ros, editable) and link its data_files"
+    run_step 6a-pip-editable "$VENV/bin/python" -m pip install --progress-bar off \
         --no-build-isolation -e "$REPO"
+    # The editable install skips data_files (pypa/setuptools#3399): link them into .venv/share.
+    run_step 6b-data-files "$VENV/bin/python" "$REPO/tools/link_data_files.py" "$REPO" "$VENV"
 
     "$VENV/bin/python" -c 'import rclpy, fe_strategy_msgs.msg' 2>"$LOGS/check.log" ||
         die "setup finished but 'import rclpy, fe_strategy_msgs.msg' fails; see $LOGS/check.log"

@@ -14,6 +14,7 @@ uint16 lap_completed          # laps completed, 0 = before the start
 uint16 total_laps             # laps in the race
 float64 soc                   # battery state of charge, 0..1 (fraction, 1 = full)
 float64 battery_temp_c        # battery temperature, degC
+float64 battery_temp_start_c  # battery temperature at the start of the race [C]
 bool safety_car_next_lap      # safety car on track for the coming lap
 bool safety_car_last_lap      # safety car was on track during the lap just completed
 uint8 am_state                # attack-mode state of the lap just completed: 0 normal, 1 activate, 2 attack

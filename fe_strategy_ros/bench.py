@@ -1,0 +1,100 @@
+"""``fe-strategy bench``: measured speed against the paper's reported figures, in one run.
+
+Paper figures (i7-8700, MATLAB): DP 21.2 min on the chosen grid (BE 21, SOC 210, T 31, TM 7),
+45.2 min with BE 31; A-ECMS 0.5 s for 12 races; PSO about 17 h (section 4.2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import statistics
+import time
+import tracemalloc
+
+from .cli_common import DEFAULT_TRACK, write_json
+from .dp import solve
+from .scenarios import Scenario
+from .track import load_track
+
+PAPER_DP_PAPER_GRID_S = 21.2 * 60
+PAPER_DP_BE31_S = 45.2 * 60
+TARGETS_S = {"paper": 1.0, "fine": 10.0}
+
+#: Optional sections contributed by other modules: (module, function, label).
+SECTIONS = (("fe_strategy_ros.bench_aecms", "bench_aecms", "A-ECMS / PSO"),
+            ("fe_strategy_ros.bench_ros", "bench_ros", "ROS graph"))
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="measure speed vs the paper's figures (DP, A-ECMS, PSO, ROS graph)",
+        description="Times the DP on the paper and fine grids (the paper's DP case: T0 = 30 C, "
+                    "SC laps 15-17), the A-ECMS/PSO and the ROS graph, and prints each against "
+                    "the paper's figure as a ratio.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--track", default=DEFAULT_TRACK, help="track YAML")
+    p.add_argument("--repeats", type=int, default=3, help="DP repeats (median reported)")
+    p.add_argument("--quick", action="store_true",
+                   help="smaller PSO run, extrapolated (labelled as such)")
+    p.add_argument("--only", choices=["dp", "aecms", "ros"], default=None,
+                   help="run one section only")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the numbers as JSON")
+    p.set_defaults(func=run)
+
+
+def bench_dp(track_path: str, repeats: int) -> dict:
+    track = load_track(track_path)
+    scen = Scenario(30.0, ((15, 3),))
+    out = {}
+    for grid in ("paper", "fine"):
+        times = []
+        for _ in range(repeats if grid == "paper" else max(1, repeats // 2)):
+            t0 = time.perf_counter()
+            res = solve(track, scen, grid)
+            times.append(time.perf_counter() - t0)
+        tracemalloc.start()
+        solve(track, scen, grid)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        med = statistics.median(times)
+        paper = PAPER_DP_PAPER_GRID_S if grid == "paper" else PAPER_DP_BE31_S
+        out[grid] = {"grid": res.grid.as_dict(), "median_s": med, "runs_s": times,
+                     "target_s": TARGETS_S[grid], "meets_target": med < TARGETS_S[grid],
+                     "paper_s": paper, "speedup_vs_paper": paper / med,
+                     "peak_memory_mb": peak / 2**20, "race_time_s": res.race_time_s}
+    return out
+
+
+def run(args) -> int:
+    report: dict = {}
+    if args.only in (None, "dp"):
+        dp = bench_dp(args.track, args.repeats)
+        report["dp"] = dp
+        print("DP (T0 = 30 C, SC laps 15-17). Paper: 21.2 min on its grid; 45.2 min with BE 31 "
+              "(T 31), a smaller grid than our fine one (T 101, TM 21)")
+        for name, r in dp.items():
+            g = r["grid"]
+            print(f"  {name:<6} BE {g['n_be']:>2} SOC {g['n_soc']:>3} T {g['n_temp']:>3} "
+                  f"TM {g['n_tm']:>2}: {r['median_s']:7.3f} s (target < {r['target_s']:g} s, "
+                  f"{'met' if r['meets_target'] else 'MISSED'}), "
+                  f"{r['speedup_vs_paper']:,.0f}x faster than the paper's "
+                  f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
+    for module, func, label in SECTIONS:
+        key = module.rsplit("_", 1)[-1]
+        if args.only not in (None, key):
+            continue
+        try:
+            fn = getattr(importlib.import_module(module), func)
+        except ModuleNotFoundError as exc:
+            if exc.name == module:
+                continue
+            raise
+        print(f"{label}:")
+        section = fn(args.quick) if key == "aecms" else fn()
+        report[key] = section
+        for line in section.get("lines", []):
+            print(f"  {line}")
+    if args.json:
+        write_json(args.json, report)
+    return 0

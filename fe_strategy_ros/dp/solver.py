@@ -1,0 +1,170 @@
+"""Backward dynamic programming for the race problem of eq. 3 (states of eq. 5, controls eq. 4).
+
+Discrete states d = (attack phase, activations used), see :mod:`fe_strategy_ros.attack`.
+Continuous states SOC and T live on the per-lap boxes of :mod:`.grid`. Because eq. 1 shifts SOC
+by an amount that depends on the control only, and eq. 2 shifts T likewise, interpolating the
+next lap's value function at the successors of *all* nodes is one uniform shift per control
+value: the recursion is a loop over the BE and TM points with whole-grid numpy slices, and the
+control-only terms (lap time, SOC and T increments) are computed once per lap.
+Infeasible successors (outside the box) have value +inf, exactly as DynaProg flags them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import attack
+from ..plant import lap_dynamics
+from ..scenarios import Scenario, sc_weights
+from ..track import Track
+from .grid import DPGrid, StateBoxes, state_boxes
+
+SNAP = 1e-9  # shifts within this of an integer are treated as integers
+
+
+@dataclass
+class ValueTables:
+    """Cost-to-go ``value[k][d, i, j]`` after k laps, with everything needed to look it up."""
+
+    track: Track
+    scenario: Scenario
+    grid: DPGrid
+    boxes: StateBoxes
+    value: list[np.ndarray]
+    be_lap_kwh: np.ndarray
+    thermal_mode: np.ndarray
+    sc: np.ndarray
+    weights: np.ndarray
+    phases: int
+    activations: int
+
+    def d_index(self, phase, used):
+        """Flat discrete-state index; out-of-range pairs (disallowed AM) are clipped."""
+        phase = np.clip(phase, 0, self.phases - 1)
+        return phase * (self.activations + 1) + np.clip(used, 0, self.activations)
+
+    def lookup(self, k: int, d, soc, temp_c) -> np.ndarray:
+        """Bilinear interpolation of the lap-k value at arbitrary states (inf outside the box)."""
+        b = self.boxes
+        v = self.value[k]
+        d, soc, temp_c = np.broadcast_arrays(np.asarray(d), np.asarray(soc, dtype=float),
+                                             np.asarray(temp_c, dtype=float))
+        ps = (soc - b.soc_lo[k]) / b.h_soc
+        pt = (b.temp_top[k] - temp_c) / b.h_temp
+        ps = np.where(np.abs(ps - np.round(ps)) < SNAP, np.round(ps), ps)
+        pt = np.where(np.abs(pt - np.round(pt)) < SNAP, np.round(pt), pt)
+        pt = np.minimum(pt, v.shape[2] - 1)  # colder than the grid: conservative clamp
+        ok = (ps >= 0) & (pt >= 0) & (ps <= v.shape[1] - 1)
+        i0 = np.clip(np.floor(ps).astype(int), 0, v.shape[1] - 2)
+        j0 = np.clip(np.floor(pt).astype(int), 0, v.shape[2] - 2)
+        ws = np.clip(ps - i0, 0.0, 1.0)
+        wt = np.clip(pt - j0, 0.0, 1.0)
+        out = np.zeros(ps.shape)
+        for di, dj, w in ((0, 0, (1 - ws) * (1 - wt)), (1, 0, ws * (1 - wt)),
+                          (0, 1, (1 - ws) * wt), (1, 1, ws * wt)):
+            vv = v[d, i0 + di, j0 + dj]
+            out += np.where(w > 0, w * np.where(w > 0, vv, 0.0), 0.0)
+            out = np.where((w > 0) & ~np.isfinite(vv), np.inf, out)
+        return np.where(ok, out, np.inf)
+
+
+def _shift(a: np.ndarray, pos: float, n: int, axis: int) -> np.ndarray:
+    """Linear interpolation of ``a`` (padded with ``pad`` inf cells in front along ``axis``) at
+    positions ``pos + arange(n)``; ``pos`` already includes the padding offset."""
+    f = int(np.floor(pos + SNAP))
+    w = pos - f
+    if abs(w) < SNAP:
+        return np.take(a, np.arange(f, f + n), axis=axis)
+    lo = np.take(a, np.arange(f, f + n), axis=axis)
+    hi = np.take(a, np.arange(f + 1, f + 1 + n), axis=axis)
+    return (1.0 - w) * lo + w * hi
+
+
+def _pad_front(a: np.ndarray, pad: int, axis: int) -> np.ndarray:
+    shape = list(a.shape)
+    shape[axis] = pad
+    return np.concatenate([np.full(shape, np.inf), a], axis=axis)
+
+
+def backward(track: Track, scenario: Scenario, grid: DPGrid) -> ValueTables:
+    """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid."""
+    n = track.laps
+    rules = track.attack
+    boxes = state_boxes(track, scenario, grid)
+    sc = scenario.sc_mask(n)
+    weights = sc_weights(sc, track.safety_car.weight_before)[0]
+    be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
+    tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
+    n_ph, n_used = attack.n_phases(rules), rules.max_activations + 1
+    n_d = n_ph * n_used
+    phase_of = np.repeat(np.arange(n_ph), n_used)
+    used_of = np.tile(np.arange(n_used), n_ph)
+    ns, nt = boxes.n_soc, boxes.n_temp
+    # control-only terms, once: [mode, BE, TM] lap times and the SOC/T increments
+    modes = {}
+    for mode, on in (("normal", False), ("attack", True)):
+        d_soc, _, t_lap = lap_dynamics(track, be[:, None], tm[None, :], on)
+        _, d_temp, _ = lap_dynamics(track, be[:1], tm, on)
+        modes[mode] = (d_soc[:, 0], d_temp, t_lap)
+    value = [None] * (n + 1)
+    value[n] = np.zeros((n_d, ns, nt))
+    for k in range(n - 1, -1, -1):
+        lap = k + 1
+        v_next = value[k + 1]
+        if sc[k]:
+            nxt = attack.transition(rules, phase_of, used_of, np.zeros(n_d, int), True)
+            value[k] = weights[k] * track.safety_car.lap_time_s + \
+                v_next[boxes_d(nxt, n_used)]
+            continue
+        ok = attack.allowed_am(rules, lap, phase_of, used_of, np.zeros(n_d, bool))
+        q = np.full((n_d, 3, ns, nt), np.inf)
+        for mode, am_values in (("normal", (0, 1)), ("attack", (2,))):
+            sources, targets = [], []
+            for am in am_values:
+                src = np.flatnonzero(ok[:, am])
+                if src.size == 0:
+                    continue
+                ph, us = attack.transition(rules, phase_of[src], used_of[src],
+                                           np.full(src.size, am), np.zeros(src.size, bool))
+                sources += [(d, am) for d in src]
+                targets += list(ph * n_used + us)
+            if not sources:
+                continue
+            uniq, inv = np.unique(targets, return_inverse=True)
+            qm = _q_mode(v_next[uniq], boxes, k, modes[mode], weights[k])
+            for (d, am), t in zip(sources, inv, strict=True):
+                q[d, am] = qm[t]
+        value[k] = q.min(axis=1)
+    return ValueTables(track, scenario, grid, boxes, value, be, tm, sc, weights, n_ph,
+                       rules.max_activations)
+
+
+def boxes_d(nxt, n_used: int) -> np.ndarray:
+    ph, us = nxt
+    return np.asarray(ph) * n_used + np.asarray(us)
+
+
+def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float) -> np.ndarray:
+    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
+
+    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT].
+    """
+    d_soc, d_temp, t_lap = terms
+    ns, nt = v_next.shape[1], v_next.shape[2]
+    # successor position on lap k+1's nodes: SOC index i + s(BE), T index j + r(TM)
+    s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
+    r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
+    pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
+    pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
+    vp = _pad_front(v_next, pad_t, axis=2)
+    by_tm = np.stack([_shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)  # [TM,tg,nS,nT]
+    by_tm = _pad_front(by_tm, pad_s, axis=2)
+    cost = weight * t_lap  # [BE, TM]
+    best = np.full(v_next.shape, np.inf)
+    for b, sb in enumerate(s):
+        cand = _shift(by_tm, pad_s + sb, ns, axis=2)  # [TM, tg, nS, nT]
+        cand += cost[b][:, None, None, None]
+        np.minimum(best, cand.min(axis=0), out=best)
+    return best
