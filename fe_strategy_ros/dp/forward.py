@@ -77,7 +77,10 @@ def best_command(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndar
         soc1 = state.soc[:, None, None] + d_soc[None]
         t1 = state.battery_temp_c[:, None, None] + d_temp[None]
         v = tables.lookup(k + 1, d_next[:, None, None], soc1, t1)
-        total = tables.weights[k] * t_lap[None] + v
+        # hard safety: never leave the set from which a race without further SC can finish
+        safe = (soc1 >= tables.boxes.soc_floor[k + 1] - 1e-12) & \
+            (t1 <= tables.boxes.temp_allow[k + 1] + 1e-9)
+        total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
         flat = total.reshape(b, -1)
         idx = np.argmin(flat, axis=1)
         val = flat[np.arange(b), idx]

@@ -11,7 +11,7 @@ infeasible one (DPM loses up to one cell there), and no node is wasted on unreac
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -76,6 +76,23 @@ class StateBoxes:
     n_temp: int
     energy_min_kwh: np.ndarray  # least energy needed for laps k+1..N
     heat_min_c: np.ndarray  # least heating (negative = cooling) on lap k+1
+    soc_floor: np.ndarray | None = None  # feasibility boundary when the box is extended
+    temp_allow: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.soc_floor is None:
+            object.__setattr__(self, "soc_floor", self.soc_lo)
+        if self.temp_allow is None:
+            object.__setattr__(self, "temp_allow", self.temp_top)
+
+    def extended(self, n_soc_below: int, n_temp_above: int) -> StateBoxes:
+        """The same nodes plus ``n_soc_below`` SOC nodes under the feasibility floor and
+        ``n_temp_above`` T nodes over the limit (states only a penalty can value)."""
+        return replace(self, soc_lo=self.soc_lo - n_soc_below * self.h_soc,
+                       n_soc=self.n_soc + n_soc_below,
+                       temp_top=self.temp_top + n_temp_above * self.h_temp,
+                       n_temp=self.n_temp + n_temp_above,
+                       soc_floor=self.soc_floor, temp_allow=self.temp_allow)
 
     def soc_nodes(self, k: int) -> np.ndarray:
         return self.soc_lo[k] + self.h_soc * np.arange(self.n_soc)
@@ -84,8 +101,14 @@ class StateBoxes:
         return self.temp_top[k] - self.h_temp * np.arange(self.n_temp)
 
 
-def state_boxes(track: Track, scenario: Scenario, grid: DPGrid) -> StateBoxes:
-    """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant)."""
+def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
+                temp_floor_c: float | None = None) -> StateBoxes:
+    """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant).
+
+    ``temp_floor_c`` widens the temperature grid below the scenario's own coldest reachable
+    state (closed-loop policies meet states that the planned race never reaches); the
+    spacing then stays that of ``grid.n_temp`` points over [T0 - SC cooling, T_max].
+    """
     n = track.laps
     sc = scenario.sc_mask(n)
     scm = track.safety_car
@@ -103,6 +126,8 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid) -> StateBoxes:
     temp_floor = scenario.t0_c - scm.cooling_c_per_lap * sc.sum()
     h_temp = (max(temp_top.max(), track.battery_temp_max_c) - temp_floor) / (grid.n_temp - 1)
     h_temp = max(h_temp, 1e-6)
+    if temp_floor_c is not None:
+        temp_floor = min(temp_floor, temp_floor_c)
     n_temp = int(np.ceil((temp_top.max() - temp_floor) / h_temp - 1e-9)) + 1
     return StateBoxes(soc_lo, h_soc, n_soc, temp_top, h_temp, max(n_temp, 2),
                       energy_to_go, heat_min)

@@ -71,82 +71,101 @@ class ValueTables:
 
 
 def _shift(a: np.ndarray, pos: float, n: int, axis: int) -> np.ndarray:
-    """Linear interpolation of ``a`` (padded with ``pad`` inf cells in front along ``axis``) at
-    positions ``pos + arange(n)``; ``pos`` already includes the padding offset."""
+    """Linear interpolation of ``a`` along ``axis`` at positions ``pos + arange(n)``.
+
+    ``pos`` already includes any front padding; positions past the end are clamped to the last
+    cell (only the stochastic DP's SC laps reach there: colder than the grid, conservative).
+    """
     f = int(np.floor(pos + SNAP))
     w = pos - f
+    last = a.shape[axis] - 1
+    lo = np.take(a, np.minimum(np.arange(f, f + n), last), axis=axis)
     if abs(w) < SNAP:
-        return np.take(a, np.arange(f, f + n), axis=axis)
-    lo = np.take(a, np.arange(f, f + n), axis=axis)
-    hi = np.take(a, np.arange(f + 1, f + 1 + n), axis=axis)
+        return lo
+    hi = np.take(a, np.minimum(np.arange(f + 1, f + 1 + n), last), axis=axis)
     return (1.0 - w) * lo + w * hi
 
 
-def _pad_front(a: np.ndarray, pad: int, axis: int) -> np.ndarray:
+def _pad_front(a: np.ndarray, pad: int, axis: int, value: float | None = np.inf) -> np.ndarray:
+    """Prepend ``pad`` cells of ``value`` along ``axis`` (``None``: repeat the edge cell)."""
+    if value is None:
+        edge = np.take(a, [0], axis=axis)
+        return np.concatenate([np.repeat(edge, pad, axis=axis), a], axis=axis)
     shape = list(a.shape)
     shape[axis] = pad
-    return np.concatenate([np.full(shape, np.inf), a], axis=axis)
+    return np.concatenate([np.full(shape, value), a], axis=axis)
 
 
-def backward(track: Track, scenario: Scenario, grid: DPGrid) -> ValueTables:
-    """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid."""
-    n = track.laps
-    rules = track.attack
-    boxes = state_boxes(track, scenario, grid)
-    sc = scenario.sc_mask(n)
-    weights = sc_weights(sc, track.safety_car.weight_before)[0]
-    be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
-    tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
-    n_ph, n_used = attack.n_phases(rules), rules.max_activations + 1
-    n_d = n_ph * n_used
-    phase_of = np.repeat(np.arange(n_ph), n_used)
-    used_of = np.tile(np.arange(n_used), n_ph)
-    ns, nt = boxes.n_soc, boxes.n_temp
-    # control-only terms, once: [mode, BE, TM] lap times and the SOC/T increments
-    modes = {}
-    for mode, on in (("normal", False), ("attack", True)):
-        d_soc, _, t_lap = lap_dynamics(track, be[:, None], tm[None, :], on)
-        _, d_temp, _ = lap_dynamics(track, be[:1], tm, on)
-        modes[mode] = (d_soc[:, 0], d_temp, t_lap)
-    value = [None] * (n + 1)
-    value[n] = np.zeros((n_d, ns, nt))
-    for k in range(n - 1, -1, -1):
+class LapProblem:
+    """Control-only terms and discrete-state bookkeeping shared by the DP and stochastic DP."""
+
+    def __init__(self, track: Track, grid: DPGrid, boxes: StateBoxes,
+                 pad_value: float | None = np.inf):
+        self.track, self.grid, self.boxes, self.pad_value = track, grid, boxes, pad_value
+        rules = self.rules = track.attack
+        self.be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
+        self.tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
+        self.n_ph, self.n_used = attack.n_phases(rules), rules.max_activations + 1
+        self.n_d = self.n_ph * self.n_used
+        self.phase_of = np.repeat(np.arange(self.n_ph), self.n_used)
+        self.used_of = np.tile(np.arange(self.n_used), self.n_ph)
+        # control-only terms, once: lap times [BE, TM] and the SOC/T increments per mode
+        self.modes = {}
+        for mode, on in (("normal", False), ("attack", True)):
+            d_soc, _, t_lap = lap_dynamics(track, self.be[:, None], self.tm[None, :], on)
+            _, d_temp, _ = lap_dynamics(track, self.be[:1], self.tm, on)
+            self.modes[mode] = (d_soc[:, 0], d_temp, t_lap)
+        nxt = attack.transition(rules, self.phase_of, self.used_of, np.zeros(self.n_d, int), True)
+        self.sc_target = nxt[0] * self.n_used + nxt[1]  # SC lap: attack forfeited
+
+    def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
+        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
         lap = k + 1
-        v_next = value[k + 1]
-        if sc[k]:
-            nxt = attack.transition(rules, phase_of, used_of, np.zeros(n_d, int), True)
-            value[k] = weights[k] * track.safety_car.lap_time_s + \
-                v_next[boxes_d(nxt, n_used)]
-            continue
-        ok = attack.allowed_am(rules, lap, phase_of, used_of, np.zeros(n_d, bool))
-        q = np.full((n_d, 3, ns, nt), np.inf)
+        ok = attack.allowed_am(self.rules, lap, self.phase_of, self.used_of,
+                               np.zeros(self.n_d, bool))
+        q = np.full((self.n_d, 3) + v_next.shape[1:], np.inf)
         for mode, am_values in (("normal", (0, 1)), ("attack", (2,))):
             sources, targets = [], []
             for am in am_values:
                 src = np.flatnonzero(ok[:, am])
-                if src.size == 0:
-                    continue
-                ph, us = attack.transition(rules, phase_of[src], used_of[src],
+                ph, us = attack.transition(self.rules, self.phase_of[src], self.used_of[src],
                                            np.full(src.size, am), np.zeros(src.size, bool))
                 sources += [(d, am) for d in src]
-                targets += list(ph * n_used + us)
+                targets += list(ph * self.n_used + us)
             if not sources:
                 continue
             uniq, inv = np.unique(targets, return_inverse=True)
-            qm = _q_mode(v_next[uniq], boxes, k, modes[mode], weights[k])
+            qm = _q_mode(v_next[uniq], self.boxes, k, self.modes[mode], weight, self.pad_value)
             for (d, am), t in zip(sources, inv, strict=True):
                 q[d, am] = qm[t]
-        value[k] = q.min(axis=1)
-    return ValueTables(track, scenario, grid, boxes, value, be, tm, sc, weights, n_ph,
-                       rules.max_activations)
+        return q.min(axis=1)
 
 
-def boxes_d(nxt, n_used: int) -> np.ndarray:
-    ph, us = nxt
-    return np.asarray(ph) * n_used + np.asarray(us)
+def backward(track: Track, scenario: Scenario, grid: DPGrid,
+             temp_floor_c: float | None = None) -> ValueTables:
+    """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
+
+    The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
+    maps nodes onto nodes, so it needs no interpolation.
+    """
+    n = track.laps
+    boxes = state_boxes(track, scenario, grid, temp_floor_c)
+    sc = scenario.sc_mask(n)
+    weights = sc_weights(sc, track.safety_car.weight_before)[0]
+    prob = LapProblem(track, grid, boxes)
+    value = [None] * (n + 1)
+    value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
+    for k in range(n - 1, -1, -1):
+        if sc[k]:
+            value[k] = weights[k] * track.safety_car.lap_time_s + value[k + 1][prob.sc_target]
+        else:
+            value[k] = prob.racing_lap(k, value[k + 1], weights[k])
+    return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
+                       prob.n_ph, track.attack.max_activations)
 
 
-def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float) -> np.ndarray:
+def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
+            pad_value: float | None = np.inf) -> np.ndarray:
     """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
 
     ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT].
@@ -158,9 +177,9 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float)
     r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
     pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
-    vp = _pad_front(v_next, pad_t, axis=2)
+    vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
     by_tm = np.stack([_shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)  # [TM,tg,nS,nT]
-    by_tm = _pad_front(by_tm, pad_s, axis=2)
+    by_tm = _pad_front(by_tm, pad_s, axis=2, value=pad_value)
     cost = weight * t_lap  # [BE, TM]
     best = np.full(v_next.shape, np.inf)
     for b, sb in enumerate(s):

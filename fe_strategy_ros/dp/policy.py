@@ -1,0 +1,58 @@
+"""DP value tables used live: the DP-policy and stochastic-DP strategists (issue 6).
+
+The paper rules DP out at run time (21 min, and it must know the SC laps). Ours solves in well
+under a second, and its value tables cover the whole state box, so a one-lap lookahead on them is
+a closed-loop policy: after an SC the car is simply in another state.
+- ``dp_policy``: tables of the deterministic DP for a no-SC future.
+- ``sdp``: tables of the stochastic DP with the SC as a Markov event (:mod:`.stochastic`).
+"""
+
+from __future__ import annotations
+
+from ..plant import Command
+from ..scenarios import Scenario, ScenarioDistribution
+from ..strategies.base import Observation
+from ..strategies.registry import register
+from ..track import Track
+from .forward import best_command
+from .grid import DPGrid
+from .solver import ValueTables, backward
+from .stochastic import SCHazard, backward_stochastic
+
+#: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
+POLICY_GRID = DPGrid(21, 210, 61, 7)
+
+
+class TablePolicyStrategy:
+    """One-lap lookahead on precomputed value tables (lookup speed, batched)."""
+
+    name = "table_policy"
+
+    def __init__(self, tables: ValueTables, refine: int = 4, name: str | None = None):
+        self.tables, self.refine = tables, refine
+        if name:
+            self.name = name
+
+    def decide(self, track: Track, obs: Observation) -> Command:
+        return best_command(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
+
+
+def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
+              temp_floor_c: float = 5.0, refine: int = 4, **_) -> TablePolicyStrategy:
+    """Deterministic DP for a no-SC future as a closed-loop policy."""
+    tables = backward(track, Scenario(t_ref_c), DPGrid.parse(grid), temp_floor_c)
+    return TablePolicyStrategy(tables, refine, "dp_policy")
+
+
+def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
+               temp_floor_c: float = 5.0, refine: int = 4, penalty_s: float = 1000.0,
+               hazard: SCHazard | None = None, **_) -> TablePolicyStrategy:
+    """Stochastic-DP policy; hazard defaults to the generator's SC statistics."""
+    hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
+    tables = backward_stochastic(track, hazard, DPGrid.parse(grid), t_ref_c, temp_floor_c,
+                                 penalty_s)
+    return TablePolicyStrategy(tables, refine, "sdp")
+
+
+register("dp_policy", dp_policy)
+register("sdp", sdp_policy)

@@ -1,0 +1,44 @@
+"""The shipped reconstruction reproduces the paper's Table 3 DP column; the fit is re-runnable."""
+
+import numpy as np
+import pytest
+
+from fe_strategy_ros.fit import PAPER_DP_S, FitParams, dp_table3, fit
+from fe_strategy_ros.reconstruct import LapTimeModel
+from fe_strategy_ros.track import load_track, track_metadata
+
+
+@pytest.fixture(scope="module")
+def cells():
+    return dp_table3(load_track("marrakesh"), "paper")
+
+
+def test_every_table3_dp_cell_within_one_percent(cells):
+    err = (cells - PAPER_DP_S) / PAPER_DP_S
+    assert np.all(np.abs(err) <= 0.01), err
+
+
+def test_table3_ordering(cells):
+    by_t0 = cells.reshape(3, 4)  # rows T0 22/26/30; cols none, SC 7, 15, 23
+    assert np.all(by_t0[:, 0] < by_t0[:, 1:].min(axis=1)), "no SC must be fastest"
+    spread_with_sc = np.ptp(by_t0[:, 1:], axis=0)
+    assert np.all(spread_with_sc <= 0.002 * by_t0[:, 1:].mean(axis=0)), "T0 matters little"
+
+
+def test_reconstruction_metadata_and_anchors():
+    meta = track_metadata("marrakesh", "reconstruction")
+    model = LapTimeModel(meta["a_s"], meta["b_s_kwh"], meta["c_tm_s"])
+    track = load_track("marrakesh")
+    np.testing.assert_allclose(model.table().lap_time_s, track.lap_time.lap_time_s, atol=1e-4)
+    assert model.sc_anchor_s() == pytest.approx(112.91, rel=0.01)
+    assert track.lap_time.mean_s == pytest.approx(112.91 / 1.4, rel=0.01)
+
+
+def test_fit_reduces_the_loss_from_a_perturbed_start():
+    track = load_track("marrakesh")
+    start = FitParams(75.5, 8.0, 0.2, 0.9, 0.6)
+    best, terms = fit(track, start, grid="coarse", max_evals=12)
+    from fe_strategy_ros.fit import loss, objective_terms
+
+    start_loss = loss(objective_terms(start.apply(track), start.model(), "coarse"))
+    assert terms["loss"] < start_loss
