@@ -78,7 +78,8 @@ def best_command(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndar
         t1 = state.battery_temp_c[:, None, None] + d_temp[None]
         v = tables.lookup(k + 1, d_next[:, None, None], soc1, t1)
         # hard safety: never leave the set from which a race without further SC can finish
-        safe = (soc1 >= tables.boxes.soc_floor[k + 1] - 1e-12) & \
+        floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
+        safe = (soc1 >= floor - 1e-12) & \
             (t1 <= tables.boxes.temp_allow[k + 1] + 1e-9)
         total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
         flat = total.reshape(b, -1)

@@ -9,6 +9,8 @@ a closed-loop policy: after an SC the car is simply in another state.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..plant import Command
 from ..scenarios import Scenario, ScenarioDistribution
 from ..strategies.base import Observation
@@ -37,10 +39,26 @@ class TablePolicyStrategy:
         return best_command(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
 
 
+def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
+    """SOC to hold back after k laps so that ``reserve_sc_laps`` SC laps can still be paid for.
+
+    An SC lap costs its energy instead of at least BE_min; the reserve shrinks to zero as the
+    laps that could still run under SC run out.
+    """
+    extra_kwh = track.safety_car.energy_kwh_per_lap - track.be_lap_min_kwh
+    laps_left = np.arange(track.laps, -1, -1)  # after k laps: N - k
+    return np.minimum(reserve_sc_laps, laps_left) * max(extra_kwh, 0.0) / track.battery_kwh
+
+
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
-              temp_floor_c: float = 5.0, refine: int = 4, **_) -> TablePolicyStrategy:
-    """Deterministic DP for a no-SC future as a closed-loop policy."""
+              temp_floor_c: float = 5.0, refine: int = 4, reserve_sc_laps: float = 0.0,
+              **_) -> TablePolicyStrategy:
+    """Deterministic DP for a no-SC future as a closed-loop policy.
+
+    ``reserve_sc_laps`` keeps enough energy for that many SC laps above the no-SC floor.
+    """
     tables = backward(track, Scenario(t_ref_c), DPGrid.parse(grid), temp_floor_c)
+    tables.soc_reserve = sc_reserve(track, reserve_sc_laps)
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 

@@ -39,6 +39,11 @@ class ValueTables:
     weights: np.ndarray
     phases: int
     activations: int
+    soc_reserve: np.ndarray | None = None  # extra SOC kept above the floor by the policy
+
+    def __post_init__(self):
+        if self.soc_reserve is None:
+            self.soc_reserve = np.zeros(len(self.value))
 
     def d_index(self, phase, used):
         """Flat discrete-state index; out-of-range pairs (disallowed AM) are clipped."""
