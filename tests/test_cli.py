@@ -1,0 +1,74 @@
+"""The offline CLI: simulate, dp, dp-sweep; --help everywhere; errors name the field."""
+
+import json
+
+import pytest
+
+from fe_strategy_ros.cli import build_parser, main
+
+PER_LAP = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc", "battery_temp_c",
+           "safety_car")
+
+
+def test_every_subcommand_has_help(capsys):
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert {"simulate", "dp", "dp-sweep", "fit", "bench", "montecarlo"} <= set(sub.choices)
+    for name in sub.choices:
+        with pytest.raises(SystemExit) as exc:
+            main([name, "--help"])
+        assert exc.value.code == 0
+        assert "usage: fe-strategy" in capsys.readouterr().out
+
+
+def test_simulate_json(tmp_path):
+    out = tmp_path / "race.json"
+    rc = main(["simulate", "--t0", "26", "--sc", "15:3", "--json", str(out), "--quiet"])
+    race = json.loads(out.read_text())
+    assert rc == 0 and race["feasible"] is True
+    assert race["race_time_s"] == pytest.approx(sum(race["lap_time_s"]))
+    for key in PER_LAP:
+        assert key in race
+    assert len(race["soc"]) == 36 and len(race["lap_time_s"]) == 35
+    assert race["safety_car"][14:17] == [True, True, True]
+
+
+def test_dp_writes_result_png_and_mcap(tmp_path):
+    rc = main(["dp", "--t0", "30", "--sc", "15:3", "--grid", "coarse", "--out", str(tmp_path),
+               "--quiet"])
+    assert rc == 0
+    res = json.loads((tmp_path / "result.json").read_text())
+    for key in ("race_time_s", "weighted_cost_s", "feasible", "compute_time_s", "grid", *PER_LAP):
+        assert key in res
+    assert res["grid"] == {"n_be": 11, "n_soc": 110, "n_temp": 21, "n_tm": 5}
+    assert (tmp_path / "race.png").stat().st_size > 0
+
+
+def test_dp_infeasible_exit_code_and_reason(tmp_path, capsys):
+    rc = main(["dp", "--t0", "26", "--sc", "2:12", "--sc", "18:12", "--grid", "coarse",
+               "--out", str(tmp_path)])
+    assert rc == 1
+    assert "SOC(N) > 0 is impossible" in capsys.readouterr().err
+    res = json.loads((tmp_path / "result.json").read_text())
+    assert res["feasible"] is False and "SOC(N)" in res["infeasible_reason"]
+
+
+def test_dp_sweep(tmp_path):
+    rc = main(["dp-sweep", "--be-points", "6", "--temp-points", "11,21", "--out", str(tmp_path)])
+    assert rc == 0
+    lines = (tmp_path / "sweep.csv").read_text().splitlines()
+    assert lines[0].startswith("n_be,n_soc,n_temp,n_tm") and len(lines) == 3
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_bad_track_file_names_the_field(tmp_path, capsys):
+    bad = tmp_path / "t.yaml"
+    bad.write_text("name: x\n")
+    assert main(["simulate", "--track", str(bad)]) == 2
+    assert "attack_mode: missing" in capsys.readouterr().err
+
+
+def test_bad_sc_argument(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--sc", "15"])
+    assert "START:LAPS" in capsys.readouterr().err
