@@ -28,7 +28,8 @@ def race(track, scenarios, strategy):
 
 def test_dp_policy_reproduces_the_dp_optimum_without_sc(track, no_sc):
     for s in no_sc:
-        pol = dp_policy(track, grid="paper", t_ref_c=s.t0_c)  # same T nodes as solve()
+        # solved for this race's T0 on the same nodes as solve()
+        pol = dp_policy(track, grid="paper", t_ref_c=s.t0_c, temp_floor_c=None)
         log = race(track, [s], pol)
         assert log.race_time_s[0] == pytest.approx(solve(track, s, "paper").race_time_s,
                                                    abs=1e-9)

@@ -105,9 +105,13 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
                 temp_floor_c: float | None = None) -> StateBoxes:
     """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant).
 
-    ``temp_floor_c`` widens the temperature grid below the scenario's own coldest reachable
-    state (closed-loop policies meet states that the planned race never reaches); the
-    spacing then stays that of ``grid.n_temp`` points over [T0 - SC cooling, T_max].
+    SOC: the spacing of ``n_soc`` points over [0, 1], nodes from the lap's energy floor up to
+    the highest reachable SOC. T: ``n_temp`` points across the thermal slack, from the lap's
+    highest finishable T down to its coldest reachable T (the band has the same width on
+    every lap, since both edges move by the least heating of each lap).
+    ``temp_floor_c`` instead lays a wide grid for closed-loop policies, which meet states the
+    planned race never reaches: spacing of ``n_temp`` points over [T0 - SC cooling, T_max],
+    nodes down to ``temp_floor_c``.
     """
     n = track.laps
     sc = scenario.sc_mask(n)
@@ -123,11 +127,15 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     span = 1.0 - soc_lo[0]  # reachable SOC band width, the same on every lap
     n_soc = max(int(np.floor(max(span, 0.0) / h_soc + 1e-9)) + 2, 2)
     temp_top = track.battery_temp_max_c - heat_to_go
-    temp_floor = scenario.t0_c - scm.cooling_c_per_lap * sc.sum()
-    h_temp = (max(temp_top.max(), track.battery_temp_max_c) - temp_floor) / (grid.n_temp - 1)
-    h_temp = max(h_temp, 1e-6)
-    if temp_floor_c is not None:
-        temp_floor = min(temp_floor, temp_floor_c)
-    n_temp = int(np.ceil((temp_top.max() - temp_floor) / h_temp - 1e-9)) + 1
+    if temp_floor_c is None:
+        # thermal slack: T_allow(k) minus the coldest reachable T(k), the same on every lap
+        slack_c = temp_top[0] - scenario.t0_c
+        h_temp = max(slack_c, 1e-3) / (grid.n_temp - 1)
+        n_temp = grid.n_temp
+    else:
+        temp_floor = scenario.t0_c - scm.cooling_c_per_lap * sc.sum()
+        h_temp = max((track.battery_temp_max_c - temp_floor) / (grid.n_temp - 1), 1e-3)
+        bottom = min(temp_floor, temp_floor_c) - scm.cooling_c_per_lap * sc.sum()
+        n_temp = int(np.ceil((temp_top.max() - bottom) / h_temp - 1e-9)) + 1
     return StateBoxes(soc_lo, h_soc, n_soc, temp_top, h_temp, max(n_temp, 2),
                       energy_to_go, heat_min)

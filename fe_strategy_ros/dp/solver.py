@@ -83,12 +83,19 @@ def _shift(a: np.ndarray, pos: float, n: int, axis: int) -> np.ndarray:
     """
     f = int(np.floor(pos + SNAP))
     w = pos - f
-    last = a.shape[axis] - 1
-    lo = np.take(a, np.minimum(np.arange(f, f + n), last), axis=axis)
+    size = a.shape[axis]
+    if f + n + 1 > size:  # rare: clamp by padding the end with the last cell
+        last = np.take(a, [size - 1], axis=axis)
+        a = np.concatenate([a, np.repeat(last, f + n + 1 - size, axis=axis)], axis=axis)
+    idx = [slice(None)] * a.ndim
+    idx[axis] = slice(f, f + n)
+    lo = a[tuple(idx)]
     if abs(w) < SNAP:
-        return lo
-    hi = np.take(a, np.minimum(np.arange(f + 1, f + 1 + n), last), axis=axis)
-    return (1.0 - w) * lo + w * hi
+        return lo.copy()
+    idx[axis] = slice(f + 1, f + 1 + n)
+    out = lo * (1.0 - w)
+    out += w * a[tuple(idx)]
+    return out
 
 
 def _pad_front(a: np.ndarray, pad: int, axis: int, value: float | None = np.inf) -> np.ndarray:
