@@ -143,7 +143,10 @@ def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) 
         weighted_cost_s=state.weighted_cost_s + t_lap * weight,
         energy_used_kwh=state.energy_used_kwh - d_soc * track.battery_kwh,
     )
-    return LapResult(new, Command(clean.be_lap_kwh, clean.thermal_mode, am), t_lap, flags)
+    # On an SC lap the command is ignored: report what the lap actually did (energy drawn, TM 0).
+    applied = Command(np.where(sc, scm.energy_kwh_per_lap, clean.be_lap_kwh),
+                      np.where(sc, 0.0, clean.thermal_mode), am)
+    return LapResult(new, applied, t_lap, flags)
 
 
 def end_of_race_check(track: Track, soc, battery_temp_c) -> tuple[np.ndarray, list[str]]:

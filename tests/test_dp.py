@@ -139,3 +139,12 @@ def test_grid_parsing():
     assert DPGrid.parse("5,50,11,3") == DPGrid(5, 50, 11, 3)
     with pytest.raises(ConfigError, match="four integers"):
         DPGrid.parse("5,50")
+
+
+def test_nothing_assumes_marrakesh():
+    track = load_track("synthetic_street")
+    scen = Scenario(25.0, ((10, 3),))
+    r = solve(track, scen, "coarse")
+    assert r.feasible and r.be_lap_kwh.size == track.laps == 30
+    base = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), EvenSpreadStrategy())
+    assert r.weighted_cost_s <= base.weighted_cost_s[0] * (1 + 5e-4)
