@@ -1,12 +1,12 @@
 """DP grids (paper section 3.2 / Fig. 3) and the per-lap state boxes they are laid on.
 
 A grid is four point counts: BE_lap and TM controls over their ranges, SOC and battery
-temperature states. SOC spacing is that of ``n_soc`` points over [0, 1] and temperature spacing
-that of ``n_temp`` points over [T_floor, T_max], as in the paper's DPM set-up, but each lap's
-nodes are anchored on that lap's exact feasibility boundary (the least SOC and the highest
-temperature from which the race can still be finished) and cover only the reachable SOC band.
-The boundary therefore lies on a node, so linear interpolation never mixes a feasible node with an
-infeasible one (DPM loses up to one cell there), and no node is wasted on unreachable SOC.
+temperature states. SOC spacing is that of ``n_soc`` points over [0, 1] as in the paper's DPM
+set-up; the ``n_temp`` temperature points span the thermal slack band. Each lap's nodes are
+anchored on that lap's exact feasibility boundary (the least SOC and the highest temperature from
+which the race can still be finished) and cover only the reachable band. The boundary therefore
+lies on a node, so linear interpolation never mixes a feasible node with an infeasible one (DPM
+loses up to one cell there), and no node is wasted on unreachable states. See docs/dp.md.
 """
 
 from __future__ import annotations
