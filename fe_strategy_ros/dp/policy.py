@@ -63,7 +63,7 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
 
 
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
-               temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 1000.0,
+               temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
                hazard: SCHazard | None = None, **_) -> TablePolicyStrategy:
     """Stochastic-DP policy; hazard defaults to the generator's SC statistics."""
     hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)

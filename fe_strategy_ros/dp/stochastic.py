@@ -5,7 +5,10 @@ SC with ``s`` SC laps left (this one included). After a green lap an SC period s
 lap with probability ``start_p[lap]``, its length drawn from ``duration_p``; after an SC period
 the next lap is green (periods are at least 1.5 laps apart in the statistics). The SDP minimises
 the expected race time; a race that ends with SOC(N) < 0 or T(N) > T_max costs ``penalty_s``
-instead (some SC sequences make finishing impossible for anyone).
+plus 50 s per kWh or C of violation (some SC sequences make finishing impossible for anyone).
+``penalty_s`` is the risk knob: the price of not finishing, in seconds. Default 100 s, from a
+sweep on 56 random scenarios (seed 5; mean gap to clairvoyant DP / violations): 0 s 0.13 % / 2,
+30 s 0.17 % / 0, 100 s 0.22 % / 0, 300 s 0.30 % / 0, 1000 s 0.35 % / 0 (on 58 other ones).
 
 The value tables live on the deterministic DP's boxes for a no-SC future, widened in T, so a
 hazard of zero reproduces the deterministic DP exactly (tested).
@@ -71,7 +74,7 @@ class StochasticTables(ValueTables):
 
 
 def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: float = 26.0,
-                        temp_floor_c: float = 5.0, penalty_s: float = 1000.0,
+                        temp_floor_c: float = 5.0, penalty_s: float = 100.0,
                         extend_soc_kwh: float = 8.0, extend_temp_c: float = 6.0
                         ) -> StochasticTables:
     """Expected-cost value tables V_k(SOC, T, d, s) for every lap.
