@@ -29,6 +29,8 @@ def register(sub) -> None:
                    help=f"strategy name ({', '.join(registry.names())})")
     p.add_argument("--params", default=None,
                    help="parameter file for strategies that need one (A-ECMS tables)")
+    p.add_argument("--no-safety-layer", action="store_true",
+                   help="A-ECMS only: run the paper-faithful controller without the safety layer")
     p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.set_defaults(func=run)
@@ -37,6 +39,8 @@ def register(sub) -> None:
 def run(args) -> int:
     track, scen = track_and_scenario(args)
     opts = {"params": args.params} if args.params else {}
+    if args.no_safety_layer:
+        opts["safety_layer"] = False
     strategy = registry.make_strategy(args.strategy, track, **opts)
     log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
     race = log.race(0)
