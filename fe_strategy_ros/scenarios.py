@@ -111,7 +111,7 @@ def paper_scenarios() -> list[Scenario]:
 class ScenarioDistribution:
     """Random-scenario model. Defaults: F1 2014-2019 (TUMFTM/race-simulation pars_mcs.ini)."""
 
-    t0_range_c: tuple[float, float] = (20.0, 32.0)
+    t0_range_c: tuple[float, float] = (20.0, 30.0)  # the paper uses 22-30 C
     n_periods_p: tuple[float, ...] = (0.455, 0.413, 0.099, 0.033)
     p_start_lap1: float = 0.364
     start_bins_p: tuple[float, ...] = (0.136, 0.136, 0.08, 0.193, 0.091)

@@ -112,7 +112,7 @@ def test_random_scenarios_are_seeded_and_follow_the_rules():
     assert counts[0] > counts[2] > 0  # ~45 % none, ~10 % two
     for s in a:
         s.validate(35)
-        assert 20.0 <= s.t0_c <= 32.0
+        assert 20.0 <= s.t0_c <= 30.0
         for start, n in s.sc_periods:
             assert start < 35 and 2 <= n <= 8
     ScenarioBatch.from_scenarios(a, 35)

@@ -159,7 +159,10 @@ def generalise(track: Track, tables: EquivalenceTables, n: int, seed: int,
     """
     rng = np.random.default_rng(seed)
     scens = (distribution or ScenarioDistribution()).sample(rng, n, track.laps)
-    dp = solve_dp(track, scens, grid, progress, desc="DP (random scenarios)")
+    # reference: the least race time knowing the SC laps (mu_SC = 1), as the Monte Carlo does
+    from ..montecarlo import race_time_track
+
+    dp = solve_dp(race_time_track(track), scens, grid, progress, desc="DP (random scenarios)")
     settings = {"on": (True, 0), "off": (False, 0)}
     settings.update({f"on_reserve{r}": (True, int(r)) for r in sc_reserve_laps if r > 0})
     logs = {key: run_aecms(track, tables, scens, on, n_be, n_tm, r)
@@ -201,7 +204,8 @@ def generalise_markdown(res: dict) -> str:
     lines = [f"# A-ECMS generalisation: {s['n']} random scenarios (seed {s['seed']}), "
              f"{res['track']}", "",
              "Scenarios from ScenarioDistribution (F1 2014-2019 SC statistics, T0 uniform "
-             "20-32 C); reference: clairvoyant DP per scenario (grid "
+             f"{ScenarioDistribution().t0_range_c[0]:g}-{ScenarioDistribution().t0_range_c[1]:g}"
+             " C); reference: clairvoyant DP per scenario with mu_SC = 1 (grid "
              f"{res['grid']}); DP feasible in {s['dp_feasible']}/{s['n']}.", "",
              "Gap = (A-ECMS - DP) / DP over the races both finish; a violation is a race ending "
              "with SOC <= 0 or T > T_max (SOC / T columns). on_reserveR: safety layer with an "
