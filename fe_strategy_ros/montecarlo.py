@@ -114,8 +114,9 @@ def markdown_table(report: dict) -> str:
              f"Reference: {report['reference']}. Scenarios impossible for anyone: "
              f"{report['impossible_for_anyone']['random']} of {report['n']} random, "
              f"{report['impossible_for_anyone']['paper']} of 12 paper.", "",
-             "| strategist | set | mean gap % | p95 gap % | worst gap % | mean race time s "
-             "| violations | corrected laps |", "|---|---|---|---|---|---|---|---|"]
+             "| strategist | set | mean gap % | p95 gap % | worst gap % "
+             "| mean race time s (finished) | violations | corrected laps |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, by_set in report["results"].items():
         for k, r in by_set.items():
             lines.append(f"| {name} | {k} ({r['scenarios']}) | {r['mean_gap_pct']:.3f} | "
@@ -137,7 +138,9 @@ def plot_gaps(report: dict, path) -> None:
         g = np.array(r["gaps_pct"])[np.array(r["feasible"])]
         data.append(g[np.isfinite(g)])
     ax.boxplot(data, showfliers=True)
-    ax.set_xticks(range(1, len(names) + 1), names)
+    labels = [f"{n}\n({report['results'][n]['random']['violations']} not finished)"
+              for n in names]
+    ax.set_xticks(range(1, len(names) + 1), labels)
     ax.set_ylabel("gap to clairvoyant DP [%]")
     ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}), finished races")
     ax.grid(alpha=0.3)
