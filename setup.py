@@ -51,6 +51,7 @@ setup(
             "aecms_strategist = fe_strategy_ros.nodes.aecms_strategist:main",
             "dp_policy_strategist = fe_strategy_ros.nodes.dp_strategist:main",
             "mcap_recorder = fe_strategy_ros.nodes.mcap_recorder:main",
+            "strategist = fe_strategy_ros.nodes.strategist_base:main",
         ],
     },
 )

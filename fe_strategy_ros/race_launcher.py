@@ -10,7 +10,6 @@ recording. Also converts between a race dict (``RaceLog.race``) and the graph's 
 from __future__ import annotations
 
 import importlib.util
-import os
 import shutil
 import signal
 import subprocess
@@ -35,7 +34,10 @@ STRATEGIST_NODES = {
     "aecms": ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
     "dp_policy": ("dp_policy_strategist", "dp_policy_strategist",
                   "fe_strategy_ros.nodes.dp_strategist"),
+    "sdp": ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
 }
+#: nodes whose ``strategy`` parameter selects the registered strategy by name
+BY_NAME_NODES = ("strategist", "dp_policy_strategist")
 GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist_base")
 
 
@@ -69,6 +71,7 @@ class RaceOutcome:
     wall_s: float
     logs: dict
     errors: list
+    start_ns: int = 0  # wall clock when the first node process was started
 
     @property
     def ok(self) -> bool:
@@ -116,12 +119,15 @@ def build_params(cfg: RaceConfig, track_file: str) -> dict:
         if s_node == GENERIC_STRATEGIST[0]:
             strat_p["strategy_params"] = str(Path(tables).resolve())
         else:
-            strat_p = {**_section(_read_yaml(tables, "strategist params file"), s_node),
-                       **strat_p}
-    if s_node == GENERIC_STRATEGIST[0]:
+            section = _section(_read_yaml(tables, "strategist params file"), s_node)
+            if not section:
+                raise ConfigError(f"strategist params file {tables}: {s_node}.ros__parameters: "
+                                  f"missing (required mapping)")
+            strat_p = {**section, **strat_p}
+    if s_node in BY_NAME_NODES:
         strat_p["strategy"] = cfg.strategist
     plant_p.update(track_file=track_file, pacing=cfg.pacing, random_sc=bool(cfg.random_sc),
-                   min_subscribers=2)
+                   min_subscribers=2, min_safety_car_subscribers=1)
     for key, value in (("t0_c", cfg.t0_c), ("seed", cfg.seed), ("time_scale", cfg.time_scale),
                        ("command_timeout_s", cfg.command_timeout_s),
                        ("fallback_policy", cfg.fallback_policy)):
@@ -193,7 +199,8 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
              s_node: (s_script, s_module),
              "plant_simulator": ("plant_simulator", "fe_strategy_ros.nodes.plant_simulator")}
     procs, logs, errors, codes = {}, {}, [], {}
-    t_start = time.monotonic()
+    t_start, start_ns = time.monotonic(), time.time_ns()
+    old_term = _on_sigterm_raise()
     try:
         for name, (script, module) in specs.items():
             logs[name] = logs_dir / f"{name}.log"
@@ -207,15 +214,31 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
         for name, proc in procs.items():
             codes[name] = stop_process(proc) if proc.poll() is None else proc.returncode
         wall = time.monotonic() - t_start
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     for name, code in codes.items():
         if code not in (0, None):
             errors.append(f"{name} exited with {code} (log: {logs[name]})")
     race = None
     try:
-        race = race_from_mcap(cfg.record, track)
+        race = race_from_mcap(cfg.record)
     except Exception as exc:  # incomplete recording: report, don't hide the node errors
         errors.append(f"cannot rebuild the race from {cfg.record}: {exc}")
-    return RaceOutcome(race, codes, wall, {k: str(v) for k, v in logs.items()}, errors)
+    return RaceOutcome(race, codes, wall, {k: str(v) for k, v in logs.items()}, errors,
+                       start_ns)
+
+
+def _on_sigterm_raise():
+    """SIGTERM -> KeyboardInterrupt, so the nodes are stopped too. Returns the old handler."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def _track_path(track: str) -> Path:
@@ -226,11 +249,17 @@ def _track_path(track: str) -> Path:
 
 
 def _wait(procs: dict, strategist: str, timeout: float, errors: list) -> None:
+    """Until the plant and the recorder are done. A strategist that dies mid-race is covered by
+    the plant's fallback (reported at the end); one rejecting its configuration (exit 2)
+    stops the run at once."""
     plant_p, rec = procs["plant_simulator"], procs["mcap_recorder"]
     deadline = time.monotonic() + timeout
     plant_done_at = None
     while time.monotonic() < deadline:
         time.sleep(0.02)
+        if procs[strategist].poll() == 2:
+            errors.append(f"{strategist} rejected its configuration (exit 2)")
+            return
         if plant_p.poll() not in (None, 0) or rec.poll() not in (None, 0):
             bad = "plant_simulator" if plant_p.poll() not in (None, 0) else "mcap_recorder"
             errors.append(f"{bad} failed before the race finished")
@@ -292,7 +321,7 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     return out
 
 
-def race_from_messages(messages, track: Track | None = None) -> dict:
+def race_from_messages(messages) -> dict:
     """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note)
     from ``read_mcap_messages`` output. Raises ValueError if the recording is incomplete."""
     states, commands, result = {}, {}, None
@@ -335,10 +364,11 @@ def race_from_messages(messages, track: Track | None = None) -> dict:
     }
 
 
-def race_from_mcap(path: str | Path, track: Track | None = None) -> dict:
+def race_from_mcap(path: str | Path) -> dict:
+    """The race dict of a recording (``fe-strategy race`` output or ``write_race_mcap``)."""
     from .mcap_io import read_mcap_messages
 
-    return race_from_messages(read_mcap_messages(path), track)
+    return race_from_messages(read_mcap_messages(path))
 
 
 def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
@@ -351,6 +381,3 @@ def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
             out.append([k, 1])
     return out
 
-
-def environment_summary() -> str:
-    return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '?')}"

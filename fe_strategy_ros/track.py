@@ -72,10 +72,9 @@ class Track:
 
 
 def load_track(path: str | Path) -> Track:
-    """Load a track YAML; a name without a path looks in ``config/tracks/``."""
-    p = Path(path)
-    if not p.exists() and p.suffix == "" and (TRACKS_DIR / f"{p.name}.yaml").exists():
-        p = TRACKS_DIR / f"{p.name}.yaml"
+    """Load a track YAML; a name without a path looks in ``config/tracks/``, and a relative
+    path that does not exist from here is also tried from the repository root."""
+    p = resolve_track_path(path)
     try:
         text = p.read_text()
     except OSError as exc:
@@ -207,10 +206,20 @@ def save_track(track: Track, path: str | Path, header: str = "",
     Path(path).write_text("\n".join(lines) + ("\n" if lines else "") + body)
 
 
+def resolve_track_path(path: str | Path) -> Path:
+    """``marrakesh`` -> config/tracks/marrakesh.yaml; ``config/...`` works from any directory."""
+    p = Path(path)
+    if p.exists():
+        return p
+    if p.suffix == "" and (TRACKS_DIR / f"{p.name}.yaml").exists():
+        return TRACKS_DIR / f"{p.name}.yaml"
+    if not p.is_absolute() and (CONFIG_DIR.parent / p).exists():
+        return CONFIG_DIR.parent / p
+    return p
+
+
 def track_metadata(path: str | Path, key: str) -> Any:
     """An informational top-level block of a track file (``None`` when absent)."""
-    p = Path(path)
-    if not p.exists() and (TRACKS_DIR / f"{p.name}.yaml").exists():
-        p = TRACKS_DIR / f"{p.name}.yaml"
+    p = resolve_track_path(path)
     data = yaml.safe_load(p.read_text())
     return data.get(key) if isinstance(data, dict) else None

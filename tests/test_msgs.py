@@ -11,7 +11,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
 CAR_STATE_FIELDS = [
-    "header", "lap_completed", "total_laps", "soc", "battery_temp_c", "safety_car_next_lap",
+    "header", "lap_completed", "total_laps", "soc", "battery_temp_c", "battery_temp_start_c",
+    "safety_car_next_lap",
     "safety_car_last_lap", "am_state", "am_attack_laps_left", "am_activations_used",
     "last_lap_time_s", "race_time_s", "energy_used_kwh", "last_be_lap_kwh", "last_thermal_mode",
     "command_flags", "command_note", "race_finished",
@@ -36,6 +37,7 @@ def car_state() -> CarState:
         total_laps=45,
         soc=0.4375,
         battery_temp_c=48.25,
+        battery_temp_start_c=27.5,
         safety_car_next_lap=True,
         safety_car_last_lap=True,
         am_state=2,

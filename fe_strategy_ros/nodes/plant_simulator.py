@@ -1,0 +1,335 @@
+"""``plant_simulator``: drives the race lap by lap through the plant core and publishes the state.
+
+Topics (relative names): publishes ``car_state`` (CarState, latched), ``safety_car``
+(std_msgs/Bool, latched: SC on track for the coming lap), ``race_result`` (RaceResult, latched)
+and, with ``pacing: timed``, ``/clock``; subscribes ``strategy_command`` (StrategyCommand).
+
+Each lap: wait for the command for lap ``k`` (up to ``command_timeout_s``; before lap 1 up to
+``startup_timeout_s``), then ``plant.lap_step`` (the core clamps NaN / out-of-range / AM-rule
+breaks and flags them), publish the new CarState with the flags and a note. A command for another
+lap is not applied (logged, flagged FLAG_WRONG_LAP); when the timeout passes without a valid
+command the fallback policy drives the lap (FLAG_FALLBACK). After the last lap: RaceResult, then
+the process exits 0. See docs/ros_graph.md.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Bool
+
+from .. import plant
+from ..plant import CommandFlag
+from ..scenarios import Scenario, ScenarioDistribution, sc_weights
+from ..strategies.base import Observation
+from ..track import TRACKS_DIR, load_track
+from ..validation import ConfigError
+from . import common as c
+from .common import run_node
+
+PACINGS = ("lockstep", "timed")
+
+
+class PlantSimulator(Node):
+    """Thin wrapper of :func:`plant.lap_step` for one race (batch of one)."""
+
+    def __init__(self, **kwargs):
+        super().__init__("plant_simulator", **kwargs)
+        p = self._declare_parameters()
+        self.track = load_track(p["track_file"])
+        self.scenario = self._scenario(p)
+        self.sc = self.scenario.sc_mask(self.track.laps)
+        self.weights = sc_weights(self.sc, self.track.safety_car.weight_before)[0]
+        self.pacing = p["pacing"]
+        self.state = plant.initial_state(self.track, self.scenario.t0_c)
+        self.epoch_ns = time.time_ns()  # sim time = epoch + race time (header stamps, /clock)
+        self.finished = Future()
+        self.lap_times: list[float] = []
+        self.fallback_laps: list[int] = []
+        self.pending_notes: list[str] = []
+        self.pending_flags = 0
+        self.driving = None  # timed pacing: (CarState args, wall start, wall duration)
+        self.got_first_command = False
+        self._held = None  # a first command that came before min_subscribers
+        self._ack_skip: dict[str, int] = {}
+
+        self.pub_state = self.create_publisher(CarState, c.CAR_STATE, c.LATCHED_QOS)
+        self.pub_sc = self.create_publisher(Bool, c.SAFETY_CAR, c.LATCHED_QOS)
+        self.pub_result = self.create_publisher(RaceResult, c.RACE_RESULT, c.LATCHED_QOS)
+        self.pub_clock = (self.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
+                          if self.pacing == "timed" else None)
+        self.create_subscription(StrategyCommand, c.STRATEGY_COMMAND, self.on_command,
+                                 c.COMMAND_SUB_QOS)
+        self.get_logger().info(
+            f"{self.track.name}: {self.track.laps} laps, {self.scenario.label()}, pacing "
+            f"{self.pacing}, timeout {p['command_timeout_s']:g} s, fallback "
+            f"{p['fallback_policy']}")
+        self._publish_state(self.state, sc_last=False)
+        self.last_publish = time.monotonic()
+        self.wait_since = time.monotonic()
+        period = p["clock_period_s"] if self.pacing == "timed" else 0.01
+        self.create_timer(period, self.on_tick)
+
+    @property
+    def interrupted_exit_code(self) -> int:
+        """Exit code after SIGINT/SIGTERM: 0 once the race is finished, else 130."""
+        return 0 if self.finished.done() else 130
+
+    # -- parameters -------------------------------------------------------------------------
+    def _declare_parameters(self) -> dict:
+        d = c.declare
+        p = {
+            "track_file": d(self, "track_file", str(TRACKS_DIR / "marrakesh.yaml"),
+                            "track YAML (config/tracks/*.yaml)", read_only=True),
+            "t0_c": d(self, "t0_c", 30.0, "battery temperature at the start T0 [C]", -30.0,
+                      80.0, read_only=True),
+            "sc_periods": d(self, "sc_periods", Parameter.Type.INTEGER_ARRAY,
+                            "safety-car periods as a flat list [start_lap, laps, start_lap, "
+                            "laps, ...] (1-based; empty = no SC)", read_only=True),
+            "random_sc": d(self, "random_sc", False, "draw the SC periods from the random "
+                           "scenario model (seeded by 'seed') instead of sc_periods",
+                           read_only=True),
+            "seed": d(self, "seed", 0, "seed of the random SC draw", 0, 2**31 - 1,
+                      read_only=True),
+            "pacing": d(self, "pacing", "lockstep", "lockstep: next lap as soon as its "
+                        "command arrives; timed: each lap takes lap_time / time_scale wall "
+                        "seconds and /clock is published", read_only=True),
+            "time_scale": d(self, "time_scale", 50.0, "timed pacing: sim seconds per wall "
+                            "second", 0.01, 100000.0),
+            "clock_period_s": d(self, "clock_period_s", 0.02, "timed pacing: wall period of "
+                                "/clock messages [s]", 0.001, 1.0, read_only=True),
+            "command_timeout_s": d(self, "command_timeout_s", 2.0, "wall time to wait for a "
+                                   "lap's command before the fallback drives it [s]", 0.01,
+                                   3600.0),
+            "startup_timeout_s": d(self, "startup_timeout_s", 30.0, "wall time to wait for "
+                                   "the first command (and min_subscribers) [s]", 0.01,
+                                   3600.0),
+            "fallback_policy": d(self, "fallback_policy", "baseline", "policy when no valid "
+                                 "command came in time: baseline (even energy spread) or safe "
+                                 "(BE min, TM max, AM 0)"),
+            "min_subscribers": d(self, "min_subscribers", 0, "do not start lap 1 before "
+                                 "car_state has this many subscribers (e.g. strategist + "
+                                 "recorder)", 0, 100, read_only=True),
+            "min_safety_car_subscribers": d(self, "min_safety_car_subscribers", 0, "likewise "
+                                            "for safety_car (e.g. the recorder)", 0, 100,
+                                            read_only=True),
+            "ack_timeout_s": d(self, "ack_timeout_s", 0.5, "wait at most this long for "
+                               "subscribers to acknowledge a state before the next [s]", 0.0,
+                               60.0),
+            "republish_period_s": d(self, "republish_period_s", 0.5, "republish the grid "
+                                    "state this often until the first command [s]", 0.01,
+                                    60.0, read_only=True),
+        }
+        for name in ("pacing", "fallback_policy"):
+            self._check_choice(name, p[name])
+        self.add_on_set_parameters_callback(self._on_set)
+        return p
+
+    @staticmethod
+    def _check_choice(name: str, value) -> None:
+        choices = PACINGS if name == "pacing" else c.FALLBACK_POLICIES
+        if value not in choices:
+            raise ConfigError(f"{name} = {value!r}: expected one of {', '.join(choices)}")
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        for prm in params:
+            if prm.name == "fallback_policy":
+                try:
+                    self._check_choice(prm.name, prm.value)
+                except ConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _scenario(self, p: dict) -> Scenario:
+        laps = self.track.laps
+        if p["random_sc"]:
+            drawn = ScenarioDistribution().sample(np.random.default_rng(p["seed"]), 1, laps)[0]
+            periods = drawn.sc_periods
+        else:
+            flat = list(p["sc_periods"] or [])
+            if len(flat) % 2:
+                raise ConfigError(f"sc_periods = {flat}: expected pairs [start_lap, laps, ...], "
+                                  f"got an odd number of values")
+            periods = tuple(sorted(zip(flat[0::2], flat[1::2], strict=True)))
+        return Scenario(float(p["t0_c"]), tuple(periods)).validate(laps)
+
+    def param(self, name: str):
+        return self.get_parameter(name).value
+
+    # -- race -------------------------------------------------------------------------------
+    @property
+    def next_lap(self) -> int:
+        return self.state.lap + 1
+
+    def _publish_state(self, state, sc_last, lap_time=0.0, applied=None, flags=0, note=""):
+        k = state.lap
+        sc_next = bool(self.sc[k]) if k < self.track.laps else False
+        stamp = self.epoch_ns + int(round(float(state.race_time_s[0]) * 1e9))
+        msg = c.state_to_msg(self.track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=sc_last,
+                             lap_time_s=lap_time, applied=applied, flags=flags, note=note)
+        self._last_msg = msg
+        # Depth-1 latched topics: make sure every matched reader has the previous sample
+        # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
+        # does not ack in time is taken as dead (DDS drops it only after its lease, ~20 s):
+        # no more waiting on that topic until its subscriber count changes.
+        for pub in (self.pub_sc, self.pub_state):
+            n = pub.get_subscription_count()
+            if self._ack_skip.get(pub.topic_name) == n:
+                continue
+            if pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s"))):
+                self._ack_skip.pop(pub.topic_name, None)
+            else:
+                self._ack_skip[pub.topic_name] = n
+                self.get_logger().warning(f"{pub.topic_name}: a subscriber did not acknowledge "
+                                          f"lap {k - 1} in time; not waiting for it again")
+        self.pub_sc.publish(Bool(data=sc_next))
+        self.pub_state.publish(msg)
+
+    def on_command(self, msg: StrategyCommand) -> None:
+        if self.finished.done():
+            return
+        driven = self.state.lap  # with timed pacing, the lap being driven counts as driven
+        lap = driven + 1
+        if msg.lap <= driven:  # stale: a repeat, or late after the fallback drove that lap
+            log = self.get_logger().warning if msg.lap in self.fallback_laps else \
+                self.get_logger().debug
+            log(f"late command for lap {msg.lap} (already driven) from '{msg.strategist}' "
+                f"ignored")
+            return
+        if self.driving is not None or msg.lap != lap:
+            why = f"command for lap {msg.lap} from '{msg.strategist}' ignored (expected {lap})"
+            self.get_logger().warning(why)
+            self.pending_flags |= CommandFlag.WRONG_LAP
+            self.pending_notes.append(why)
+            return
+        if not self._graph_ready():
+            self.get_logger().info("first command held: waiting for min_subscribers")
+            self._held = msg
+            return
+        self._apply(c.msg_to_command(msg), from_strategist=True)
+
+    def _graph_ready(self) -> bool:
+        if self.got_first_command or self.state.lap > 0:
+            return True
+        want = (self.param("min_subscribers"), self.param("min_safety_car_subscribers"))
+        have = (self.pub_state.get_subscription_count(), self.pub_sc.get_subscription_count())
+        # Matched from our side is not enough (the reader may not know us yet): wait until
+        # every matched reader has acknowledged the grid state.
+        ready = have[0] >= want[0] and have[1] >= want[1] and all(
+            pub.wait_for_all_acked(Duration(seconds=0.005)) for pub in (self.pub_state,
+                                                                        self.pub_sc))
+        late = time.monotonic() - self.wait_since > self.param("startup_timeout_s")
+        if late and not ready:
+            self.get_logger().warning(f"subscribers (car_state, safety_car) {have} < {want} "
+                                      f"after the startup timeout: starting anyway")
+        return ready or late
+
+    def _apply(self, cmd, from_strategist: bool) -> None:
+        k = self.next_lap
+        flags = self.pending_flags
+        notes = list(self.pending_notes)
+        if from_strategist:
+            self.got_first_command = True
+        else:
+            flags |= CommandFlag.FALLBACK
+            policy = self.param("fallback_policy")
+            notes.append(f"no valid command for lap {k} in time: fallback '{policy}'")
+            self.fallback_laps.append(k)
+            self.get_logger().warning(notes[-1])
+        res = plant.lap_step(self.track, self.state, cmd, self.sc[k - 1:k], self.weights[k - 1])
+        flags |= int(res.flags[0])
+        note = c.flag_note(flags, k, cmd, res.applied, notes)
+        if flags and from_strategist and note:
+            self.get_logger().warning(f"lap {k}: {note}")
+        self.pending_flags, self.pending_notes = 0, []
+        self.state = res.state
+        lap_time = float(res.lap_time_s[0])
+        self.lap_times.append(lap_time)
+        args = (self.state, bool(self.sc[k - 1]), lap_time, res.applied, flags, note)
+        if self.pacing == "timed":
+            self.driving = (args, time.monotonic(), lap_time / self.param("time_scale"))
+        else:
+            self._end_lap(args)
+
+    def _end_lap(self, args) -> None:
+        self.driving = None
+        self._publish_state(*args)
+        self.wait_since = time.monotonic()
+        if self.state.lap >= self.track.laps:
+            self._finish()
+
+    def on_tick(self) -> None:
+        if self.finished.done():
+            return
+        now = time.monotonic()
+        if self.driving is not None:
+            args, start, duration = self.driving
+            elapsed = min(now - start, duration) * self.param("time_scale")
+            self._publish_clock(float(self.state.race_time_s[0]) - args[2] + elapsed)
+            if now - start >= duration:
+                self._end_lap(args)
+            return
+        if self.pub_clock is not None:
+            self._publish_clock(float(self.state.race_time_s[0]))
+        held = self._held
+        if held is not None and self._graph_ready():
+            self._held = None
+            self._apply(c.msg_to_command(held), from_strategist=True)
+            return
+        first = not self.got_first_command and self.state.lap == 0
+        if first and now - self.last_publish >= self.param("republish_period_s"):
+            self.pub_state.publish(self._last_msg)  # identical copy for late joiners
+            self.last_publish = now
+        timeout = self.param("startup_timeout_s" if first else "command_timeout_s")
+        if now - self.wait_since >= timeout:
+            k = self.next_lap
+            obs = Observation(k, self.track.laps, self.state, self.sc[k - 1:k])
+            self._apply(c.fallback_command(self.track, obs, self.param("fallback_policy")),
+                        from_strategist=False)
+
+    def _publish_clock(self, race_time_s: float) -> None:
+        ns = self.epoch_ns + int(round(race_time_s * 1e9))
+        self.pub_clock.publish(Clock(clock=c.stamp_from_ns(ns)))
+
+    def _finish(self) -> None:
+        track, st = self.track, self.state
+        ok, reasons = plant.end_of_race_check(track, st.soc, st.battery_temp_c)
+        msg = RaceResult()
+        msg.header.stamp = self._last_msg.header.stamp
+        msg.header.frame_id = "race"
+        msg.total_laps = track.laps
+        msg.race_time_s = float(st.race_time_s[0])
+        msg.weighted_cost_s = float(st.weighted_cost_s[0])
+        msg.feasible = bool(ok[0])
+        msg.infeasible_reason = reasons[0]
+        msg.final_soc = float(st.soc[0])
+        msg.final_battery_temp_c = float(st.battery_temp_c[0])
+        msg.fallback_laps = [int(x) for x in self.fallback_laps]
+        msg.lap_time_s = [float(x) for x in self.lap_times]
+        self.pub_result.publish(msg)
+        self.get_logger().info(
+            f"race finished: {msg.race_time_s:.3f} s, final SOC {msg.final_soc:.4f}, "
+            f"T {msg.final_battery_temp_c:.2f} C, "
+            f"{'feasible' if msg.feasible else 'INFEASIBLE: ' + msg.infeasible_reason}, "
+            f"fallback laps {list(msg.fallback_laps)}")
+        for pub in (self.pub_state, self.pub_sc, self.pub_result):
+            pub.wait_for_all_acked(Duration(seconds=2.0))
+        self.finished.set_result(msg)
+
+
+def main(args=None) -> int:
+    return run_node("plant_simulator", PlantSimulator, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""The race graph end to end: three processes, lockstep, against the offline simulator."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ros_helpers import aecms_params_file
+
+from fe_strategy_ros.mcap_io import read_mcap_messages
+from fe_strategy_ros.race_launcher import RaceConfig, run_race
+from fe_strategy_ros.rosenv import fresh_domain_id, ros_env
+from fe_strategy_ros.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.simulator import simulate
+from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.track import load_track
+
+pytestmark = pytest.mark.ros
+
+
+def test_lockstep_race_equals_offline_simulator(tmp_path):
+    params = aecms_params_file(tmp_path / "aecms.yaml", 0.45, 0.1)
+    rec = tmp_path / "race.mcap"
+    out = run_race(RaceConfig(strategist="aecms", strategist_params=params, t0_c=26.0,
+                              sc_periods=[(15, 3)], record=rec, logs_dir=tmp_path / "logs",
+                              domain_id=fresh_domain_id()))
+    assert out.ok, (out.errors, out.exit_codes)
+    assert all(code == 0 for code in out.exit_codes.values()), out.exit_codes
+    track = load_track("marrakesh")
+    scen = Scenario(26.0, ((15, 3),))
+    strategy = registry.make_strategy("aecms", track, params=str(params))
+    offline = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy).race(0)
+    race = out.race
+    assert abs(race["race_time_s"] - offline["race_time_s"]) <= 1e-9
+    for key in ("be_lap_kwh", "thermal_mode", "lap_time_s", "soc", "battery_temp_c"):
+        np.testing.assert_allclose(race[key], offline[key], rtol=0, atol=1e-12, err_msg=key)
+    for key in ("attack_mode", "safety_car", "command_flags", "feasible"):
+        assert race[key] == offline[key], key
+    assert race["fallback_laps"] == []
+    assert all(d is not None and 0 < d < 0.5 for d in race["decision_time_s"])
+
+    # The recording: one CarState per lap plus the grid state (lap 0), one command per lap.
+    msgs = read_mcap_messages(rec)
+    states = [m for t, m, _ in msgs if t == "/car_state"]
+    commands = [m for t, m, _ in msgs if t == "/strategy_command"]
+    assert [s.lap_completed for s in states] == list(range(track.laps + 1))
+    assert [c.lap for c in commands] == list(range(1, track.laps + 1))
+    assert len([1 for t, _, _ in msgs if t == "/safety_car"]) == track.laps + 1
+    assert len([1 for t, _, _ in msgs if t == "/race_result"]) == 1
+    assert [s.soc for s in states] == offline["soc"]
+    assert [s.battery_temp_c for s in states] == offline["battery_temp_c"]
+    racing = [k for k in range(track.laps) if not offline["safety_car"][k]]  # SC: not used
+    assert [commands[k].be_lap_kwh for k in racing] == [offline["be_lap_kwh"][k] for k in racing]
+    assert {s.battery_temp_start_c for s in states} == {26.0}
+    assert [s.safety_car_next_lap for s in states[:-1]] == offline["safety_car"]
+
+
+def test_cli_race_baseline_writes_json(tmp_path):
+    rec, js = tmp_path / "b.mcap", tmp_path / "b.json"
+    env = ros_env(fresh_domain_id())
+    proc = subprocess.run(
+        [sys.executable, "-m", "fe_strategy_ros.cli", "race", "--strategist", "baseline",
+         "--t0", "22", "--sc", "7:3", "--record", str(rec), "--json", str(js), "--quiet"],
+        env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = json.loads(js.read_text())
+    offline = subprocess.run(
+        [sys.executable, "-m", "fe_strategy_ros.cli", "simulate", "--strategy", "baseline",
+         "--t0", "22", "--sc", "7:3", "--json", str(tmp_path / "s.json"), "--quiet"],
+        capture_output=True, text=True, timeout=60)
+    assert offline.returncode == 0, offline.stderr
+    sim = json.loads((tmp_path / "s.json").read_text())
+    for key in sim:
+        if key != "track":
+            assert key in data, key
+    assert abs(data["race_time_s"] - sim["race_time_s"]) <= 1e-9
+    assert data["sc_periods"] == [[7, 3]]
+    assert data["fallback_laps"] == [] and len(data["decision_time_s"]) == 35
+    assert "race time" in proc.stdout
+
+
+def test_launcher_fails_fast_naming_the_bad_strategist_field(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    aecms_params_file(bad)
+    bad.write_text(bad.read_text().replace("lap_breakpoints: [", "lap_breakpoints: [99.0, "))
+    proc = subprocess.run(
+        [sys.executable, "-m", "fe_strategy_ros.cli", "race", "--params", str(bad), "--record",
+         str(tmp_path / "r.mcap"), "--json", str(tmp_path / "r.json"), "--quiet"],
+        env=ros_env(fresh_domain_id()), capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0
+    assert "aecms_strategist" in proc.stderr and "lap_breakpoints" in proc.stderr, proc.stderr
+    assert not (tmp_path / "r.json").exists()

@@ -1,0 +1,164 @@
+"""In-process node tests: each on a private rclpy Context and its own domain."""
+
+import numpy as np
+import pytest
+import yaml
+from fe_strategy_msgs.msg import CarState, StrategyCommand
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from ros_helpers import private_rclpy, spin_until
+
+from fe_strategy_ros import plant
+from fe_strategy_ros.aecms.strategy import AecmsStrategy
+from fe_strategy_ros.aecms.tables import EquivalenceTables
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.aecms_strategist import AecmsStrategist
+from fe_strategy_ros.nodes.plant_simulator import PlantSimulator
+from fe_strategy_ros.nodes.strategist_base import StrategistNode
+from fe_strategy_ros.race_launcher import AECMS_PARAMS
+from fe_strategy_ros.rosenv import fresh_domain_id
+from fe_strategy_ros.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.simulator import OpenLoopStrategy, simulate
+from fe_strategy_ros.strategies import EvenSpreadStrategy
+from fe_strategy_ros.track import load_track
+from fe_strategy_ros.validation import ConfigError
+
+pytestmark = pytest.mark.ros
+TRACK = load_track("marrakesh")
+
+
+class Probe(Node):
+    """Publishes CarStates, collects StrategyCommands."""
+
+    def __init__(self, context):
+        super().__init__("probe", context=context)
+        self.pub = self.create_publisher(CarState, c.CAR_STATE, c.LATCHED_QOS)
+        self.commands: list[StrategyCommand] = []
+        self.create_subscription(StrategyCommand, c.STRATEGY_COMMAND, self.commands.append,
+                                 c.COMMAND_SUB_QOS)
+
+
+def grid_state_msg(t0=30.0, lap_state=None):
+    st = lap_state or plant.initial_state(TRACK, t0)
+    return c.state_to_msg(TRACK, st, stamp_ns=10**9 + st.lap, sc_next=False)
+
+
+def aecms_overrides(path=AECMS_PARAMS):
+    params = yaml.safe_load(open(path))["aecms_strategist"]["ros__parameters"]
+    keys = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints",
+            "safety_layer")
+    return [Parameter(k, value=params[k]) for k in keys]
+
+
+def test_state_message_round_trip_keeps_every_field_the_strategies_use():
+    scen = Scenario(28.0, ((10, 2),))
+    am = np.zeros((1, TRACK.laps), dtype=np.int64)
+    am[0, [3, 20]] = 1
+    am[0, [4, 5, 21]] = 2
+    log = simulate(TRACK, ScenarioBatch.from_scenarios([scen], TRACK.laps),
+                   OpenLoopStrategy(np.full((1, 35), 1.45), np.full((1, 35), 2.9), am))
+    assert log.attack_mode[0, 4] == 2 and log.attack_mode[0, 21] == 2
+    st = plant.initial_state(TRACK, 28.0)
+    for k in range(TRACK.laps):
+        cmd = plant.Command(log.be_lap_kwh[:, k], log.thermal_mode[:, k], log.attack_mode[:, k])
+        st = plant.lap_step(TRACK, st, cmd, scen.sc_mask(35)[k:k + 1]).state
+        obs = c.msg_to_observation(TRACK, c.state_to_msg(TRACK, st, stamp_ns=0, sc_next=False))
+        for name in ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
+                     "am_last", "race_time_s", "energy_used_kwh"):
+            assert np.array_equal(getattr(obs.state, name), getattr(st, name)), (k, name)
+        assert obs.lap == k + 2 and obs.state.lap == k + 1
+
+
+def test_generic_strategist_answers_once_per_state_and_ignores_finished_races():
+    with private_rclpy(fresh_domain_id()) as ctx:
+        node = StrategistNode(context=ctx, parameter_overrides=[
+            Parameter("strategy", value="baseline"), Parameter("min_command_subscribers", value=1)])
+        probe = Probe(ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (node, probe):
+            ex.add_node(n)
+        msg = grid_state_msg(30.0)
+        probe.pub.publish(msg)
+        spin_until(ex, lambda: probe.commands, 10, "a command")
+        probe.pub.publish(msg)  # the plant's republished grid state: no second answer
+        finished = grid_state_msg(30.0)
+        finished.race_finished, finished.lap_completed = True, 35
+        probe.pub.publish(finished)
+        end = spin_time(ex, 0.3)
+        assert end and len(probe.commands) == 1
+        cmd = probe.commands[0]
+        expect = EvenSpreadStrategy().decide(TRACK, c.msg_to_observation(TRACK, msg))
+        assert cmd.lap == 1 and cmd.strategist == "baseline"
+        assert cmd.be_lap_kwh == float(expect.be_lap_kwh[0])
+        assert cmd.thermal_mode == float(expect.thermal_mode[0])
+        assert 0 < cmd.decision_time_s < 0.5
+        ex.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+
+
+def spin_time(ex, seconds):
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    return True
+
+
+def test_aecms_parameters_validated_on_set_and_used_from_the_next_decision():
+    with private_rclpy(fresh_domain_id()) as ctx:
+        node = AecmsStrategist(context=ctx, parameter_overrides=aecms_overrides())
+        probe = Probe(ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (node, probe):
+            ex.add_node(n)
+        bad = node.set_parameters([Parameter("s_soc", value=[0.5] * 124)])[0]
+        assert not bad.successful and "s_soc" in bad.reason
+        bad = node.set_parameters([Parameter("s_t", value=[1.5] * 125)])[0]
+        assert not bad.successful and "s_t" in bad.reason
+        good = node.set_parameters([Parameter("s_soc", value=[0.62] * 125),
+                                    Parameter("s_t", value=[0.05] * 125)])
+        assert all(r.successful for r in good)
+        msg = grid_state_msg(26.0)
+        probe.pub.publish(msg)
+        spin_until(ex, lambda: probe.commands, 10, "a command")
+        expect = AecmsStrategy(TRACK, EquivalenceTables.constant(0.62, 0.05)).decide(
+            TRACK, c.msg_to_observation(TRACK, msg))
+        cmd = probe.commands[0]
+        assert cmd.strategist == "aecms"
+        assert (cmd.be_lap_kwh, cmd.thermal_mode, cmd.attack_mode) == (
+            float(expect.be_lap_kwh[0]), float(expect.thermal_mode[0]),
+            int(expect.attack_mode[0]))
+        ex.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+
+
+def test_aecms_missing_tables_name_the_field():
+    with private_rclpy(fresh_domain_id()) as ctx, pytest.raises(ConfigError, match="s_soc"):
+        AecmsStrategist(context=ctx)
+
+
+def test_plant_publishes_grid_state_and_rejects_bad_scenarios():
+    with private_rclpy(fresh_domain_id()) as ctx:
+        with pytest.raises(ConfigError, match="sc_periods"):
+            PlantSimulator(context=ctx, parameter_overrides=[
+                Parameter("sc_periods", value=[40, 2])])
+        node = PlantSimulator(context=ctx, parameter_overrides=[
+            Parameter("t0_c", value=24.5), Parameter("sc_periods", value=[1, 2])])
+        probe = Probe(ctx)
+        got = []
+        probe.create_subscription(CarState, c.CAR_STATE, got.append, c.LATCHED_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (node, probe):
+            ex.add_node(n)
+        spin_until(ex, lambda: got, 10, "the grid state")
+        first = got[0]
+        assert first.lap_completed == 0 and first.total_laps == 35
+        assert first.battery_temp_c == first.battery_temp_start_c == 24.5
+        assert first.soc == 1.0 and first.safety_car_next_lap and not first.race_finished
+        ex.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
