@@ -12,6 +12,8 @@ import statistics
 import time
 import tracemalloc
 
+import numpy as np
+
 from .cli_common import DEFAULT_TRACK, write_json
 from .dp import solve
 from .scenarios import Scenario
@@ -66,6 +68,29 @@ def bench_dp(track_path: str, repeats: int) -> dict:
     return out
 
 
+def bench_policies(track_path: str) -> dict:
+    """Start-up (table build) and per-lap decision time of the DP-based live strategists."""
+    from .plant import initial_state
+    from .strategies import registry
+    from .strategies.base import Observation
+
+    track = load_track(track_path)
+    out = {}
+    for name in ("dp_policy", "sdp"):
+        t0 = time.perf_counter()
+        strat = registry.make_strategy(name, track)
+        build = time.perf_counter() - t0
+        obs = Observation(lap=10, total_laps=track.laps, state=initial_state(track, [26.0]),
+                          sc_now=np.zeros(1, bool))
+        times = []
+        for _ in range(50):
+            t0 = time.perf_counter()
+            strat.decide(track, obs)
+            times.append(time.perf_counter() - t0)
+        out[name] = {"build_s": build, "decision_median_ms": statistics.median(times) * 1e3}
+    return out
+
+
 def run(args) -> int:
     report: dict = {}
     if args.only in (None, "dp"):
@@ -80,6 +105,12 @@ def run(args) -> int:
                   f"{'met' if r['meets_target'] else 'MISSED'}), "
                   f"{r['speedup_vs_paper']:,.0f}x faster than the paper's "
                   f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
+        pol = bench_policies(args.track)
+        report["policies"] = pol
+        print("DP-based live strategists (built at start-up, then one-lap lookahead per lap)")
+        for name, r in pol.items():
+            print(f"  {name:<9} build {r['build_s']:.2f} s, decision {r['decision_median_ms']:.2f} "
+                  f"ms median")
     for module, func, label in SECTIONS:
         key = module.rsplit("_", 1)[-1]
         if args.only not in (None, key):
@@ -93,8 +124,24 @@ def run(args) -> int:
         print(f"{label}:")
         section = fn(args.quick) if key == "aecms" else fn()
         report[key] = section
-        for line in section.get("lines", []):
+        lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
+        for line in lines:
             print(f"  {line}")
     if args.json:
         write_json(args.json, report)
     return 0
+
+
+def _aecms_lines(r: dict) -> list[str]:
+    """Human summary of :func:`fe_strategy_ros.bench_aecms.bench_aecms`'s numbers."""
+    return [
+        f"12-race evaluation of one particle: {r['particle_eval_in_swarm_batch_ms']:.2f} ms "
+        f"inside a swarm batch (target < {r['particle_eval_target_ms']:g} ms, paper "
+        f"{r['particle_eval_paper_ms']:g} ms: {r['particle_speedup_vs_paper_batched']:,.0f}x), "
+        f"{r['particle_eval_single_call_ms_median']:.1f} ms as a lone call "
+        f"({r['particle_speedup_vs_paper_single']:,.0f}x)",
+        f"PSO swarm {r['pso_swarm']} x {r['pso_iters']} iterations: "
+        f"{r['pso_full_size_s']:.1f} s ({r['pso_full_size_label']}; target < "
+        f"{r['pso_target_s']:g} s, paper ~17 h: {r['pso_speedup_vs_paper']:,.0f}x), "
+        f"best cost {r['pso_best_cost_s']:.2f} s",
+    ]

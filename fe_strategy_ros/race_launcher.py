@@ -25,7 +25,7 @@ import yaml
 from . import attack, plant
 from .rosenv import fresh_domain_id, ros_env
 from .track import CONFIG_DIR, Track, load_track
-from .validation import ConfigError
+from .validation import ConfigError, read_yaml
 
 RACE_PARAMS = CONFIG_DIR / "race_params.yaml"
 AECMS_PARAMS = CONFIG_DIR / "aecms_marrakesh.yaml"
@@ -87,12 +87,7 @@ def _section(doc: dict, node: str) -> dict:
 
 
 def _read_yaml(path: str | Path, what: str) -> dict:
-    try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
-    except OSError as exc:
-        raise ConfigError(f"{what} {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{what} {path}: malformed YAML: {exc}") from None
+    doc = read_yaml(path, what) or {}
     if not isinstance(doc, dict):
         raise ConfigError(f"{what} {path}: expected a mapping of node names")
     return doc

@@ -10,7 +10,7 @@ import numpy as np
 import yaml
 
 from .laptime import LapTimeTable
-from .validation import ConfigError, number, require, vector
+from .validation import ConfigError, number, read_yaml, require, vector
 from .validation import array as num_array
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -75,14 +75,7 @@ def load_track(path: str | Path) -> Track:
     """Load a track YAML; a name without a path looks in ``config/tracks/``, and a relative
     path that does not exist from here is also tried from the repository root."""
     p = resolve_track_path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"track file {p}: cannot read ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"track file {p}: malformed YAML: {exc}") from None
+    data = read_yaml(p, "track file")
     try:
         return track_from_dict(data)
     except ConfigError as exc:

@@ -87,3 +87,17 @@ def array(value: Any, field: str, lo: float | None = None, hi: float | None = No
             raise ConfigError(f"{field}{list(idx)} = {arr[idx]:g}: out of range, expected "
                               f"numbers in {_fmt_range(lo, hi)}")
     return arr
+
+
+def read_yaml(path, what: str) -> Any:
+    """Parse a YAML file; a missing file or malformed YAML raises naming ``what`` and the path."""
+    from pathlib import Path
+
+    import yaml
+
+    try:
+        return yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{what} {path}: malformed YAML: {exc}") from None

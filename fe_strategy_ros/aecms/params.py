@@ -28,9 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from ..validation import ConfigError, number, vector
+from ..validation import ConfigError, number, read_yaml, vector
 from .tables import EquivalenceTables
 
 NODE_NAME = "aecms_strategist"
@@ -100,12 +99,7 @@ def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
 def load_params(path: str | Path, node_name: str = NODE_NAME):
     """Read a params YAML -> ``(EquivalenceTables, options)``; errors name the field."""
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"parameter file {p}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"parameter file {p}: malformed YAML: {exc}") from None
+    data = read_yaml(p, "parameter file")
     if not isinstance(data, Mapping):
         raise ConfigError(f"parameter file {p}: expected a mapping '{node_name}:'")
     node = data.get(node_name, data.get("/**"))
