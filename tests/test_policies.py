@@ -76,3 +76,33 @@ def test_sc_reserve_holds_energy_back(track):
 
 def test_policies_are_registered(track):
     assert {"baseline", "dp_policy", "sdp"} <= set(registry.names())
+
+
+def finishable(track, laps_done, soc, temp_c, sc_next=None):
+    """Can the race still be finished if no SC comes beyond what is known (``sc_next``)?"""
+    left = track.laps - laps_done
+    sc_next = np.zeros_like(soc, bool) if sc_next is None else sc_next
+    scm = track.safety_car
+    need_kwh = np.where(sc_next, scm.energy_kwh_per_lap + (left - 1) * track.be_lap_min_kwh,
+                        left * track.be_lap_min_kwh)
+    min_heat = track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max
+    heat_c = np.where(sc_next, -scm.cooling_c_per_lap + (left - 1) * min_heat, left * min_heat)
+    return (soc * track.battery_kwh >= need_kwh - 1e-9) & \
+        (temp_c + heat_c <= track.battery_temp_max_c + 1e-9)
+
+
+@pytest.mark.parametrize("name", ["aecms", "dp_policy", "sdp"])
+def test_every_strategist_keeps_the_race_finishable(track, name):
+    """No strategist ever chooses a command that makes the end constraints unreachable with
+    what it knows (the SC laps announced so far). Only an SC it could not foresee can do that,
+    and a race without SC is always finished."""
+    rng = np.random.default_rng(11)
+    scen = ScenarioDistribution().sample(rng, 40, track.laps)
+    kw = {} if name == "aecms" else {"grid": "coarse"}
+    log = race(track, scen, registry.make_strategy(name, track, **kw))
+    for k in range(track.laps):
+        pre = finishable(track, k, log.soc[:, k], log.battery_temp_c[:, k], log.safety_car[:, k])
+        post = finishable(track, k + 1, log.soc[:, k + 1], log.battery_temp_c[:, k + 1])
+        assert np.all(post[pre]), (name, k, np.flatnonzero(pre & ~post))
+    no_sc = ~log.safety_car.any(axis=1)
+    assert no_sc.sum() >= 10 and log.feasible[no_sc].all()
