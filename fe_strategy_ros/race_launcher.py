@@ -233,6 +233,10 @@ def _on_sigterm_raise():
     def handler(signum, frame):
         raise KeyboardInterrupt(f"signal {signum}")
 
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # a shell starts background jobs with SIGINT ignored; Ctrl-C / kill -INT must still stop
+        # the race and close the recording
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return signal.signal(signal.SIGTERM, handler)
 
 
