@@ -115,12 +115,7 @@ def run(args) -> int:
         key = module.rsplit("_", 1)[-1]
         if args.only not in (None, key):
             continue
-        try:
-            fn = getattr(importlib.import_module(module), func)
-        except ModuleNotFoundError as exc:
-            if exc.name == module:
-                continue
-            raise
+        fn = getattr(importlib.import_module(module), func)
         print(f"{label}:")
         section = fn(args.quick) if key == "aecms" else fn()
         report[key] = section

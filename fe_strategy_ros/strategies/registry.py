@@ -31,12 +31,7 @@ def names() -> list[str]:
 
 
 def _load_optional() -> None:
-    """Strategies living in other modules register themselves on import."""
-    import importlib
-
-    for mod in ("fe_strategy_ros.aecms.strategy", "fe_strategy_ros.dp.policy"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if not (exc.name and mod.startswith(exc.name)):
-                raise
+    """Strategies living in other modules register themselves on import (lazy: they import
+    this module, and the DP policies build tables only when made)."""
+    from ..aecms import strategy as _aecms  # noqa: F401
+    from ..dp import policy as _dp  # noqa: F401
