@@ -89,3 +89,10 @@ def ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) ->
     env["AMENT_PREFIX_PATH"] = _prefix_path(env.get("AMENT_PREFIX_PATH"), sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+def force_loopback() -> None:
+    """Call before ``rclpy.init`` in every node: DDS discovery stays on loopback even when a
+    node is started by hand, outside ``tools/dev.sh`` and the launcher."""
+    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

@@ -49,3 +49,14 @@ def test_fresh_domain_id_range_and_seed():
     assert ids <= set(range(DOMAIN_ID_MIN, DOMAIN_ID_MAX + 1))
     assert len(ids) > 1
     assert fresh_domain_id(random.Random(3)) == fresh_domain_id(random.Random(3))
+
+
+def test_force_loopback_overrides_a_wider_range(monkeypatch):
+    from fe_strategy_ros.rosenv import force_loopback
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    force_loopback()
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    force_loopback()
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"

@@ -22,6 +22,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
 from ..plant import Command, CommandFlag, PlantState
+from ..rosenv import force_loopback
 from ..strategies.base import Observation
 from ..strategies.baseline import EvenSpreadStrategy
 from ..track import Track
@@ -210,6 +211,7 @@ def run_node(prog: str, make_node: Callable[[], Node], args=None) -> int:
     SIGTERM. A bad parameter or config file prints ``<prog>: error: <field ...>`` to stderr and
     returns 2. After an interrupt the node's ``interrupted_exit_code`` (default 0) is returned.
     """
+    force_loopback()
     try:
         rclpy.init(args=args)
     except Exception as exc:  # malformed --params-file / --ros-args: rcl names the file

@@ -27,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from ..mcap_io import BagWriter, qos_yaml, type_name_of
+from ..rosenv import force_loopback
 from ..validation import ConfigError
 from . import common as c
 
@@ -132,6 +133,7 @@ class McapRecorder(Node):
 
 def main(args=None) -> int:
     """Own signal handling: SIGINT/SIGTERM stop spinning, then the delivered backlog is taken."""
+    force_loopback()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
