@@ -42,6 +42,14 @@ def test_dp_writes_result_png_and_mcap(tmp_path):
         assert key in res
     assert res["grid"] == {"n_be": 11, "n_soc": 110, "n_temp": 21, "n_tm": 5}
     assert (tmp_path / "race.png").stat().st_size > 0
+    from fe_strategy_ros.mcap_io import read_mcap_messages
+
+    msgs = read_mcap_messages(tmp_path / "race.mcap")
+    states = [m for topic, m, _ in msgs if topic.endswith("car_state")]
+    commands = [m for topic, m, _ in msgs if topic.endswith("strategy_command")]
+    assert len(states) == 36 and len(commands) == 35  # the grid state + one per lap
+    assert states[-1].race_time_s == pytest.approx(res["race_time_s"])
+    assert [c.be_lap_kwh for c in commands] == pytest.approx(res["be_lap_kwh"])
 
 
 def test_dp_infeasible_exit_code_and_reason(tmp_path, capsys):
