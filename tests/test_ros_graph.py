@@ -91,3 +91,18 @@ def test_launcher_fails_fast_naming_the_bad_strategist_field(tmp_path):
     assert proc.returncode != 0
     assert "aecms_strategist" in proc.stderr and "lap_breakpoints" in proc.stderr, proc.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("name", ["dp_policy", "sdp"])
+def test_dp_strategists_through_the_graph_equal_offline(tmp_path, name):
+    """The issue-6 strategists as ROS nodes: same topics, same race as the offline simulator."""
+    out = run_race(RaceConfig(strategist=name, t0_c=28.0, sc_periods=[(20, 4)],
+                              record=tmp_path / "r.mcap", logs_dir=tmp_path / "logs",
+                              domain_id=fresh_domain_id()))
+    assert out.ok, (out.errors, out.exit_codes)
+    track = load_track("marrakesh")
+    scen = Scenario(28.0, ((20, 4),))
+    offline = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps),
+                       registry.make_strategy(name, track)).race(0)
+    assert abs(out.race["race_time_s"] - offline["race_time_s"]) <= 1e-9
+    assert out.race["feasible"] and out.race["fallback_laps"] == []
