@@ -164,3 +164,10 @@ def end_of_race_check(track: Track, soc, battery_temp_c) -> tuple[np.ndarray, li
             why.append(f"T(N) = {t:.2f} C > T_max = {track.battery_temp_max_c:g} C")
         reasons.append("; ".join(why))
     return soc_ok & temp_ok, reasons
+
+
+def sc_reserve_kwh(track: Track, laps_left, reserve_sc_laps: float):
+    """Energy to hold back so that up to ``reserve_sc_laps`` SC laps among the ``laps_left``
+    can still be paid for: each costs its SC energy instead of at least BE_min."""
+    extra_kwh = max(track.safety_car.energy_kwh_per_lap - track.be_lap_min_kwh, 0.0)
+    return np.minimum(max(reserve_sc_laps, 0), laps_left) * extra_kwh

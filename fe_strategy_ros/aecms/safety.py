@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..plant import sc_reserve_kwh
 from ..track import Track
 
 
@@ -58,7 +59,7 @@ def caps(track: Track, lap: int, soc, battery_temp_c, phase, sc_now,
     cap_s = np.empty(soc.shape + (3,))
     cap_t = np.empty(soc.shape + (3,))
     sc_e = track.safety_car.energy_kwh_per_lap
-    reserve = min(laps_after, max(int(sc_reserve_laps), 0)) * max(sc_e - e_min, 0.0)
+    reserve = float(sc_reserve_kwh(track, laps_after, int(sc_reserve_laps)))
     for a in (0, 1, 2):
         forced = forced_attack_laps(track, lap, phase, a)
         need_e = laps_after * e_min + forced * (am_rules.soc_mult - 1.0) * e_min + reserve

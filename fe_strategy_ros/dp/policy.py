@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..plant import Command
+from ..plant import Command, sc_reserve_kwh
 from ..scenarios import Scenario, ScenarioDistribution
 from ..strategies.base import Observation
 from ..strategies.registry import register
@@ -40,14 +40,10 @@ class TablePolicyStrategy:
 
 
 def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
-    """SOC to hold back after k laps so that ``reserve_sc_laps`` SC laps can still be paid for.
-
-    An SC lap costs its energy instead of at least BE_min; the reserve shrinks to zero as the
-    laps that could still run under SC run out.
-    """
-    extra_kwh = track.safety_car.energy_kwh_per_lap - track.be_lap_min_kwh
+    """SOC to hold back after k laps (k = 0..N) for ``reserve_sc_laps`` SC laps; it shrinks to
+    zero as the laps that could still run under SC run out."""
     laps_left = np.arange(track.laps, -1, -1)  # after k laps: N - k
-    return np.minimum(reserve_sc_laps, laps_left) * max(extra_kwh, 0.0) / track.battery_kwh
+    return sc_reserve_kwh(track, laps_left, reserve_sc_laps) / track.battery_kwh
 
 
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
