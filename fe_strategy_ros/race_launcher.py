@@ -24,7 +24,7 @@ import yaml
 
 from . import attack, plant
 from .rosenv import fresh_domain_id, ros_env
-from .track import CONFIG_DIR, Track, load_track
+from .track import CONFIG_DIR, Track, load_track, resolve_track_path
 from .validation import ConfigError, read_yaml
 
 RACE_PARAMS = CONFIG_DIR / "race_params.yaml"
@@ -175,7 +175,7 @@ def shm_clean() -> None:
 def run_race(cfg: RaceConfig) -> RaceOutcome:
     """Run the graph once; the race dict is rebuilt from the recording."""
     track = load_track(cfg.track)
-    track_file = str(_track_path(cfg.track))
+    track_file = str(resolve_track_path(cfg.track).resolve())
     if cfg.pacing not in ("lockstep", "timed"):
         raise ConfigError(f"pacing = {cfg.pacing!r}: expected lockstep or timed")
     params = build_params(cfg, track_file)
@@ -238,13 +238,6 @@ def _on_sigterm_raise():
         # the race and close the recording
         signal.signal(signal.SIGINT, signal.default_int_handler)
     return signal.signal(signal.SIGTERM, handler)
-
-
-def _track_path(track: str) -> Path:
-    p = Path(track)
-    if not p.exists() and p.suffix == "":
-        p = CONFIG_DIR / "tracks" / f"{p.name}.yaml"
-    return p.resolve()
 
 
 def _wait(procs: dict, strategist: str, timeout: float, errors: list) -> None:
