@@ -45,13 +45,13 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "fe-strategy = fe_strategy_ros.cli:main",
-            "fe-race = fe_strategy_ros.cli:race_main",
+            "fe-strategy = fe_strategy_ros.cli.main:main",
+            "fe-race = fe_strategy_ros.cli.main:race_main",
             "plant_simulator = fe_strategy_ros.nodes.plant_simulator:main",
             "aecms_strategist = fe_strategy_ros.nodes.aecms_strategist:main",
             "dp_policy_strategist = fe_strategy_ros.nodes.dp_strategist:main",
             "mcap_recorder = fe_strategy_ros.nodes.mcap_recorder:main",
-            "strategist = fe_strategy_ros.nodes.strategist_base:main",
+            "strategist = fe_strategy_ros.nodes.strategist:main",
         ],
     },
 )

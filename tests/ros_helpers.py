@@ -14,12 +14,12 @@ from pathlib import Path
 
 import yaml
 
-from fe_strategy_ros.race_launcher import node_command, shm_clean
-from fe_strategy_ros.rosenv import fresh_domain_id, ros_env
+from fe_strategy_ros.nodes.launcher import node_command, shm_clean
+from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
 
 PLANT = ("plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
 AECMS = ("aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist")
-GENERIC = ("strategist", "fe_strategy_ros.nodes.strategist_base")
+GENERIC = ("strategist", "fe_strategy_ros.nodes.strategist")
 RECORDER = ("mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
 
 
@@ -88,8 +88,8 @@ def wait_for(predicate, timeout: float, what: str, period: float = 0.02):
 
 def aecms_params_file(path: Path, s_soc: float = 0.5, s_t: float = 0.2) -> Path:
     """A valid A-ECMS params file with constant tables (save_params, the real writer)."""
-    from fe_strategy_ros.aecms.params import save_params
-    from fe_strategy_ros.aecms.tables import EquivalenceTables
+    from fe_strategy_ros.strategies.aecms.params import save_params
+    from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
     save_params(path, EquivalenceTables.constant(s_soc, s_t), track_file="marrakesh")
     return path

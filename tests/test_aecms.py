@@ -5,21 +5,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fe_strategy_ros import plant
-from fe_strategy_ros.aecms.controller import CandidateGrid, eq6_cost
-from fe_strategy_ros.aecms.strategy import AecmsStrategy
-from fe_strategy_ros.aecms.tables import (
+from fe_strategy_ros.core import plant
+from fe_strategy_ros.core.laptime import LapTimeTable
+from fe_strategy_ros.core.race import Observation, simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.strategies.aecms.controller import CandidateGrid, eq6_cost
+from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
+from fe_strategy_ros.strategies.aecms.tables import (
     LAP_BREAKPOINTS,
     SOC_BREAKPOINTS,
     TEMP_BREAKPOINTS_C,
     EquivalenceTables,
     interpolate,
 )
-from fe_strategy_ros.laptime import LapTimeTable
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch, paper_scenarios
-from fe_strategy_ros.simulator import simulate
-from fe_strategy_ros.strategies.base import Observation
-from fe_strategy_ros.track import load_track
 
 
 @pytest.fixture(scope="module")
@@ -171,8 +170,8 @@ def test_safety_layer_prevents_violation(track):
 
 
 def test_registry_factory(track, tmp_path):
-    from fe_strategy_ros.aecms.params import save_params
     from fe_strategy_ros.strategies import registry
+    from fe_strategy_ros.strategies.aecms.params import save_params
 
     p = tmp_path / "p.yaml"
     save_params(p, EquivalenceTables.constant(0.995, 0.2), safety_layer=False)

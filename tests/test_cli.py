@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from fe_strategy_ros.cli import build_parser, main
+from fe_strategy_ros.cli.main import build_parser, main
 
 PER_LAP = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc", "battery_temp_c",
            "safety_car")
@@ -42,7 +42,7 @@ def test_dp_writes_result_png_and_mcap(tmp_path):
         assert key in res
     assert res["grid"] == {"n_be": 11, "n_soc": 110, "n_temp": 21, "n_tm": 5}
     assert (tmp_path / "race.png").stat().st_size > 0
-    from fe_strategy_ros.mcap_io import read_mcap_messages
+    from fe_strategy_ros.io.bag import read_mcap_messages
 
     msgs = read_mcap_messages(tmp_path / "race.mcap")
     states = [m for topic, m, _ in msgs if topic.endswith("car_state")]

@@ -5,15 +5,15 @@ import itertools
 import numpy as np
 import pytest
 
-from fe_strategy_ros.dp import DPGrid, solve
-from fe_strategy_ros.laptime import LapTimeTable
-from fe_strategy_ros.plant import Command, initial_state, lap_step
-from fe_strategy_ros.reconstruct import LapTimeModel
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch, paper_scenarios
-from fe_strategy_ros.simulator import simulate
+from fe_strategy_ros.core.laptime import LapTimeTable
+from fe_strategy_ros.core.plant import Command, initial_state, lap_step
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.reconstruct import LapTimeModel
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
+from fe_strategy_ros.core.track import AttackMode, SafetyCar, Track, load_track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.solvers.dp import DPGrid, solve
 from fe_strategy_ros.strategies import EvenSpreadStrategy
-from fe_strategy_ros.track import AttackMode, SafetyCar, Track, load_track
-from fe_strategy_ros.validation import ConfigError
 
 
 def tiny_track(**kw) -> Track:

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from fe_strategy_ros.fit import PAPER_DP_S, FitParams, dp_table3, fit
-from fe_strategy_ros.reconstruct import LapTimeModel
-from fe_strategy_ros.track import load_track, track_metadata
+from fe_strategy_ros.core.reconstruct import LapTimeModel
+from fe_strategy_ros.core.track import load_track, track_metadata
+from fe_strategy_ros.studies.fit import PAPER_DP_S, FitParams, dp_table3, fit
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def test_fit_reduces_the_loss_from_a_perturbed_start():
     track = load_track("marrakesh")
     start = FitParams(75.5, 8.0, 0.2, 0.9, 0.6)
     best, terms = fit(track, start, grid="coarse", max_evals=12)
-    from fe_strategy_ros.fit import loss, objective_terms
+    from fe_strategy_ros.studies.fit import loss, objective_terms
 
     start_loss = loss(objective_terms(start.apply(track), start.model(), "coarse"))
     assert terms["loss"] < start_loss

@@ -2,9 +2,9 @@
 
 import json
 
-from fe_strategy_ros.cli import main
-from fe_strategy_ros.montecarlo import markdown_table, run_montecarlo
-from fe_strategy_ros.track import load_track
+from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
 
 def test_same_seed_same_report():

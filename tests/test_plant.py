@@ -3,11 +3,17 @@
 import numpy as np
 import pytest
 
-from fe_strategy_ros.plant import Command, CommandFlag, end_of_race_check, initial_state, lap_step
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch, paper_scenarios
-from fe_strategy_ros.simulator import OpenLoopStrategy, simulate
+from fe_strategy_ros.core.plant import (
+    Command,
+    CommandFlag,
+    end_of_race_check,
+    initial_state,
+    lap_step,
+)
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
+from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.strategies import EvenSpreadStrategy
-from fe_strategy_ros.track import load_track
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from fe_strategy_ros.dp import solve
-from fe_strategy_ros.dp.policy import dp_policy, sdp_policy
-from fe_strategy_ros.dp.stochastic import SCHazard
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
-from fe_strategy_ros.simulator import simulate
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.solvers.dp import solve
+from fe_strategy_ros.solvers.dp.stochastic import SCHazard
 from fe_strategy_ros.strategies import registry
-from fe_strategy_ros.track import load_track
+from fe_strategy_ros.strategies.dp_policy import dp_policy, sdp_policy
 
 
 @pytest.fixture(scope="module")

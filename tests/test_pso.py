@@ -6,21 +6,13 @@ import numpy as np
 import pytest
 import yaml
 
-from fe_strategy_ros.aecms.params import load_params, save_params, tables_from_parameters
-from fe_strategy_ros.aecms.pso import (
-    INFEASIBLE_COST_S,
-    PsoConfig,
-    PsoState,
-    SwarmCost,
-    default_bounds,
-    init_state,
-    run_pso,
-    step,
-)
-from fe_strategy_ros.aecms.tables import EquivalenceTables
-from fe_strategy_ros.scenarios import paper_scenarios
-from fe_strategy_ros.track import load_track
-from fe_strategy_ros.validation import ConfigError
+from fe_strategy_ros.core.scenarios import paper_scenarios
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, init_state, run_pso, step
+from fe_strategy_ros.strategies.aecms.params import load_params, save_params, tables_from_parameters
+from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
+from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +149,7 @@ def test_good_parameters_accepted_and_file_errors(tmp_path):
 
 
 def test_calibrate_cli_writes_outputs_and_resumes(tmp_path):
-    from fe_strategy_ros.cli import main
+    from fe_strategy_ros.cli.main import main
 
     out = tmp_path / "cal.yaml"
     args = ["calibrate", "--swarm", "3", "--iters", "2", "--seed", "5", "--chunk", "2",
@@ -176,7 +168,7 @@ def test_calibrate_cli_writes_outputs_and_resumes(tmp_path):
 
 
 def test_table3_rows(tmp_path):
-    from fe_strategy_ros.aecms.evaluate import PAPER_TABLE3, table3, table3_markdown
+    from fe_strategy_ros.studies.paper import PAPER_TABLE3, table3, table3_markdown
 
     track = load_track("marrakesh")
     res = table3(track, EquivalenceTables.constant(0.995, 0.2), grid="coarse", progress=False)
@@ -192,7 +184,7 @@ def test_table3_rows(tmp_path):
 
 
 def test_generalise_summary():
-    from fe_strategy_ros.aecms.evaluate import generalise, generalise_markdown
+    from fe_strategy_ros.studies.paper import generalise, generalise_markdown
 
     track = load_track("marrakesh")
     res = generalise(track, EquivalenceTables.constant(0.995, 0.2), n=3, seed=2, grid="coarse",

@@ -20,9 +20,9 @@ from ros_helpers import (
     wait_for,
 )
 
+from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.race_launcher import race_from_mcap
-from fe_strategy_ros.track import TRACKS_DIR, load_track
+from fe_strategy_ros.nodes.launcher import race_from_mcap
 
 pytestmark = pytest.mark.ros
 
@@ -147,7 +147,7 @@ def test_bad_commands_are_clamped_flagged_and_noted(tmp_path):
 
 
 def _bad_track(tmp_path):
-    doc = yaml.safe_load((TRACKS_DIR / "marrakesh.yaml").read_text())
+    doc = yaml.safe_load((resolve_track_path("marrakesh")).read_text())
     del doc["battery_kwh"]
     path = tmp_path / "bad_track.yaml"
     path.write_text(yaml.safe_dump(doc))

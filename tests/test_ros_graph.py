@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from ros_helpers import aecms_params_file
 
-from fe_strategy_ros.mcap_io import read_mcap_messages
-from fe_strategy_ros.race_launcher import RaceConfig, run_race
-from fe_strategy_ros.rosenv import fresh_domain_id, ros_env
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch
-from fe_strategy_ros.simulator import simulate
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.bag import read_mcap_messages
+from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
+from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
 from fe_strategy_ros.strategies import registry
-from fe_strategy_ros.track import load_track
 
 pytestmark = pytest.mark.ros
 
@@ -60,13 +60,13 @@ def test_cli_race_baseline_writes_json(tmp_path):
     rec, js = tmp_path / "b.mcap", tmp_path / "b.json"
     env = ros_env(fresh_domain_id())
     proc = subprocess.run(
-        [sys.executable, "-m", "fe_strategy_ros.cli", "race", "--strategist", "baseline",
+        [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", "--strategist", "baseline",
          "--t0", "22", "--sc", "7:3", "--record", str(rec), "--json", str(js), "--quiet"],
         env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data = json.loads(js.read_text())
     offline = subprocess.run(
-        [sys.executable, "-m", "fe_strategy_ros.cli", "simulate", "--strategy", "baseline",
+        [sys.executable, "-m", "fe_strategy_ros.cli.main", "simulate", "--strategy", "baseline",
          "--t0", "22", "--sc", "7:3", "--json", str(tmp_path / "s.json"), "--quiet"],
         capture_output=True, text=True, timeout=60)
     assert offline.returncode == 0, offline.stderr
@@ -85,7 +85,7 @@ def test_launcher_fails_fast_naming_the_bad_strategist_field(tmp_path):
     aecms_params_file(bad)
     bad.write_text(bad.read_text().replace("lap_breakpoints: [", "lap_breakpoints: [99.0, "))
     proc = subprocess.run(
-        [sys.executable, "-m", "fe_strategy_ros.cli", "race", "--params", str(bad), "--record",
+        [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", "--params", str(bad), "--record",
          str(tmp_path / "r.mcap"), "--json", str(tmp_path / "r.json"), "--quiet"],
         env=ros_env(fresh_domain_id()), capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0

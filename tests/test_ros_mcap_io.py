@@ -6,7 +6,10 @@ from fe_strategy_msgs.msg import CarState
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message
 
-from fe_strategy_ros.mcap_io import (
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.bag import (
     SEPARATOR,
     BagWriter,
     qos_yaml,
@@ -16,10 +19,7 @@ from fe_strategy_ros.mcap_io import (
     write_race_mcap,
 )
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.race_launcher import race_from_mcap
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch
-from fe_strategy_ros.simulator import OpenLoopStrategy, simulate
-from fe_strategy_ros.track import load_track
+from fe_strategy_ros.nodes.launcher import race_from_mcap
 
 pytestmark = pytest.mark.ros
 TRACK = load_track("marrakesh")

@@ -9,20 +9,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from ros_helpers import private_rclpy, spin_until
 
-from fe_strategy_ros import plant
-from fe_strategy_ros.aecms.strategy import AecmsStrategy
-from fe_strategy_ros.aecms.tables import EquivalenceTables
+from fe_strategy_ros.core import plant
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
+from fe_strategy_ros.core.resources import default_aecms_params
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.aecms_strategist import AecmsStrategist
 from fe_strategy_ros.nodes.plant_simulator import PlantSimulator
-from fe_strategy_ros.nodes.strategist_base import StrategistNode
-from fe_strategy_ros.race_launcher import AECMS_PARAMS
-from fe_strategy_ros.rosenv import fresh_domain_id
-from fe_strategy_ros.scenarios import Scenario, ScenarioBatch
-from fe_strategy_ros.simulator import OpenLoopStrategy, simulate
+from fe_strategy_ros.nodes.rosenv import fresh_domain_id
+from fe_strategy_ros.nodes.strategist import StrategistNode
 from fe_strategy_ros.strategies import EvenSpreadStrategy
-from fe_strategy_ros.track import load_track
-from fe_strategy_ros.validation import ConfigError
+from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
+from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
 pytestmark = pytest.mark.ros
 TRACK = load_track("marrakesh")
@@ -44,7 +44,8 @@ def grid_state_msg(t0=30.0, lap_state=None):
     return c.state_to_msg(TRACK, st, stamp_ns=10**9 + st.lap, sc_next=False)
 
 
-def aecms_overrides(path=AECMS_PARAMS):
+def aecms_overrides(path=None):
+    path = path or default_aecms_params()
     params = yaml.safe_load(open(path))["aecms_strategist"]["ros__parameters"]
     keys = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints",
             "safety_layer")

@@ -12,7 +12,7 @@ from rclpy.qos import QoSProfile
 from ros_helpers import RECORDER, Graph, private_rclpy, wait_for
 from std_msgs.msg import Bool
 
-from fe_strategy_ros.mcap_io import SEPARATOR, read_mcap_messages, recover
+from fe_strategy_ros.io.bag import SEPARATOR, read_mcap_messages, recover
 from fe_strategy_ros.nodes import common as c
 
 pytestmark = pytest.mark.ros

@@ -1,4 +1,4 @@
-"""fe_strategy_ros.rosenv: environment for node subprocesses (no ROS needed)."""
+"""fe_strategy_ros.nodes.rosenv: environment for node subprocesses (no ROS needed)."""
 
 import os
 import random
@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from fe_strategy_ros.rosenv import DOMAIN_ID_MAX, DOMAIN_ID_MIN, fresh_domain_id, ros_env
+from fe_strategy_ros.nodes.rosenv import DOMAIN_ID_MAX, DOMAIN_ID_MIN, fresh_domain_id, ros_env
 
 
 def test_defaults_from_empty_base():
@@ -52,7 +52,7 @@ def test_fresh_domain_id_range_and_seed():
 
 
 def test_force_loopback_overrides_a_wider_range(monkeypatch):
-    from fe_strategy_ros.rosenv import force_loopback
+    from fe_strategy_ros.nodes.rosenv import force_loopback
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     force_loopback()

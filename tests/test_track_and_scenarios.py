@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import yaml
 
-from fe_strategy_ros.scenarios import (
+from fe_strategy_ros.core.scenarios import (
     Scenario,
     ScenarioBatch,
     ScenarioDistribution,
     paper_scenarios,
     sc_weights,
 )
-from fe_strategy_ros.track import TRACKS_DIR, ConfigError, load_track, track_from_dict
+from fe_strategy_ros.core.track import ConfigError, load_track, resolve_track_path, track_from_dict
 
-MARRAKESH = yaml.safe_load((TRACKS_DIR / "marrakesh.yaml").read_text())
+MARRAKESH = yaml.safe_load((resolve_track_path("marrakesh")).read_text())
 
 
 def bad(mutate):

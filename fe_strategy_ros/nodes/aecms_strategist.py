@@ -5,7 +5,7 @@ temperature and lap breakpoints) and the breakpoints are ROS parameters, normall
 ``--ros-args --params-file config/aecms_marrakesh.yaml``. They are validated on load (the
 process exits 2 naming the field) and on every parameter set (rejected with the reason); new
 tables set between laps are used from the next decision. Everything else is
-:class:`~fe_strategy_ros.nodes.strategist_base.StrategistNode`.
+:class:`~fe_strategy_ros.nodes.strategist.StrategistNode`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import sys
 
 from rclpy.parameter import Parameter
 
-from ..validation import ConfigError
-from . import common as c
-from .strategist_base import StrategistNode
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.strategist import StrategistNode
 
 _DA = Parameter.Type.DOUBLE_ARRAY
 
@@ -40,8 +40,11 @@ class AecmsStrategist(StrategistNode):
         super().__init__("aecms_strategist", **kwargs)
 
     def build_strategy(self, values: dict):
-        from ..aecms.params import options_from_parameters, tables_from_parameters
-        from ..aecms.strategy import AecmsStrategy
+        from fe_strategy_ros.strategies.aecms.params import (
+            options_from_parameters,
+            tables_from_parameters,
+        )
+        from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
 
         for name, value in values.items():
             if value is None:

@@ -21,12 +21,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from ..plant import Command, CommandFlag, PlantState
-from ..rosenv import force_loopback
-from ..strategies.base import Observation
-from ..strategies.baseline import EvenSpreadStrategy
-from ..track import Track
-from ..validation import ConfigError
+from fe_strategy_ros.core.plant import Command, CommandFlag, PlantState
+from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.nodes.rosenv import force_loopback
+from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
 CAR_STATE = "car_state"
 STRATEGY_COMMAND = "strategy_command"

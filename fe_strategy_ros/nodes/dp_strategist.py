@@ -1,6 +1,6 @@
 """``dp_policy_strategist``: the DP-policy / stochastic-DP strategists (issue 6) as a node.
 
-A few lines on :class:`~fe_strategy_ros.nodes.strategist_base.StrategistNode`: the value tables
+A few lines on :class:`~fe_strategy_ros.nodes.strategist.StrategistNode`: the value tables
 are solved once at start (``strategy``: ``dp_policy`` or ``sdp``), each decision is a one-lap
 lookahead on them. Parameter changes re-solve the tables, used from the next decision.
 """
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import sys
 
-from ..strategies import registry
-from ..validation import ConfigError, number
-from . import common as c
-from .strategist_base import StrategistNode
+from fe_strategy_ros.core.validation import ConfigError, number
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.strategist import StrategistNode
+from fe_strategy_ros.strategies import registry
 
 
 class DpPolicyStrategist(StrategistNode):

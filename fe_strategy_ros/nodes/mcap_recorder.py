@@ -26,10 +26,10 @@ from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from ..mcap_io import BagWriter, qos_yaml, type_name_of
-from ..rosenv import force_loopback
-from ..validation import ConfigError
-from . import common as c
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.rosenv import force_loopback
 
 DEFAULT_TOPICS = [c.CAR_STATE, c.STRATEGY_COMMAND, c.SAFETY_CAR, c.RACE_RESULT]
 STAMPED = {c.CAR_STATE, c.STRATEGY_COMMAND, c.RACE_RESULT}

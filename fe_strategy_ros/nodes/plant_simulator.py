@@ -26,14 +26,14 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from .. import plant
-from ..plant import CommandFlag
-from ..scenarios import Scenario, ScenarioDistribution, sc_weights
-from ..strategies.base import Observation
-from ..track import TRACKS_DIR, load_track
-from ..validation import ConfigError
-from . import common as c
-from .common import run_node
+from fe_strategy_ros.core import plant
+from fe_strategy_ros.core.plant import CommandFlag
+from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution, sc_weights
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.common import run_node
 
 PACINGS = ("lockstep", "timed")
 
@@ -87,7 +87,7 @@ class PlantSimulator(Node):
     def _declare_parameters(self) -> dict:
         d = c.declare
         p = {
-            "track_file": d(self, "track_file", str(TRACKS_DIR / "marrakesh.yaml"),
+            "track_file": d(self, "track_file", "marrakesh",
                             "track YAML (config/tracks/*.yaml)", read_only=True),
             "t0_c": d(self, "t0_c", 30.0, "battery temperature at the start T0 [C]", -30.0,
                       80.0, read_only=True),

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..plant import Command
-from ..track import Track
-from .base import Observation
+from fe_strategy_ros.core.plant import Command
+from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.track import Track
 
 
 class EvenSpreadStrategy:

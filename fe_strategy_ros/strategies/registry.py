@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..track import Track
-from .base import Strategy
-from .baseline import EvenSpreadStrategy
+from fe_strategy_ros.core.race import Strategy
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
 #: name -> factory(track, **options) -> Strategy
 FACTORIES: dict[str, Callable[..., Strategy]] = {
@@ -33,5 +33,5 @@ def names() -> list[str]:
 def _load_optional() -> None:
     """Strategies living in other modules register themselves on import (lazy: they import
     this module, and the DP policies build tables only when made)."""
-    from ..aecms import strategy as _aecms  # noqa: F401
-    from ..dp import policy as _dp  # noqa: F401
+    from fe_strategy_ros.strategies import dp_policy as _dp  # noqa: F401
+    from fe_strategy_ros.strategies.aecms import strategy as _aecms  # noqa: F401

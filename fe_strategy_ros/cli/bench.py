@@ -1,0 +1,142 @@
+"""``fe-strategy bench``: measured speed against the paper's reported figures, in one run.
+
+Paper figures (i7-8700, MATLAB): DP 21.2 min on the chosen grid (BE 21, SOC 210, T 31, TM 7),
+45.2 min with BE 31; A-ECMS 0.5 s for 12 races; PSO about 17 h (section 4.2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import statistics
+import time
+import tracemalloc
+
+import numpy as np
+
+from fe_strategy_ros.cli.args import DEFAULT_TRACK, write_json
+from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.solvers.dp import solve
+
+PAPER_DP_PAPER_GRID_S = 21.2 * 60
+PAPER_DP_BE31_S = 45.2 * 60
+TARGETS_S = {"paper": 1.0, "fine": 10.0}
+
+#: Optional sections contributed by other modules: (module, function, label).
+SECTIONS = (("fe_strategy_ros.studies.bench", "bench_aecms", "A-ECMS / PSO"),
+            ("fe_strategy_ros.nodes.bench", "bench_ros", "ROS graph"))
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="measure speed vs the paper's figures (DP, A-ECMS, PSO, ROS graph)",
+        description="Times the DP on the paper and fine grids (the paper's DP case: T0 = 30 C, "
+                    "SC laps 15-17), the A-ECMS/PSO and the ROS graph, and prints each against "
+                    "the paper's figure as a ratio.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--track", default=DEFAULT_TRACK, help="track YAML")
+    p.add_argument("--repeats", type=int, default=3, help="DP repeats (median reported)")
+    p.add_argument("--quick", action="store_true",
+                   help="smaller PSO run, extrapolated (labelled as such)")
+    p.add_argument("--only", choices=["dp", "aecms", "ros"], default=None,
+                   help="run one section only")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the numbers as JSON")
+    p.set_defaults(func=run)
+
+
+def bench_dp(track_path: str, repeats: int) -> dict:
+    track = load_track(track_path)
+    scen = Scenario(30.0, ((15, 3),))
+    out = {}
+    for grid in ("paper", "fine"):
+        times = []
+        for _ in range(repeats if grid == "paper" else max(1, repeats // 2)):
+            t0 = time.perf_counter()
+            res = solve(track, scen, grid)
+            times.append(time.perf_counter() - t0)
+        tracemalloc.start()
+        solve(track, scen, grid)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        med = statistics.median(times)
+        paper = PAPER_DP_PAPER_GRID_S if grid == "paper" else PAPER_DP_BE31_S
+        out[grid] = {"grid": res.grid.as_dict(), "median_s": med, "runs_s": times,
+                     "target_s": TARGETS_S[grid], "meets_target": med < TARGETS_S[grid],
+                     "paper_s": paper, "speedup_vs_paper": paper / med,
+                     "peak_memory_mb": peak / 2**20, "race_time_s": res.race_time_s}
+    return out
+
+
+def bench_policies(track_path: str) -> dict:
+    """Start-up (table build) and per-lap decision time of the DP-based live strategists."""
+    from fe_strategy_ros.core.plant import initial_state
+    from fe_strategy_ros.core.race import Observation
+    from fe_strategy_ros.strategies import registry
+
+    track = load_track(track_path)
+    out = {}
+    for name in ("dp_policy", "sdp"):
+        t0 = time.perf_counter()
+        strat = registry.make_strategy(name, track)
+        build = time.perf_counter() - t0
+        obs = Observation(lap=10, total_laps=track.laps, state=initial_state(track, [26.0]),
+                          sc_now=np.zeros(1, bool))
+        times = []
+        for _ in range(50):
+            t0 = time.perf_counter()
+            strat.decide(track, obs)
+            times.append(time.perf_counter() - t0)
+        out[name] = {"build_s": build, "decision_median_ms": statistics.median(times) * 1e3}
+    return out
+
+
+def run(args) -> int:
+    report: dict = {}
+    if args.only in (None, "dp"):
+        dp = bench_dp(args.track, args.repeats)
+        report["dp"] = dp
+        print("DP (T0 = 30 C, SC laps 15-17). Paper: 21.2 min on its grid; 45.2 min with BE 31 "
+              "(T 31), a smaller grid than our fine one (T 101, TM 21)")
+        for name, r in dp.items():
+            g = r["grid"]
+            print(f"  {name:<6} BE {g['n_be']:>2} SOC {g['n_soc']:>3} T {g['n_temp']:>3} "
+                  f"TM {g['n_tm']:>2}: {r['median_s']:7.3f} s (target < {r['target_s']:g} s, "
+                  f"{'met' if r['meets_target'] else 'MISSED'}), "
+                  f"{r['speedup_vs_paper']:,.0f}x faster than the paper's "
+                  f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
+        pol = bench_policies(args.track)
+        report["policies"] = pol
+        print("DP-based live strategists (built at start-up, then one-lap lookahead per lap)")
+        for name, r in pol.items():
+            print(f"  {name:<9} build {r['build_s']:.2f} s, decision {r['decision_median_ms']:.2f} "
+                  f"ms median")
+    for module, func, label in SECTIONS:
+        key = module.rsplit("_", 1)[-1]
+        if args.only not in (None, key):
+            continue
+        fn = getattr(importlib.import_module(module), func)
+        print(f"{label}:")
+        section = fn(args.quick) if key == "aecms" else fn()
+        report[key] = section
+        lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
+        for line in lines:
+            print(f"  {line}")
+    if args.json:
+        write_json(args.json, report)
+    return 0
+
+
+def _aecms_lines(r: dict) -> list[str]:
+    """Human summary of :func:`fe_strategy_ros.bench_aecms.bench_aecms`'s numbers."""
+    return [
+        f"12-race evaluation of one particle: {r['particle_eval_in_swarm_batch_ms']:.2f} ms "
+        f"inside a swarm batch (target < {r['particle_eval_target_ms']:g} ms, paper "
+        f"{r['particle_eval_paper_ms']:g} ms: {r['particle_speedup_vs_paper_batched']:,.0f}x), "
+        f"{r['particle_eval_single_call_ms_median']:.1f} ms as a lone call "
+        f"({r['particle_speedup_vs_paper_single']:,.0f}x)",
+        f"PSO swarm {r['pso_swarm']} x {r['pso_iters']} iterations: "
+        f"{r['pso_full_size_s']:.1f} s ({r['pso_full_size_label']}; target < "
+        f"{r['pso_target_s']:g} s, paper ~17 h: {r['pso_speedup_vs_paper']:,.0f}x), "
+        f"best cost {r['pso_best_cost_s']:.2f} s",
+    ]

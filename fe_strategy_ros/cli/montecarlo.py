@@ -1,0 +1,64 @@
+"""``fe-strategy montecarlo``: held-out benchmark of the real-time strategists (issue 6)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import yaml
+
+from fe_strategy_ros.cli.args import add_track_arg, write_json
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "montecarlo", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="strategists vs clairvoyant DP on N seeded random scenarios (+ the paper's 12)",
+        description="Draws N random scenarios (T0, 0-3 SC periods of up to 6 laps, F1 "
+                    "statistics), solves the clairvoyant DP of each (mu_SC = 1) in parallel, "
+                    "runs every strategist on all of them and on the 12 paper scenarios, and "
+                    "writes DIR/montecarlo.json, montecarlo.md and montecarlo.png.")
+    add_track_arg(p)
+    p.add_argument("--n", type=int, default=200, help="random scenarios")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario draw")
+    p.add_argument("--strategists", default="aecms,dp_policy,sdp",
+                   help="comma-separated strategist names")
+    p.add_argument("--params", default=None, help="A-ECMS parameter file (default: shipped)")
+    p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
+    p.add_argument("--workers", type=int, default=2, help="processes for the DP references")
+    p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
+                   help="strategist option, repeatable, e.g. sdp.penalty_s=300 or "
+                        "dp_policy.reserve_sc_laps=2")
+    p.add_argument("--out", default="out/montecarlo", metavar="DIR", help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from fe_strategy_ros.studies.montecarlo import markdown_table, plot_gaps, run_montecarlo
+
+    track = load_track(args.track)
+    names = [s.strip() for s in args.strategists.split(",") if s.strip()]
+    opts: dict[str, dict] = {"aecms": {"params": args.params}} if args.params else {}
+    for item in args.set:
+        try:
+            key, value = item.split("=", 1)
+            name, opt = key.split(".", 1)
+        except ValueError:
+            raise ConfigError(f"--set {item!r}: expected NAME.KEY=VALUE") from None
+        opts.setdefault(name, {})[opt] = yaml.safe_load(value)
+    report = run_montecarlo(track, args.n, args.seed, names, args.grid, args.workers, opts,
+                            progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
+                                                            unit="race"))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "montecarlo.json", report)
+    md = markdown_table(report)
+    (out / "montecarlo.md").write_text(md)
+    plot_gaps(report, out / "montecarlo.png")
+    print(md)
+    print(f"wrote {out}/montecarlo.json, montecarlo.md, montecarlo.png")
+    return 0

@@ -1,0 +1,54 @@
+"""``fe-strategy simulate``: one race through the plant model with a named strategy."""
+
+from __future__ import annotations
+
+import argparse
+
+from fe_strategy_ros.cli.args import (
+    add_scenario_args,
+    add_track_arg,
+    per_lap_table,
+    summary_line,
+    track_and_scenario,
+    write_json,
+)
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import ScenarioBatch
+from fe_strategy_ros.strategies import registry
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate", help="simulate one race with a strategy (no ROS), print it per lap",
+        description="Simulate one race lap by lap through the reduced-order plant model "
+                    "(Table 1, eq. 1-2) under a strategy that sees only the current state.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_track_arg(p)
+    add_scenario_args(p)
+    p.add_argument("--strategy", default="baseline",
+                   help=f"strategy name ({', '.join(registry.names())})")
+    p.add_argument("--params", default=None,
+                   help="parameter file for strategies that need one (A-ECMS tables)")
+    p.add_argument("--no-safety-layer", action="store_true",
+                   help="A-ECMS only: run the paper-faithful controller without the safety layer")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    track, scen = track_and_scenario(args)
+    opts = {"params": args.params} if args.params else {}
+    if args.no_safety_layer:
+        opts["safety_layer"] = False
+    strategy = registry.make_strategy(args.strategy, track, **opts)
+    log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
+    race = log.race(0)
+    race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods])
+    if not args.quiet:
+        print(f"{track.name}: {scen.label()}, strategy {strategy.name}")
+        print(per_lap_table(race))
+    print(summary_line(race))
+    if args.json:
+        write_json(args.json, race)
+    return 0 if race["feasible"] else 1

@@ -1,0 +1,54 @@
+"""Where the package's data lives: the one function that finds ``config/`` (tracks, shipped
+A-ECMS tables, node params, Foxglove layout).
+
+Installed (colcon, pip, a wheel), the data is in the package's share directory,
+``<prefix>/share/fe_strategy_ros/config``, found through the ament index
+(``ament_index_python``, i.e. ``AMENT_PREFIX_PATH``) and, failing that, under the running
+interpreter's prefix. An editable checkout is the fallback: the ``config/`` beside the source
+tree. Nothing else in the package looks next to a source file.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+PACKAGE = "fe_strategy_ros"
+
+
+@functools.cache
+def config_dir() -> Path:
+    """The ``config/`` folder of this package (share directory first, checkout last)."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory(PACKAGE)) / "config")
+    except Exception:  # no AMENT_PREFIX_PATH, or the package is not in the index
+        pass
+    candidates.append(Path(sys.prefix) / "share" / PACKAGE / "config")
+    candidates.append(Path(__file__).resolve().parents[2] / "config")  # editable checkout
+    for path in candidates:
+        if (path / "tracks").is_dir():
+            return path
+    return candidates[-1]
+
+
+def config_path(*parts: str) -> Path:
+    """A file under :func:`config_dir`, e.g. ``config_path("tracks", "marrakesh.yaml")``."""
+    return config_dir().joinpath(*parts)
+
+
+def tracks_dir() -> Path:
+    return config_path("tracks")
+
+
+def default_aecms_params() -> Path:
+    """The shipped A-ECMS tables (calibrated for Marrakesh)."""
+    return config_path("aecms_marrakesh.yaml")
+
+
+def race_params() -> Path:
+    """Node params of the race graph (``config/race_params.yaml``)."""
+    return config_path("race_params.yaml")

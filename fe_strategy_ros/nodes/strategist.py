@@ -1,0 +1,149 @@
+"""A generic strategist node: wraps any core Strategy (``decide(track, obs) -> Command``).
+
+Subscribes ``car_state`` (latched), publishes ``strategy_command`` for lap ``lap_completed + 1``
+with ``decision_time_s`` measured from the CarState callback to the publish call. Everything the
+strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`): no hidden race
+history, so a restarted strategist takes over from the next lap. Finished races are ignored.
+
+Reuse it in a few lines (see ``aecms_strategist.py``)::
+
+    class MyStrategist(StrategistNode):
+        STRATEGY_PARAMETERS = {"gain": (1.0, "my gain")}      # declared, validated, live
+
+        def build_strategy(self, values):                      # raise ConfigError naming
+            return MyStrategy(values["gain"])                  # the field on bad values
+
+Run as is, ``python -m fe_strategy_ros.nodes.strategist --ros-args -p strategy:=baseline``
+drives any name registered in :mod:`fe_strategy_ros.strategies.registry`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from fe_strategy_msgs.msg import CarState, StrategyCommand
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.strategies import registry
+
+
+class StrategistNode(Node):
+    """Base strategist node. Subclasses set ``STRATEGY_PARAMETERS`` and ``build_strategy``."""
+
+    #: name -> (default or rclpy Parameter.Type, description); changes rebuild the strategy.
+    STRATEGY_PARAMETERS: dict = {
+        "strategy": ("baseline", "name of a registered core strategy "
+                                 "(strategies.registry: baseline, aecms, dp_policy, ...)"),
+        "strategy_params": ("", "parameter file handed to the strategy factory as params= "
+                                "(empty: none)"),
+    }
+
+    def __init__(self, node_name: str = "strategist", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.track_file = c.declare(self, "track_file", "marrakesh",
+                                    "track YAML the strategy plans for", read_only=True)
+        c.declare(self, "min_command_subscribers", 1, "hold the first command until "
+                  "strategy_command has this many subscribers (plant + recorder)", 0, 100)
+        for name, (default, desc) in self.STRATEGY_PARAMETERS.items():
+            c.declare(self, name, default, desc)
+        self.track = load_track(self.track_file)
+        self.strategy = self.build_strategy(self.strategy_values())
+        self._next_strategy = None
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+        self._last_key = None
+        self._pending = None
+        self._ready_once = False
+        self.decision_times: list[float] = []
+        self.pub = self.create_publisher(StrategyCommand, c.STRATEGY_COMMAND, c.COMMAND_QOS)
+        self.create_subscription(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
+        # Wall-clock timer: with use_sim_time the sim clock stands still between laps.
+        self.create_timer(0.005, self._flush_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"strategist '{self.label}' ready on {self.track.name}")
+
+    # -- strategy and its parameters --------------------------------------------------------
+    @property
+    def label(self) -> str:
+        return str(getattr(self.strategy, "name", type(self.strategy).__name__))
+
+    def strategy_values(self, overrides: dict | None = None) -> dict:
+        """Current values of STRATEGY_PARAMETERS, with ``overrides`` (name -> value) applied."""
+        values = {}
+        for name in self.STRATEGY_PARAMETERS:
+            try:
+                values[name] = self.get_parameter(name).value
+            except ParameterUninitializedException:  # typed, no default, not in the file
+                values[name] = None
+        values.update(overrides or {})
+        return values
+
+    def build_strategy(self, values: dict):
+        """Return the core Strategy for these parameter values (ConfigError if invalid)."""
+        opts = {"params": values["strategy_params"]} if values.get("strategy_params") else {}
+        try:
+            return registry.make_strategy(values["strategy"], self.track, **opts)
+        except KeyError as exc:
+            raise ConfigError(f"strategy = {values['strategy']!r}: {exc.args[0]}") from None
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        changed = {p.name: p.value for p in params if p.name in self.STRATEGY_PARAMETERS}
+        if not changed:
+            return SetParametersResult(successful=True)
+        try:
+            self._next_strategy = self.build_strategy(self.strategy_values(changed))
+        except (ConfigError, ValueError, TypeError) as exc:
+            self.get_logger().warning(f"parameters rejected: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        if self._next_strategy is not None:
+            self.strategy, self._next_strategy = self._next_strategy, None
+            self.get_logger().info("new strategy parameters: used from the next decision")
+
+    # -- decisions --------------------------------------------------------------------------
+    def on_state(self, msg: CarState) -> None:
+        t_start = time.perf_counter()
+        if msg.race_finished or msg.lap_completed >= msg.total_laps:
+            return
+        key = (msg.lap_completed, msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if key == self._last_key:  # the plant's republished grid state
+            return
+        self._last_key = key
+        if msg.total_laps != self.track.laps:
+            self.get_logger().error(f"CarState has {msg.total_laps} laps but track "
+                                    f"{self.track.name} has {self.track.laps}: wrong track?")
+        obs = c.msg_to_observation(self.track, msg)
+        cmd = self.strategy.decide(self.track, obs)
+        dt = time.perf_counter() - t_start
+        self.decision_times.append(dt)
+        out = c.command_to_msg(cmd, obs.lap, self.label, dt, self.get_clock().now().nanoseconds)
+        self._pending = out
+        self._flush_pending()
+
+    def _flush_pending(self) -> None:
+        if self._pending is None:
+            return
+        if not self._ready_once:
+            want = self.get_parameter("min_command_subscribers").value
+            if self.pub.get_subscription_count() < want:
+                return
+            self._ready_once = True
+        msg, self._pending = self._pending, None
+        self.pub.publish(msg)
+
+
+def main(args=None) -> int:
+    return c.run_node("strategist", StrategistNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Forward pass: optimal per-lap controls from the value tables, re-simulated through the plant."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fe_strategy_ros.core import attack
+from fe_strategy_ros.core.plant import Command, PlantState, initial_state, lap_dynamics, lap_step
+from fe_strategy_ros.core.race import OpenLoopStrategy, RaceLog, simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
+
+
+@dataclass
+class DPResult:
+    """The clairvoyant optimum of one scenario (or the reason there is none)."""
+
+    feasible: bool
+    reason: str
+    grid: DPGrid
+    compute_time_s: float
+    value_s: float = float("nan")  # the DP's own optimal weighted cost V_0(SOC0, T0)
+    race_time_s: float = float("nan")  # re-simulated through the plant
+    weighted_cost_s: float = float("nan")
+    be_lap_kwh: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    thermal_mode: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    attack_mode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    log: RaceLog | None = None
+    tables: ValueTables | None = None
+
+    @property
+    def resim_gap_pct(self) -> float:
+        """|V_0 - re-simulated weighted cost| in % (issue target: < 0.05 %)."""
+        return abs(self.value_s - self.weighted_cost_s) / self.weighted_cost_s * 100.0
+
+    def summary(self) -> dict:
+        out = {"feasible": self.feasible, "infeasible_reason": self.reason,
+               "grid": self.grid.as_dict(), "compute_time_s": self.compute_time_s}
+        if self.feasible:
+            out.update(race_time_s=self.race_time_s, weighted_cost_s=self.weighted_cost_s,
+                       dp_value_s=self.value_s, resim_gap_pct=self.resim_gap_pct)
+        return out
+
+
+def refined_controls(tables: ValueTables, refine: int) -> tuple[np.ndarray, np.ndarray]:
+    """The control grid with ``refine - 1`` extra points in every BE and TM interval."""
+    be, tm = tables.be_lap_kwh, tables.thermal_mode
+    return (np.linspace(be[0], be[-1], (be.size - 1) * refine + 1),
+            np.linspace(tm[0], tm[-1], (tm.size - 1) * refine + 1))
+
+
+def best_command(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
+                 refine: int = 1) -> Command:
+    """One-lap lookahead on the value tables: the DP's optimal command for lap k+1.
+
+    Vectorised over the batch of ``state``; on an SC lap the command is irrelevant (AM 0).
+    ``refine > 1`` searches a finer control set than the backward pass (same value function).
+    """
+    track = tables.track
+    rules = track.attack
+    b = state.batch
+    be, tm = refined_controls(tables, refine)
+    ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
+    best = np.full(b, np.inf)
+    choice = np.zeros((b, 3))
+    choice[:, 0], choice[:, 1] = be[0], tm[-1]
+    for am in (0, 1, 2):
+        d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2)
+        ph, us = attack.transition(rules, state.am_phase, state.am_used, np.full(b, am),
+                                   np.zeros(b, bool))
+        d_next = tables.d_index(ph, us)
+        soc1 = state.soc[:, None, None] + d_soc[None]
+        t1 = state.battery_temp_c[:, None, None] + d_temp[None]
+        v = tables.lookup(k + 1, d_next[:, None, None], soc1, t1)
+        # hard safety: never leave the set from which a race without further SC can finish
+        floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
+        safe = (soc1 >= floor - 1e-12) & \
+            (t1 <= tables.boxes.temp_allow[k + 1] + 1e-9)
+        total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
+        flat = total.reshape(b, -1)
+        idx = np.argmin(flat, axis=1)
+        val = flat[np.arange(b), idx]
+        better = ok[:, am] & (val < best - 1e-12)
+        best = np.where(better, val, best)
+        ib, it = np.unravel_index(idx, t_lap.shape)
+        choice[better] = np.stack([be[ib], tm[it], np.full(b, am)], axis=1)[better]
+    return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
+
+
+def forward(tables: ValueTables, refine: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roll the optimal policy from the grid to the flag: per-lap (BE, TM, AM)."""
+    track, scen = tables.track, tables.scenario
+    n = track.laps
+    state = initial_state(track, [scen.t0_c])
+    be, tm, am = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        sc_now = tables.sc[k:k + 1]
+        cmd = best_command(tables, k, state, sc_now, refine)
+        res = lap_step(track, state, cmd, sc_now, tables.weights[k])
+        state = res.state
+        be[k], tm[k], am[k] = cmd.be_lap_kwh[0], cmd.thermal_mode[0], res.applied.attack_mode[0]
+    return be, tm, am
+
+
+def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
+    """Which end constraint no strategy can meet, with the numbers."""
+    b = tables.boxes
+    why = []
+    if b.energy_min_kwh[0] > track.battery_kwh + 1e-9:
+        why.append(f"SOC(N) > 0 is impossible: the race needs at least "
+                   f"{b.energy_min_kwh[0]:.2f} kWh at minimum BE ({int(tables.sc.sum())} SC laps "
+                   f"at {track.safety_car.energy_kwh_per_lap:.2f} kWh) but the battery holds "
+                   f"{track.battery_kwh:g} kWh")
+    if scenario.t0_c > b.temp_top[0] + 1e-9:
+        why.append(f"T(N) <= {track.battery_temp_max_c:g} C is impossible: from T0 = "
+                   f"{scenario.t0_c:g} C even TM = {track.thermal_mode_max:g} on every lap ends "
+                   f"at {scenario.t0_c - b.temp_top[0] + track.battery_temp_max_c:.2f} C")
+    return "; ".join(why) or "no feasible control sequence on this grid"
+
+
+def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
+          keep_tables: bool = False, refine: int = 4) -> DPResult:
+    """Clairvoyant DP optimum of eq. 3 for one scenario, re-simulated through the plant.
+
+    The backward pass runs on ``grid``; the forward pass picks each lap's command from a
+    control set ``refine`` times finer (``refine=1``: the grid's own controls, as DPM does).
+    """
+    grid = DPGrid.parse(grid)
+    scenario.validate(track.laps)
+    t_start = time.perf_counter()
+    tables = backward(track, scenario, grid)
+    v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
+    if not np.isfinite(v0):
+        return DPResult(False, infeasibility(track, scenario, tables), grid,
+                        time.perf_counter() - t_start, tables=tables if keep_tables else None)
+    be, tm, am = forward(tables, refine)
+    elapsed = time.perf_counter() - t_start
+    batch = ScenarioBatch.from_scenarios([scenario], track.laps)
+    log = simulate(track, batch, OpenLoopStrategy(be, tm, am, name="dp"))
+    res = DPResult(bool(log.feasible[0]), log.reasons[0], grid, elapsed, v0,
+                   float(log.race_time_s[0]), float(log.weighted_cost_s[0]), be, tm, am, log,
+                   tables if keep_tables else None)
+    return res

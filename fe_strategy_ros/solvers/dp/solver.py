@@ -1,0 +1,201 @@
+"""Backward dynamic programming for the race problem of eq. 3 (states of eq. 5, controls eq. 4).
+
+Discrete states d = (attack phase, activations used), see :mod:`fe_strategy_ros.attack`.
+Continuous states SOC and T live on the per-lap boxes of :mod:`.grid`. Because eq. 1 shifts SOC
+by an amount that depends on the control only, and eq. 2 shifts T likewise, interpolating the
+next lap's value function at the successors of *all* nodes is one uniform shift per control
+value: the recursion is a loop over the BE and TM points with whole-grid numpy slices, and the
+control-only terms (lap time, SOC and T increments) are computed once per lap.
+Infeasible successors (outside the box) have value +inf, exactly as DynaProg flags them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fe_strategy_ros.core import attack
+from fe_strategy_ros.core.plant import lap_dynamics
+from fe_strategy_ros.core.scenarios import Scenario, sc_weights
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.grid import DPGrid, StateBoxes, state_boxes
+
+SNAP = 1e-9  # shifts within this of an integer are treated as integers
+
+
+@dataclass
+class ValueTables:
+    """Cost-to-go ``value[k][d, i, j]`` after k laps, with everything needed to look it up."""
+
+    track: Track
+    scenario: Scenario
+    grid: DPGrid
+    boxes: StateBoxes
+    value: list[np.ndarray]
+    be_lap_kwh: np.ndarray
+    thermal_mode: np.ndarray
+    sc: np.ndarray
+    weights: np.ndarray
+    phases: int
+    activations: int
+    soc_reserve: np.ndarray | None = None  # extra SOC kept above the floor by the policy
+
+    def __post_init__(self):
+        if self.soc_reserve is None:
+            self.soc_reserve = np.zeros(len(self.value))
+
+    def d_index(self, phase, used):
+        """Flat discrete-state index; out-of-range pairs (disallowed AM) are clipped."""
+        phase = np.clip(phase, 0, self.phases - 1)
+        return phase * (self.activations + 1) + np.clip(used, 0, self.activations)
+
+    def lookup(self, k: int, d, soc, temp_c) -> np.ndarray:
+        """Bilinear interpolation of the lap-k value at arbitrary states (inf outside the box)."""
+        b = self.boxes
+        v = self.value[k]
+        d, soc, temp_c = np.broadcast_arrays(np.asarray(d), np.asarray(soc, dtype=float),
+                                             np.asarray(temp_c, dtype=float))
+        ps = (soc - b.soc_lo[k]) / b.h_soc
+        pt = (b.temp_top[k] - temp_c) / b.h_temp
+        ps = np.where(np.abs(ps - np.round(ps)) < SNAP, np.round(ps), ps)
+        pt = np.where(np.abs(pt - np.round(pt)) < SNAP, np.round(pt), pt)
+        pt = np.minimum(pt, v.shape[2] - 1)  # colder than the grid: conservative clamp
+        ok = (ps >= 0) & (pt >= 0) & (ps <= v.shape[1] - 1)
+        i0 = np.clip(np.floor(ps).astype(int), 0, v.shape[1] - 2)
+        j0 = np.clip(np.floor(pt).astype(int), 0, v.shape[2] - 2)
+        ws = np.clip(ps - i0, 0.0, 1.0)
+        wt = np.clip(pt - j0, 0.0, 1.0)
+        out = np.zeros(ps.shape)
+        for di, dj, w in ((0, 0, (1 - ws) * (1 - wt)), (1, 0, ws * (1 - wt)),
+                          (0, 1, (1 - ws) * wt), (1, 1, ws * wt)):
+            vv = v[d, i0 + di, j0 + dj]
+            out += np.where(w > 0, w * np.where(w > 0, vv, 0.0), 0.0)
+            out = np.where((w > 0) & ~np.isfinite(vv), np.inf, out)
+        return np.where(ok, out, np.inf)
+
+
+def _shift(a: np.ndarray, pos: float, n: int, axis: int) -> np.ndarray:
+    """Linear interpolation of ``a`` along ``axis`` at positions ``pos + arange(n)``.
+
+    ``pos`` already includes any front padding; positions past the end are clamped to the last
+    cell (only the stochastic DP's SC laps reach there: colder than the grid, conservative).
+    """
+    f = int(np.floor(pos + SNAP))
+    w = pos - f
+    size = a.shape[axis]
+    if f + n + 1 > size:  # rare: clamp by padding the end with the last cell
+        last = np.take(a, [size - 1], axis=axis)
+        a = np.concatenate([a, np.repeat(last, f + n + 1 - size, axis=axis)], axis=axis)
+    idx = [slice(None)] * a.ndim
+    idx[axis] = slice(f, f + n)
+    lo = a[tuple(idx)]
+    if abs(w) < SNAP:
+        return lo.copy()
+    idx[axis] = slice(f + 1, f + 1 + n)
+    out = lo * (1.0 - w)
+    out += w * a[tuple(idx)]
+    return out
+
+
+def _pad_front(a: np.ndarray, pad: int, axis: int, value: float | None = np.inf) -> np.ndarray:
+    """Prepend ``pad`` cells of ``value`` along ``axis`` (``None``: repeat the edge cell)."""
+    if value is None:
+        edge = np.take(a, [0], axis=axis)
+        return np.concatenate([np.repeat(edge, pad, axis=axis), a], axis=axis)
+    shape = list(a.shape)
+    shape[axis] = pad
+    return np.concatenate([np.full(shape, value), a], axis=axis)
+
+
+class LapProblem:
+    """Control-only terms and discrete-state bookkeeping shared by the DP and stochastic DP."""
+
+    def __init__(self, track: Track, grid: DPGrid, boxes: StateBoxes,
+                 pad_value: float | None = np.inf):
+        self.track, self.grid, self.boxes, self.pad_value = track, grid, boxes, pad_value
+        rules = self.rules = track.attack
+        self.be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
+        self.tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
+        self.n_ph, self.n_used = attack.n_phases(rules), rules.max_activations + 1
+        self.n_d = self.n_ph * self.n_used
+        self.phase_of = np.repeat(np.arange(self.n_ph), self.n_used)
+        self.used_of = np.tile(np.arange(self.n_used), self.n_ph)
+        # control-only terms, once: lap times [BE, TM] and the SOC/T increments per mode
+        self.modes = {}
+        for mode, on in (("normal", False), ("attack", True)):
+            d_soc, _, t_lap = lap_dynamics(track, self.be[:, None], self.tm[None, :], on)
+            _, d_temp, _ = lap_dynamics(track, self.be[:1], self.tm, on)
+            self.modes[mode] = (d_soc[:, 0], d_temp, t_lap)
+        nxt = attack.transition(rules, self.phase_of, self.used_of, np.zeros(self.n_d, int), True)
+        self.sc_target = nxt[0] * self.n_used + nxt[1]  # SC lap: attack forfeited
+
+    def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
+        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
+        lap = k + 1
+        ok = attack.allowed_am(self.rules, lap, self.phase_of, self.used_of,
+                               np.zeros(self.n_d, bool))
+        q = np.full((self.n_d, 3) + v_next.shape[1:], np.inf)
+        for mode, am_values in (("normal", (0, 1)), ("attack", (2,))):
+            sources, targets = [], []
+            for am in am_values:
+                src = np.flatnonzero(ok[:, am])
+                ph, us = attack.transition(self.rules, self.phase_of[src], self.used_of[src],
+                                           np.full(src.size, am), np.zeros(src.size, bool))
+                sources += [(d, am) for d in src]
+                targets += list(ph * self.n_used + us)
+            if not sources:
+                continue
+            uniq, inv = np.unique(targets, return_inverse=True)
+            qm = _q_mode(v_next[uniq], self.boxes, k, self.modes[mode], weight, self.pad_value)
+            for (d, am), t in zip(sources, inv, strict=True):
+                q[d, am] = qm[t]
+        return q.min(axis=1)
+
+
+def backward(track: Track, scenario: Scenario, grid: DPGrid,
+             temp_floor_c: float | None = None) -> ValueTables:
+    """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
+
+    The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
+    maps nodes onto nodes, so it needs no interpolation.
+    """
+    n = track.laps
+    boxes = state_boxes(track, scenario, grid, temp_floor_c)
+    sc = scenario.sc_mask(n)
+    weights = sc_weights(sc, track.safety_car.weight_before)[0]
+    prob = LapProblem(track, grid, boxes)
+    value = [None] * (n + 1)
+    value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
+    for k in range(n - 1, -1, -1):
+        if sc[k]:
+            value[k] = weights[k] * track.safety_car.lap_time_s + value[k + 1][prob.sc_target]
+        else:
+            value[k] = prob.racing_lap(k, value[k + 1], weights[k])
+    return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
+                       prob.n_ph, track.attack.max_activations)
+
+
+def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
+            pad_value: float | None = np.inf) -> np.ndarray:
+    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
+
+    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT].
+    """
+    d_soc, d_temp, t_lap = terms
+    ns, nt = v_next.shape[1], v_next.shape[2]
+    # successor position on lap k+1's nodes: SOC index i + s(BE), T index j + r(TM)
+    s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
+    r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
+    pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
+    pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
+    vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
+    by_tm = np.stack([_shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)  # [TM,tg,nS,nT]
+    by_tm = _pad_front(by_tm, pad_s, axis=2, value=pad_value)
+    cost = weight * t_lap  # [BE, TM]
+    best = np.full(v_next.shape, np.inf)
+    for b, sb in enumerate(s):
+        cand = _shift(by_tm, pad_s + sb, ns, axis=2)  # [TM, tg, nS, nT]
+        cand += cost[b][:, None, None, None]
+        np.minimum(best, cand.min(axis=0), out=best)
+    return best

@@ -1,0 +1,169 @@
+"""A-ECMS parameter files: ROS 2 params YAML for the ``aecms_strategist`` node.
+
+Layout::
+
+    aecms_strategist:
+      ros__parameters:
+        s_soc: [125 doubles]          # C order over (soc, temp, lap): 25*i_soc + 5*i_temp + i_lap
+        s_t: [125 doubles]
+        soc_breakpoints: [5 doubles]
+        temp_breakpoints_c: [5 doubles]
+        lap_breakpoints: [5 doubles]
+        safety_layer: true
+        candidate_be_points: 33
+        candidate_tm_points: 31
+        track_file: config/tracks/marrakesh.yaml
+        # optional: safety_sc_reserve_laps: 0   (see safety.py; written only when > 0)
+
+Every double is written with a decimal point (``1.0``, never ``1``) so ROS 2 types the lists as
+double arrays, and with ``repr`` precision so a file loads back into identical tables.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, vector
+from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
+
+NODE_NAME = "aecms_strategist"
+S_RANGE = "[0, 1)"
+
+
+def _s_table(value: Any, field: str, shape: tuple[int, int, int]) -> np.ndarray:
+    n = int(np.prod(shape))
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ConfigError(f"{field} = {value!r}: expected a list of {n} numbers in {S_RANGE}")
+    if any(isinstance(v, bool) for v in value):
+        raise ConfigError(f"{field}: expected numbers in {S_RANGE}, got a boolean")
+    arr = vector(value, field, 0.0, 1.0)
+    if arr.size != n:
+        raise ConfigError(f"{field}: has {arr.size} values, expected exactly {n} "
+                          f"(= {shape[0]} x {shape[1]} x {shape[2]} breakpoints), "
+                          f"each a number in {S_RANGE}")
+    if np.any(arr >= 1.0):
+        i = int(np.argmax(arr >= 1.0))
+        raise ConfigError(f"{field}[{i}] = {arr[i]:g}: out of range, expected a number in "
+                          f"{S_RANGE}")
+    return arr.reshape(shape)
+
+
+def tables_from_parameters(mapping: Mapping[str, Any]) -> EquivalenceTables:
+    """Validate a ``ros__parameters`` mapping into tables; ConfigError names the field."""
+    if not isinstance(mapping, Mapping):
+        raise ConfigError(f"ros__parameters: expected a mapping, got {type(mapping).__name__}")
+    bps = {}
+    for key, lo, hi in (("soc_breakpoints", -1.0, 2.0), ("temp_breakpoints_c", -50.0, 150.0),
+                        ("lap_breakpoints", 1.0, 1000.0)):
+        if key not in mapping:
+            raise ConfigError(f"{key}: missing (required field, strictly increasing numbers "
+                              f"in [{lo:g}, {hi:g}])")
+        bps[key] = vector(mapping[key], key, lo, hi, min_length=2, increasing=True)
+    shape = (bps["soc_breakpoints"].size, bps["temp_breakpoints_c"].size,
+             bps["lap_breakpoints"].size)
+    tabs = {}
+    for key in ("s_soc", "s_t"):
+        if key not in mapping:
+            raise ConfigError(f"{key}: missing (required field, {int(np.prod(shape))} numbers "
+                              f"in {S_RANGE})")
+        tabs[key] = _s_table(mapping[key], key, shape)
+    return EquivalenceTables(tabs["s_soc"], tabs["s_t"], soc_bp=bps["soc_breakpoints"],
+                             temp_bp_c=bps["temp_breakpoints_c"], lap_bp=bps["lap_breakpoints"])
+
+
+def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """The non-table options, validated, with defaults."""
+    out: dict[str, Any] = {"safety_layer": True, "n_be": 33, "n_tm": 31, "track_file": "",
+                           "sc_reserve_laps": 0}
+    if "safety_layer" in mapping:
+        v = mapping["safety_layer"]
+        if not isinstance(v, bool):
+            raise ConfigError(f"safety_layer = {v!r}: expected true or false")
+        out["safety_layer"] = v
+    for key, name, lo, hi in (("candidate_be_points", "n_be", 2, 1001),
+                              ("candidate_tm_points", "n_tm", 2, 1001),
+                              ("safety_sc_reserve_laps", "sc_reserve_laps", 0, 1000)):
+        if key in mapping:
+            out[name] = number(mapping[key], key, lo, hi, integer=True)
+    if "track_file" in mapping:
+        out["track_file"] = str(mapping["track_file"])
+    return out
+
+
+def load_params(path: str | Path, node_name: str = NODE_NAME):
+    """Read a params YAML -> ``(EquivalenceTables, options)``; errors name the field."""
+    p = Path(path)
+    data = read_yaml(p, "parameter file")
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"parameter file {p}: expected a mapping '{node_name}:'")
+    node = data.get(node_name, data.get("/**"))
+    if not isinstance(node, Mapping) or not isinstance(node.get("ros__parameters"), Mapping):
+        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters: missing "
+                          f"(required mapping)")
+    params = node["ros__parameters"]
+    try:
+        return tables_from_parameters(params), options_from_parameters(params)
+    except ConfigError as exc:
+        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters.{exc}") from None
+
+
+def _floats(values) -> str:
+    out = []
+    for v in np.asarray(values, dtype=float).ravel():
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write non-finite value {v}")
+        out.append(repr(float(v)))
+    return "[" + ", ".join(out) + "]"
+
+
+def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True, track_file: str = "",
+                    n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping (plain Python types) of a table pair."""
+    if tables.n_tables != 1:
+        raise ValueError("a parameter file holds exactly one table pair")
+    return {
+        "s_soc": [float(x) for x in tables.s_soc.ravel()],
+        "s_t": [float(x) for x in tables.s_t.ravel()],
+        "soc_breakpoints": [float(x) for x in tables.soc_bp],
+        "temp_breakpoints_c": [float(x) for x in tables.temp_bp_c],
+        "lap_breakpoints": [float(x) for x in tables.lap_bp],
+        "safety_layer": bool(safety_layer),
+        "candidate_be_points": int(n_be),
+        "candidate_tm_points": int(n_tm),
+        "track_file": str(track_file),
+        "safety_sc_reserve_laps": int(sc_reserve_laps),
+    }
+
+
+def save_params(path: str | Path, tables: EquivalenceTables, safety_layer: bool = True,
+                track_file: str = "", header: str = "", node_name: str = NODE_NAME,
+                n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> None:
+    """Write the params YAML (``header`` lines become ``#`` comments)."""
+    d = parameters_dict(tables, safety_layer, track_file, n_be, n_tm, sc_reserve_laps)
+    lines = [f"# {h}".rstrip() for h in header.strip().splitlines()] if header else []
+    lines += [
+        "# s_soc, s_t: 125 values each, C order over (soc, temp, lap): "
+        "index = 25 * i_soc + 5 * i_temp + i_lap",
+        f"{node_name}:",
+        "  ros__parameters:",
+        f"    s_soc: {_floats(d['s_soc'])}",
+        f"    s_t: {_floats(d['s_t'])}",
+        f"    soc_breakpoints: {_floats(d['soc_breakpoints'])}",
+        f"    temp_breakpoints_c: {_floats(d['temp_breakpoints_c'])}",
+        f"    lap_breakpoints: {_floats(d['lap_breakpoints'])}",
+        f"    safety_layer: {'true' if d['safety_layer'] else 'false'}",
+        f"    candidate_be_points: {d['candidate_be_points']}",
+        f"    candidate_tm_points: {d['candidate_tm_points']}",
+        f"    track_file: {json.dumps(d['track_file'])}",
+    ]
+    if d["safety_sc_reserve_laps"] > 0:
+        lines.append(f"    safety_sc_reserve_laps: {d['safety_sc_reserve_laps']}")
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(lines) + "\n")
