@@ -170,8 +170,8 @@ def test_safety_layer_prevents_violation(track):
 
 
 def test_registry_factory(track, tmp_path):
+    from fe_strategy_ros.io.files import save_params
     from fe_strategy_ros.strategies import registry
-    from fe_strategy_ros.strategies.aecms.params import save_params
 
     p = tmp_path / "p.yaml"
     save_params(p, EquivalenceTables.constant(0.995, 0.2), safety_layer=False)

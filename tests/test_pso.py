@@ -9,8 +9,9 @@ import yaml
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import save_params
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, init_state, run_pso, step
-from fe_strategy_ros.strategies.aecms.params import load_params, save_params, tables_from_parameters
+from fe_strategy_ros.strategies.aecms.params import load_params, tables_from_parameters
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
 

@@ -21,8 +21,8 @@ from ros_helpers import (
 )
 
 from fe_strategy_ros.core.track import load_track, resolve_track_path
+from fe_strategy_ros.io.bag import race_from_mcap
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.nodes.launcher import race_from_mcap
 
 pytestmark = pytest.mark.ros
 

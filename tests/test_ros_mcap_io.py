@@ -13,13 +13,13 @@ from fe_strategy_ros.io.bag import (
     SEPARATOR,
     BagWriter,
     qos_yaml,
+    race_from_mcap,
     read_mcap_messages,
     recover,
     schema_text,
     write_race_mcap,
 )
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.nodes.launcher import race_from_mcap
 
 pytestmark = pytest.mark.ros
 TRACK = load_track("marrakesh")

@@ -6,9 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import add_track_arg, require_positive, write_json
+from fe_strategy_ros.cli.args import add_track_arg, require_positive
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.files import write_json, write_text
 
 DEFAULT_PARAMS = None  # the shipped tables: resources.default_aecms_params()
 
@@ -97,6 +98,13 @@ def run_calibrate(args) -> int:
                     resume=args.resume, checkpoint=args.checkpoint,
                     progress=not args.no_progress, s_t_max=args.s_t_max,
                     graded=not args.flat_penalty)
+    from fe_strategy_ros.io.files import save_params
+    from fe_strategy_ros.io.plots import plot_history
+
+    save_params(res["out"], res["tables"], safety_layer=True, track_file=res["track_file"],
+                header=res["header"], n_be=res["n_be"], n_tm=res["n_tm"])
+    write_json(res["history"], res["history_data"])
+    plot_history(res["history_data"]["iterations"], res["png"])
     print(f"best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; wrote {res['out']}, "
           f"{res['history']}, {res['png']}")
     return 0
@@ -110,7 +118,7 @@ def _load(args):
 
 
 def run_table3(args) -> int:
-    from fe_strategy_ros.io.plots_aecms import plot_table3
+    from fe_strategy_ros.io.plots import plot_table3
     from fe_strategy_ros.studies.paper import table3, table3_markdown
 
     track, tables, opts = _load(args)
@@ -125,7 +133,7 @@ def run_table3(args) -> int:
             for r in res["rows"]]
     write_json(out / "table3.json", rows)
     md = table3_markdown(res)
-    (out / "table3.md").write_text(md)
+    write_text(out / "table3.md", md)
     sel = "on" if not args.no_safety_layer else "off"
     plot_table3(res["rows"], [r["paper_gap_pct"] for r in res["rows"]], out / "table3.png",
                 f"A-ECMS vs DP, safety layer {sel}")
@@ -134,7 +142,7 @@ def run_table3(args) -> int:
 
 
 def run_figures(args) -> int:
-    from fe_strategy_ros.io.plots_aecms import plot_race_comparison
+    from fe_strategy_ros.io.plots import plot_race_comparison
     from fe_strategy_ros.studies.paper import figure_races
 
     track, tables, opts = _load(args)
@@ -164,6 +172,6 @@ def run_generalise(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "generalise.json", res)
     md = generalise_markdown(res)
-    (out / "generalise.md").write_text(md)
+    write_text(out / "generalise.md", md)
     sys.stdout.write(md)
     return 0

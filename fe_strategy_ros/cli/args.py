@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
-
-import numpy as np
 
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track, load_track
@@ -43,20 +39,6 @@ def track_and_scenario(args) -> tuple[Track, Scenario]:
     track = load_track(args.track)
     scen = Scenario(float(args.t0), tuple(sorted(args.sc))).validate(track.laps)
     return track, scen
-
-
-def write_json(path: str | Path, data) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
-
-
-def _json_default(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:

@@ -14,9 +14,10 @@ import tracemalloc
 
 import numpy as np
 
-from fe_strategy_ros.cli.args import DEFAULT_TRACK, write_json
+from fe_strategy_ros.cli.args import DEFAULT_TRACK
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.files import write_json
 from fe_strategy_ros.solvers.dp import solve
 
 PAPER_DP_PAPER_GRID_S = 21.2 * 60

@@ -13,10 +13,10 @@ from fe_strategy_ros.cli.args import (
     per_lap_table,
     summary_line,
     track_and_scenario,
-    write_json,
 )
 from fe_strategy_ros.core.scenarios import Scenario
-from fe_strategy_ros.core.track import load_track, save_track, track_metadata
+from fe_strategy_ros.core.track import load_track, track_metadata
+from fe_strategy_ros.io.files import save_track, write_json
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, DPGrid, solve
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
@@ -105,7 +105,9 @@ def run_sweep(args) -> int:
     from tqdm import tqdm
 
     from fe_strategy_ros.cli.args import parse_sc
-    from fe_strategy_ros.studies.dp_sweep import paper_sweep_grids, plot_sweep, write_csv
+    from fe_strategy_ros.io.files import write_csv
+    from fe_strategy_ros.io.plots import plot_sweep
+    from fe_strategy_ros.studies.dp_sweep import paper_sweep_grids
     from fe_strategy_ros.studies.dp_sweep import run_sweep as sweep
 
     track = load_track(args.track)
@@ -116,7 +118,7 @@ def run_sweep(args) -> int:
     rows = sweep(track, scen, grids, progress=lambda g: tqdm(g, desc="dp-sweep", unit="grid"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out / "sweep.csv")
+    write_csv(out / "sweep.csv", rows)
     plot_sweep(rows, out / "sweep.png", f"DP grid sensitivity, {track.name}, {scen.label()}")
     print(f"{'BE':>3} {'SOC':>4} {'T':>4} {'TM':>3} {'race s':>9} {'CT s':>7}")
     for r in rows:

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import yaml
 
-from fe_strategy_ros.cli.args import add_track_arg, write_json
+from fe_strategy_ros.cli.args import add_track_arg
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import write_json, write_text
 
 
 def register(sub) -> None:
@@ -38,7 +39,8 @@ def register(sub) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from fe_strategy_ros.studies.montecarlo import markdown_table, plot_gaps, run_montecarlo
+    from fe_strategy_ros.io.plots import plot_gaps
+    from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
     track = load_track(args.track)
     names = [s.strip() for s in args.strategists.split(",") if s.strip()]
@@ -57,7 +59,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "montecarlo.json", report)
     md = markdown_table(report)
-    (out / "montecarlo.md").write_text(md)
+    write_text(out / "montecarlo.md", md)
     plot_gaps(report, out / "montecarlo.png")
     print(md)
     print(f"wrote {out}/montecarlo.json, montecarlo.md, montecarlo.png")

@@ -15,9 +15,10 @@ from fe_strategy_ros.cli.args import (
     parse_sc,
     per_lap_table,
     summary_line,
-    write_json,
 )
-from fe_strategy_ros.nodes.launcher import RaceConfig, run_race, sc_periods_of
+from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.io.messages import sc_periods_of
+from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
 
 
 def register(sub) -> None:

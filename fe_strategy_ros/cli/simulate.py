@@ -10,10 +10,10 @@ from fe_strategy_ros.cli.args import (
     per_lap_table,
     summary_line,
     track_and_scenario,
-    write_json,
 )
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
+from fe_strategy_ros.io.files import write_json
 from fe_strategy_ros.strategies import registry
 
 

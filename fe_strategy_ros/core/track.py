@@ -183,9 +183,8 @@ def track_to_dict(track: Track) -> dict[str, Any]:
     }
 
 
-def save_track(track: Track, path: str | Path, header: str = "",
-               extra: dict[str, Any] | None = None) -> None:
-    """Write a track YAML (``header`` lines become ``#`` comments at the top).
+def track_yaml(track: Track, header: str = "", extra: dict[str, Any] | None = None) -> str:
+    """A track YAML text (``header`` lines become ``#`` comments at the top).
 
     ``extra`` adds informational top-level keys (e.g. ``reconstruction``) that the loader keeps
     in :func:`track_metadata` but the plant never reads.
@@ -194,7 +193,7 @@ def save_track(track: Track, path: str | Path, header: str = "",
     data = track_to_dict(track)
     data.update(extra or {})
     body = yaml.safe_dump(data, sort_keys=False, width=100, default_flow_style=None)
-    Path(path).write_text("\n".join(lines) + ("\n" if lines else "") + body)
+    return "\n".join(lines) + ("\n" if lines else "") + body
 
 
 def resolve_track_path(path: str | Path) -> Path:

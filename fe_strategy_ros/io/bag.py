@@ -26,6 +26,8 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from fe_strategy_ros.io import messages
+
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
               "int32", "uint32", "int64", "uint64", "string", "wstring"}
 SEPARATOR = "=" * 80
@@ -201,15 +203,14 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
     """
     from rclpy.serialization import serialize_message
 
-    from fe_strategy_ros.nodes import common as c
-    from fe_strategy_ros.nodes.launcher import race_to_messages
+    c = messages
 
     bag = BagWriter(path)
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
     for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():
         if topic != c.CLOCK:
             bag.add_topic("/" + topic, type_name_of(msg_type), qos_yaml([qos]))
-    for topic, msg, stamp_ns in race_to_messages(track, race, strategist, t0):
+    for topic, msg, stamp_ns in c.race_to_messages(track, race, strategist, t0):
         bag.write("/" + topic, serialize_message(msg), stamp_ns, stamp_ns)
     bag.close()
     return bag.count
@@ -228,6 +229,11 @@ def read_mcap_messages(path: str | Path) -> list[tuple[str, object, int]]:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         return [(ch.topic, msg, m.log_time)
                 for _s, ch, m, msg in reader.iter_decoded_messages(log_time_order=False)]
+
+
+def race_from_mcap(path: str | Path) -> dict:
+    """The race dict of a recording (``fe-strategy race`` output or ``write_race_mcap``)."""
+    return messages.race_from_messages(read_mcap_messages(path))
 
 
 def recover(path_in: str | Path, path_out: str | Path) -> dict:

@@ -1,4 +1,5 @@
-"""PNG plots of races (per-lap controls and states), shared by the CLI subcommands."""
+"""Every PNG of the tools: races per lap, PSO convergence (Fig. 6), Table 3 gaps, DP grid sweep
+(Fig. 3), Monte Carlo gaps. Each is written atomically (a temporary file renamed into place)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,14 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(fig, path, dpi: int = 110) -> Path:
+    from fe_strategy_ros.io.files import atomic_path
+
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    return Path(path)
 
 
 def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Path:
@@ -47,6 +56,127 @@ def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Pat
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    _save(fig, path, 110)
     plt.close(fig)
     return path
+
+
+def plot_history(history: list[dict], path: str | Path) -> None:
+    """Best J_PSO per iteration (paper Fig. 6); right panel: the feasible iterations only."""
+    plt = _pyplot()
+    it = np.array([h["iteration"] for h in history])
+    best = np.array([h["best_cost_s"] for h in history])
+    feas = best < 1e4  # one infeasible race adds >= 1e5 / 12 s
+    fig, axes = plt.subplots(1, 2 if feas.any() and not feas.all() else 1, figsize=(9, 3.5),
+                             squeeze=False)
+    ax = axes[0, 0]
+    ax.plot(it, best, "o-", ms=3)
+    if best.max() > 5 * best.min():
+        ax.set_yscale("log")
+    ax.set_title(f"PSO convergence: best {best[-1]:.2f} s")
+    if axes.shape[1] == 2:
+        axes[0, 1].plot(it[feas], best[feas], "o-", ms=3, color="C1")
+        axes[0, 1].set_title("iterations with an all-feasible best")
+    for ax in axes[0]:
+        ax.set_xlabel("PSO iteration")
+        ax.set_ylabel("best J_PSO [s]")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _save(fig, path, 120)
+    plt.close(fig)
+
+
+def plot_table3(rows: list[dict], paper_gap_pct: list[float], path: str | Path,
+                title: str = "") -> None:
+    """Gap A-ECMS vs DP per scenario, ours beside the paper's."""
+    plt = _pyplot()
+    labels = [r["label"] for r in rows]
+    ours = [r["gap_pct"] if r["gap_pct"] is not None else np.nan for r in rows]
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    ax.bar(x - 0.2, ours, 0.4, label="this work")
+    ax.bar(x + 0.2, paper_gap_pct, 0.4, label="Anselma 2022, Table 3")
+    ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("A-ECMS vs DP race time [%]")
+    ax.axhline(1.7, color="k", lw=0.8, ls="--")
+    ax.set_title(title or "Table 3: A-ECMS gap to the DP optimum")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _save(fig, path, 120)
+    plt.close(fig)
+
+
+def plot_race_comparison(races: dict[str, dict], path: str | Path, title: str) -> None:
+    """Figs. 8-11: BE, TM, AM, lap time, SOC and T per lap for each race dict (simulate JSON)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
+    panels = (("be_lap_kwh", "BE_lap [kWh]"), ("thermal_mode", "TM [-]"),
+              ("attack_mode", "AM [-]"), ("lap_time_s", "lap time [s]"),
+              ("soc", "SOC [-]"), ("battery_temp_c", "T_batt [C]"))
+    for ax, (key, ylabel) in zip(axes.ravel(), panels, strict=True):
+        for name, race in races.items():
+            y = np.asarray(race[key], dtype=float)
+            if key in ("be_lap_kwh", "thermal_mode", "attack_mode"):  # ignored behind the SC
+                y = np.where(np.asarray(race["safety_car"], dtype=bool), np.nan, y)
+            laps = np.arange(1, y.size + 1) if key not in ("soc", "battery_temp_c") \
+                else np.arange(0, y.size)
+            ax.step(laps, y, where="mid", label=name) if key == "attack_mode" \
+                else ax.plot(laps, y, ".-", ms=3, label=name)
+        sc = np.asarray(next(iter(races.values()))["safety_car"], dtype=bool)
+        for k in np.flatnonzero(sc):
+            ax.axvspan(k + 0.5, k + 1.5, color="orange", alpha=0.15, lw=0)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("lap")
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    _save(fig, path, 110)
+    plt.close(fig)
+
+
+def plot_sweep(rows: list[dict], path: Path, title: str) -> None:
+    plt = _pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for nb in sorted({r["n_be"] for r in rows}):
+        sel = [r for r in rows if r["n_be"] == nb]
+        nt = [r["n_temp"] for r in sel]
+        ax1.plot(nt, [r["race_time_s"] for r in sel], "-o", ms=3, label=f"BE {nb}")
+        ax2.plot(nt, [r["compute_time_s"] for r in sel], "-o", ms=3, label=f"BE {nb}")
+    ax1.set_xlabel("T points")
+    ax1.set_ylabel("estimated race time [s]")
+    ax2.set_xlabel("T points")
+    ax2.set_ylabel("compute time [s]")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)
+
+
+def plot_gaps(report: dict, path) -> None:
+    plt = _pyplot()
+    names = list(report["results"])
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    data = []
+    for name in names:
+        r = report["results"][name]["random"]
+        g = np.array(r["gaps_pct"])[np.array(r["feasible"])]
+        data.append(g[np.isfinite(g)])
+    ax.boxplot(data, showfliers=True)
+    labels = [f"{n}\n({report['results'][n]['random']['violations']} not finished)"
+              for n in names]
+    ax.set_xticks(range(1, len(names) + 1), labels)
+    ax.set_ylabel("gap to clairvoyant DP [%]")
+    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}), finished races")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)

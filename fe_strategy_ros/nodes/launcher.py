@@ -4,8 +4,7 @@ There is no ``ros2 launch`` in the PyPI wheels, so this module does its job: one
 params file for all nodes (``--ros-args --params-file``), one fresh ``ROS_DOMAIN_ID`` per run
 (loopback discovery, :func:`rosenv.ros_env`), wait for the race to finish, stop the rest
 (SIGINT, then SIGTERM, then SIGKILL + ``fastdds shm clean``), and rebuild the race from the MCAP
-recording. Also converts between a race dict (``RaceLog.race``) and the graph's messages.
-"""
+recording. """
 
 from __future__ import annotations
 
@@ -19,12 +18,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import yaml
 
-from fe_strategy_ros.core import attack, plant, resources
-from fe_strategy_ros.core.track import Track, load_track, resolve_track_path
+from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
+from fe_strategy_ros.io.bag import race_from_mcap
 from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
 
 #: strategist name -> (node name, console script, module); other names use the generic node.
@@ -259,115 +258,3 @@ def _wait(procs: dict, strategist: str, timeout: float, errors: list) -> None:
             if rec.poll() == 0 or time.monotonic() - plant_done_at > 10.0:
                 return
     errors.append(f"race did not finish within {timeout:g} s")
-
-
-# -- race dict <-> messages -----------------------------------------------------------------
-def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
-    """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)]."""
-    from fe_strategy_msgs.msg import RaceResult
-    from std_msgs.msg import Bool
-
-    from fe_strategy_ros.nodes import common as c
-
-    n = len(race["lap_time_s"])
-    soc, temp = np.asarray(race["soc"], float), np.asarray(race["battery_temp_c"], float)
-    am = np.asarray(race["attack_mode"], dtype=np.int64)
-    sc = np.asarray(race["safety_car"], dtype=bool)
-    flags = race.get("command_flags") or [0] * n
-    dec = race.get("decision_time_s") or [0.0] * n
-    times = np.concatenate([[0.0], np.cumsum(race["lap_time_s"])])
-    state = plant.initial_state(track, temp[0], soc_start=soc[0])
-    out = []
-    for k in range(n + 1):
-        if k:
-            phase, used = attack.transition(track.attack, state.am_phase, state.am_used,
-                                            am[k - 1:k], sc[k - 1:k])
-            state = plant.PlantState(k, soc[k:k + 1], temp[k:k + 1], temp[:1], phase, used,
-                                     am[k - 1:k], times[k:k + 1], times[k:k + 1],
-                                     (soc[:1] - soc[k:k + 1]) * track.battery_kwh)
-        stamp = t0_ns + int(round(times[k] * 1e9))
-        applied = None
-        if k:
-            applied = plant.Command(np.array([race["be_lap_kwh"][k - 1]]),
-                                    np.array([race["thermal_mode"][k - 1]]), am[k - 1:k])
-            cmd_stamp = t0_ns + int(round(times[k - 1] * 1e9))
-            out.append((c.STRATEGY_COMMAND, c.command_to_msg(
-                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp), cmd_stamp))
-        sc_next = bool(sc[k]) if k < n else False
-        out.append((c.SAFETY_CAR, Bool(data=sc_next), stamp))
-        out.append((c.CAR_STATE, c.state_to_msg(
-            track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
-            lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0, applied=applied,
-            flags=int(flags[k - 1]) if k else 0), stamp))
-    res = RaceResult(total_laps=n, race_time_s=float(race["race_time_s"]),
-                     weighted_cost_s=float(race.get("weighted_cost_s", race["race_time_s"])),
-                     feasible=bool(race["feasible"]),
-                     infeasible_reason=race.get("infeasible_reason", ""),
-                     final_soc=float(soc[-1]), final_battery_temp_c=float(temp[-1]),
-                     fallback_laps=[int(x) for x in race.get("fallback_laps", [])],
-                     lap_time_s=[float(x) for x in race["lap_time_s"]])
-    res.header.stamp = c.stamp_from_ns(t0_ns + int(round(times[-1] * 1e9)))
-    out.append((c.RACE_RESULT, res, t0_ns + int(round(times[-1] * 1e9))))
-    return out
-
-
-def race_from_messages(messages) -> dict:
-    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note)
-    from ``read_mcap_messages`` output. Raises ValueError if the recording is incomplete."""
-    states, commands, result = {}, {}, None
-    for topic, msg, _t in messages:
-        name = topic.rsplit("/", 1)[-1]
-        if name == "car_state":
-            states[int(msg.lap_completed)] = msg
-        elif name == "strategy_command":
-            commands[int(msg.lap)] = msg  # the last one for a lap is the one that counted
-        elif name == "race_result":
-            result = msg
-    if result is None:
-        raise ValueError("no race_result recorded")
-    n = int(result.total_laps)
-    missing = [k for k in range(n + 1) if k not in states]
-    if missing:
-        raise ValueError(f"car_state missing for laps {missing}")
-    laps = [states[k] for k in range(1, n + 1)]
-    fallback = [int(x) for x in result.fallback_laps]
-    names = [str(cmd.strategist) for cmd in commands.values()]
-    return {
-        "strategy": max(set(names), key=names.count) if names else "",
-        "race_time_s": float(result.race_time_s),
-        "weighted_cost_s": float(result.weighted_cost_s),
-        "feasible": bool(result.feasible),
-        "infeasible_reason": str(result.infeasible_reason),
-        "be_lap_kwh": [float(s.last_be_lap_kwh) for s in laps],
-        "thermal_mode": [float(s.last_thermal_mode) for s in laps],
-        "attack_mode": [int(s.am_state) for s in laps],
-        "lap_time_s": [float(s.last_lap_time_s) for s in laps],
-        "soc": [float(states[k].soc) for k in range(n + 1)],
-        "battery_temp_c": [float(states[k].battery_temp_c) for k in range(n + 1)],
-        "safety_car": [bool(s.safety_car_last_lap) for s in laps],
-        "command_flags": [int(s.command_flags) for s in laps],
-        "fallback_laps": fallback,
-        "decision_time_s": [None if k in fallback or k not in commands
-                            else float(commands[k].decision_time_s) for k in range(1, n + 1)],
-        "command_note": [str(s.command_note) for s in laps],
-        "t0_c": float(states[0].battery_temp_c),
-    }
-
-
-def race_from_mcap(path: str | Path) -> dict:
-    """The race dict of a recording (``fe-strategy race`` output or ``write_race_mcap``)."""
-    from fe_strategy_ros.io.bag import read_mcap_messages
-
-    return race_from_messages(read_mcap_messages(path))
-
-
-def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
-    """[[start_lap, laps], ...] of a per-lap SC list."""
-    out: list[list[int]] = []
-    for k, on in enumerate(safety_car, start=1):
-        if on and out and out[-1][0] + out[-1][1] == k:
-            out[-1][1] += 1
-        elif on:
-            out.append([k, 1])
-    return out
-

@@ -18,7 +18,6 @@ import numpy as np
 from fe_strategy_ros.core.track import Track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, run_pso
-from fe_strategy_ros.strategies.aecms.params import save_params
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
 
@@ -40,7 +39,8 @@ def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig,
               checkpoint: str | Path | None = None, progress: bool = True,
               n_be: int = 33, n_tm: int = 31, s_t_max: float = 0.5,
               graded: bool = True) -> dict:
-    """Run the PSO (or resume it) and write the parameter file, history and figure."""
+    """Run the PSO (or resume it); returns the tables, the params-file header and the history
+    (the CLI writes them: params YAML, ``.history.json``, ``.png``)."""
     out, hist_path, png_path, ckpt = _paths(out, checkpoint)
     cost_fn = SwarmCost(track, safety_layer=safety_layer, weighted=weighted,
                         chunk=config.chunk, n_be=n_be, n_tm=n_tm, graded=graded)
@@ -121,19 +121,12 @@ def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig,
         f"date: {date}; wall time this run {wall:.1f} s",
         f"track: {track.name} ({track_file}, sha256 {_sha(track_file)})",
     ])
-    save_params(out, tables, safety_layer=True, track_file=track_file, header=header,
-                n_be=n_be, n_tm=n_tm)
-    from fe_strategy_ros.cli.args import write_json
-
     history = {"config": asdict(config), "meta": meta, "best_cost_s": state.gbest_cost,
                "wall_s_this_run": wall, "race_costs_s": race_costs.tolist(),
                "bounds": {"s_soc": [float(lo[0]), float(hi[0])],
                           "s_t": [float(lo[-1]), float(hi[-1])]},
                "iterations": state.history}
-    write_json(hist_path, history)
-    from fe_strategy_ros.io.plots_aecms import plot_history
-
-    plot_history(state.history, png_path)
     return {"out": str(out), "history": str(hist_path), "png": str(png_path),
             "checkpoint": str(ckpt), "best_cost_s": state.gbest_cost, "wall_s": wall,
-            "race_costs_s": race_costs}
+            "race_costs_s": race_costs, "tables": tables, "header": header,
+            "history_data": history, "track_file": track_file, "n_be": n_be, "n_tm": n_tm}

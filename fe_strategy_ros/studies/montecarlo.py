@@ -129,26 +129,3 @@ def markdown_table(report: dict) -> str:
                          f"{r['mean_race_time_s']:.1f} | {r['violations']} | "
                          f"{r['fallback_or_corrected_laps']} |")
     return "\n".join(lines) + "\n"
-
-
-def plot_gaps(report: dict, path) -> None:
-    from fe_strategy_ros.io.plots import _pyplot
-
-    plt = _pyplot()
-    names = list(report["results"])
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    data = []
-    for name in names:
-        r = report["results"][name]["random"]
-        g = np.array(r["gaps_pct"])[np.array(r["feasible"])]
-        data.append(g[np.isfinite(g)])
-    ax.boxplot(data, showfliers=True)
-    labels = [f"{n}\n({report['results'][n]['random']['violations']} not finished)"
-              for n in names]
-    ax.set_xticks(range(1, len(names) + 1), labels)
-    ax.set_ylabel("gap to clairvoyant DP [%]")
-    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}), finished races")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

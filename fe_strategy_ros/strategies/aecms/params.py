@@ -141,10 +141,10 @@ def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True, track_
     }
 
 
-def save_params(path: str | Path, tables: EquivalenceTables, safety_layer: bool = True,
-                track_file: str = "", header: str = "", node_name: str = NODE_NAME,
-                n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> None:
-    """Write the params YAML (``header`` lines become ``#`` comments)."""
+def params_yaml(tables: EquivalenceTables, safety_layer: bool = True, track_file: str = "",
+                header: str = "", node_name: str = NODE_NAME, n_be: int = 33, n_tm: int = 31,
+                sc_reserve_laps: int = 0) -> str:
+    """The params YAML text (``header`` lines become ``#`` comments)."""
     d = parameters_dict(tables, safety_layer, track_file, n_be, n_tm, sc_reserve_laps)
     lines = [f"# {h}".rstrip() for h in header.strip().splitlines()] if header else []
     lines += [
@@ -164,6 +164,4 @@ def save_params(path: str | Path, tables: EquivalenceTables, safety_layer: bool 
     ]
     if d["safety_sc_reserve_laps"] > 0:
         lines.append(f"    safety_sc_reserve_laps: {d['safety_sc_reserve_laps']}")
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"

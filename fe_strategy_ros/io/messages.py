@@ -1,0 +1,264 @@
+"""The race graph's messages: topic names, QoS by role, and conversion between the core's
+states / commands / race dicts and ``fe_strategy_msgs`` messages (no node, no process).
+
+Topic names are relative (``car_state``, not ``/car_state``) so namespaces and remapping work;
+``/clock`` is absolute by ROS convention.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Bool
+
+from fe_strategy_ros.core import attack, plant
+from fe_strategy_ros.core.plant import Command, CommandFlag, PlantState
+from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.track import Track
+
+CAR_STATE = "car_state"
+STRATEGY_COMMAND = "strategy_command"
+SAFETY_CAR = "safety_car"
+RACE_RESULT = "race_result"
+CLOCK = "/clock"
+
+#: Latched state: a late joiner gets the last value at once (nav2 style).
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Commands as offered by a strategist: reliable, and transient_local (depth 10) so that a
+#: recorder whose side of the discovery completes a moment late still gets the first commands.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Commands as the plant takes them: volatile, so old commands are never replayed to it.
+COMMAND_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+#: /clock as rclpy's TimeSource expects it (it subscribes best effort, depth 1).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+#: topic -> (message type, QoS its publisher offers). The recorder records these.
+GRAPH_TOPICS = {
+    CAR_STATE: (CarState, LATCHED_QOS),
+    STRATEGY_COMMAND: (StrategyCommand, COMMAND_QOS),
+    SAFETY_CAR: (Bool, LATCHED_QOS),
+    RACE_RESULT: (RaceResult, LATCHED_QOS),
+    CLOCK: (Clock, CLOCK_QOS),
+}
+
+
+def stamp_from_ns(ns: int):
+    """builtin_interfaces/Time from integer nanoseconds."""
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def am_phase_from_msg(track: Track, attack_laps_left: int) -> int:
+    """Invert :func:`attack.attack_laps_left`: 0 laps left = free, else the phase it came from."""
+    left = int(attack_laps_left)
+    return 0 if left == 0 else track.attack.max_laps - left + 1
+
+
+def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: bool,
+                 sc_last: bool = False, lap_time_s: float = 0.0, applied: Command | None = None,
+                 flags: int = 0, note: str = "") -> CarState:
+    """CarState for a batch-of-one plant state after ``state.lap`` laps."""
+    msg = CarState()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.header.frame_id = "race"
+    msg.lap_completed = int(state.lap)
+    msg.total_laps = int(track.laps)
+    msg.soc = float(state.soc[0])
+    msg.battery_temp_c = float(state.battery_temp_c[0])
+    msg.battery_temp_start_c = float(state.battery_temp_start_c[0])
+    msg.safety_car_next_lap = bool(sc_next)
+    msg.safety_car_last_lap = bool(sc_last)
+    msg.am_state = int(state.am_last[0])
+    msg.am_attack_laps_left = int(state.attack_laps_left(track)[0])
+    msg.am_activations_used = int(state.am_used[0])
+    msg.last_lap_time_s = float(lap_time_s)
+    msg.race_time_s = float(state.race_time_s[0])
+    msg.energy_used_kwh = float(state.energy_used_kwh[0])
+    if applied is not None:
+        msg.last_be_lap_kwh = float(applied.be_lap_kwh[0])
+        msg.last_thermal_mode = float(applied.thermal_mode[0])
+    msg.command_flags = int(flags)
+    msg.command_note = note
+    msg.race_finished = state.lap >= track.laps
+    return msg
+
+
+def msg_to_observation(track: Track, msg: CarState) -> Observation:
+    """The strategist's whole view of the race, rebuilt from one CarState (no hidden history).
+
+    ``weighted_cost_s`` is not in the message and is set to the race time (no strategy reads it).
+    """
+    f = np.array
+    state = PlantState(
+        lap=int(msg.lap_completed), soc=f([msg.soc]), battery_temp_c=f([msg.battery_temp_c]),
+        battery_temp_start_c=f([msg.battery_temp_start_c]),
+        am_phase=f([am_phase_from_msg(track, msg.am_attack_laps_left)], dtype=np.int64),
+        am_used=f([msg.am_activations_used], dtype=np.int64),
+        am_last=f([msg.am_state], dtype=np.int64), race_time_s=f([msg.race_time_s]),
+        weighted_cost_s=f([msg.race_time_s]), energy_used_kwh=f([msg.energy_used_kwh]))
+    return Observation(lap=int(msg.lap_completed) + 1, total_laps=int(msg.total_laps),
+                       state=state, sc_now=f([bool(msg.safety_car_next_lap)]))
+
+
+def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: float,
+                   stamp_ns: int) -> StrategyCommand:
+    msg = StrategyCommand()
+    msg.header.stamp = stamp_from_ns(stamp_ns)
+    msg.header.frame_id = "race"
+    msg.lap = int(lap)
+    msg.be_lap_kwh = float(np.asarray(cmd.be_lap_kwh).reshape(-1)[0])
+    msg.thermal_mode = float(np.asarray(cmd.thermal_mode).reshape(-1)[0])
+    am = float(np.asarray(cmd.attack_mode).reshape(-1)[0])
+    msg.attack_mode = int(am) if math.isfinite(am) and 0 <= am <= 255 else 255
+    msg.strategist = strategist
+    msg.decision_time_s = float(decision_time_s)
+    return msg
+
+
+def msg_to_command(msg: StrategyCommand) -> Command:
+    """Batch-of-one Command; NaN, range and rule checks are the plant core's job."""
+    return Command(np.array([msg.be_lap_kwh], dtype=float),
+                   np.array([msg.thermal_mode], dtype=float),
+                   np.array([msg.attack_mode], dtype=np.int64))
+
+
+def flag_note(flags: int, lap: int, requested: Command | None, applied: Command,
+              extra: list[str] | None = None) -> str:
+    """Human-readable reason for each flag bit of one lap (CarState.command_note)."""
+    parts = list(extra or [])
+    f = CommandFlag(int(flags))
+
+    def val(c, name):
+        return float(np.asarray(getattr(c, name)).reshape(-1)[0])
+
+    if requested is not None and CommandFlag.FALLBACK not in f:
+        if CommandFlag.NAN_REPLACED in f:
+            parts.append("non-finite command field replaced (be -> min, tm -> max, am -> 0)")
+        if CommandFlag.BE_CLAMPED in f:
+            parts.append(f"be_lap_kwh {val(requested, 'be_lap_kwh'):g} clamped to "
+                         f"{val(applied, 'be_lap_kwh'):g}")
+        if CommandFlag.TM_CLAMPED in f:
+            parts.append(f"thermal_mode {val(requested, 'thermal_mode'):g} clamped to "
+                         f"{val(applied, 'thermal_mode'):g}")
+    if CommandFlag.AM_CORRECTED in f:
+        req = "?" if requested is None else f"{val(requested, 'attack_mode'):g}"
+        parts.append(f"attack_mode {req} breaks the rules on lap {lap}, drove "
+                     f"{val(applied, 'attack_mode'):g}")
+    if CommandFlag.SAFETY_CAR in f:
+        parts.append("lap under safety car: command not used")
+    return "; ".join(parts)
+
+
+def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
+    """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)]."""
+    n = len(race["lap_time_s"])
+    soc, temp = np.asarray(race["soc"], float), np.asarray(race["battery_temp_c"], float)
+    am = np.asarray(race["attack_mode"], dtype=np.int64)
+    sc = np.asarray(race["safety_car"], dtype=bool)
+    flags = race.get("command_flags") or [0] * n
+    dec = race.get("decision_time_s") or [0.0] * n
+    times = np.concatenate([[0.0], np.cumsum(race["lap_time_s"])])
+    state = plant.initial_state(track, temp[0], soc_start=soc[0])
+    out = []
+    for k in range(n + 1):
+        if k:
+            phase, used = attack.transition(track.attack, state.am_phase, state.am_used,
+                                            am[k - 1:k], sc[k - 1:k])
+            state = plant.PlantState(k, soc[k:k + 1], temp[k:k + 1], temp[:1], phase, used,
+                                     am[k - 1:k], times[k:k + 1], times[k:k + 1],
+                                     (soc[:1] - soc[k:k + 1]) * track.battery_kwh)
+        stamp = t0_ns + int(round(times[k] * 1e9))
+        applied = None
+        if k:
+            applied = plant.Command(np.array([race["be_lap_kwh"][k - 1]]),
+                                    np.array([race["thermal_mode"][k - 1]]), am[k - 1:k])
+            cmd_stamp = t0_ns + int(round(times[k - 1] * 1e9))
+            out.append((STRATEGY_COMMAND, command_to_msg(
+                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp), cmd_stamp))
+        sc_next = bool(sc[k]) if k < n else False
+        out.append((SAFETY_CAR, Bool(data=sc_next), stamp))
+        out.append((CAR_STATE, state_to_msg(
+            track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
+            lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0, applied=applied,
+            flags=int(flags[k - 1]) if k else 0), stamp))
+    res = RaceResult(total_laps=n, race_time_s=float(race["race_time_s"]),
+                     weighted_cost_s=float(race.get("weighted_cost_s", race["race_time_s"])),
+                     feasible=bool(race["feasible"]),
+                     infeasible_reason=race.get("infeasible_reason", ""),
+                     final_soc=float(soc[-1]), final_battery_temp_c=float(temp[-1]),
+                     fallback_laps=[int(x) for x in race.get("fallback_laps", [])],
+                     lap_time_s=[float(x) for x in race["lap_time_s"]])
+    res.header.stamp = stamp_from_ns(t0_ns + int(round(times[-1] * 1e9)))
+    out.append((RACE_RESULT, res, t0_ns + int(round(times[-1] * 1e9))))
+    return out
+
+
+def race_from_messages(messages) -> dict:
+    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note)
+    from ``read_mcap_messages`` output. Raises ValueError if the recording is incomplete."""
+    states, commands, result = {}, {}, None
+    for topic, msg, _t in messages:
+        name = topic.rsplit("/", 1)[-1]
+        if name == "car_state":
+            states[int(msg.lap_completed)] = msg
+        elif name == "strategy_command":
+            commands[int(msg.lap)] = msg  # the last one for a lap is the one that counted
+        elif name == "race_result":
+            result = msg
+    if result is None:
+        raise ValueError("no race_result recorded")
+    n = int(result.total_laps)
+    missing = [k for k in range(n + 1) if k not in states]
+    if missing:
+        raise ValueError(f"car_state missing for laps {missing}")
+    laps = [states[k] for k in range(1, n + 1)]
+    fallback = [int(x) for x in result.fallback_laps]
+    names = [str(cmd.strategist) for cmd in commands.values()]
+    return {
+        "strategy": max(set(names), key=names.count) if names else "",
+        "race_time_s": float(result.race_time_s),
+        "weighted_cost_s": float(result.weighted_cost_s),
+        "feasible": bool(result.feasible),
+        "infeasible_reason": str(result.infeasible_reason),
+        "be_lap_kwh": [float(s.last_be_lap_kwh) for s in laps],
+        "thermal_mode": [float(s.last_thermal_mode) for s in laps],
+        "attack_mode": [int(s.am_state) for s in laps],
+        "lap_time_s": [float(s.last_lap_time_s) for s in laps],
+        "soc": [float(states[k].soc) for k in range(n + 1)],
+        "battery_temp_c": [float(states[k].battery_temp_c) for k in range(n + 1)],
+        "safety_car": [bool(s.safety_car_last_lap) for s in laps],
+        "command_flags": [int(s.command_flags) for s in laps],
+        "fallback_laps": fallback,
+        "decision_time_s": [None if k in fallback or k not in commands
+                            else float(commands[k].decision_time_s) for k in range(1, n + 1)],
+        "command_note": [str(s.command_note) for s in laps],
+        "t0_c": float(states[0].battery_temp_c),
+    }
+
+
+def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
+    """[[start_lap, laps], ...] of a per-lap SC list."""
+    out: list[list[int]] = []
+    for k, on in enumerate(safety_car, start=1):
+        if on and out and out[-1][0] + out[-1][1] == k:
+            out[-1][1] += 1
+        elif on:
+            out.append([k, 1])
+    return out
