@@ -1,7 +1,9 @@
 # Parameters of the race graph, one file for all nodes (--ros-args --params-file).
+# Keys `/**/<node>` bind the node under any namespace (`-r __ns:=/car23` works).
 # `fe-strategy race` merges its CLI flags and the strategist's tables file
-# (config/aecms_marrakesh.yaml) into a copy of this file. Write doubles as 1.0, not 1.
-plant_simulator:
+# (config/aecms_marrakesh.yaml) into a copy keyed by each node's full name.
+# Write doubles as 1.0, not 1.
+/**/plant_simulator:
   ros__parameters:
     track_file: marrakesh          # a name in config/tracks/ or a path
     t0_c: 30.0                     # battery temperature at the start [C]
@@ -17,29 +19,29 @@ plant_simulator:
     min_subscribers: 0             # car_state subscribers before lap 1; launcher: 2
     min_safety_car_subscribers: 0  # safety_car subscribers before lap 1; launcher: 1
     republish_period_s: 0.5        # grid state republished until the first command [s]
-aecms_strategist:
+/**/aecms_strategist:
   ros__parameters:
     track_file: marrakesh
     safety_layer: true
     min_command_subscribers: 1     # the launcher sets 2 (plant + recorder)
     # s_soc, s_t, soc_breakpoints, temp_breakpoints_c, lap_breakpoints: from
     # config/aecms_marrakesh.yaml (fe-strategy race --params FILE)
-strategist:                        # the generic node (--strategist baseline, ...)
+/**/strategist:                        # the generic node (--strategist baseline, ...)
   ros__parameters:
     track_file: marrakesh
     strategy: baseline
     min_command_subscribers: 1
-dp_policy_strategist:              # --strategist dp_policy | sdp
+/**/dp_policy_strategist:              # --strategist dp_policy | sdp
   ros__parameters:
     track_file: marrakesh
     strategy: dp_policy            # dp_policy | sdp
     t_ref_c: 26.0                  # T0 the value tables are solved for [C]
     reserve_sc_laps: 0.0
     min_command_subscribers: 1
-mcap_recorder:
+/**/mcap_recorder:
   ros__parameters:
     output: out/race.mcap
-    topics: [car_state, strategy_command, safety_car, race_result]
+    topics: [car_state, strategy_command, safety_car, race_result, /diagnostics]
     record_clock: false            # the launcher sets true for timed pacing
     chunk_size_bytes: 1            # 1 = every message in its own flushed chunk (SIGKILL-safe)
     stop_on_race_result: false     # the launcher sets true

@@ -1,8 +1,12 @@
-"""``fe-strategy race`` (and ``fe-race``): one race through the ROS 2 graph, three processes.
+"""``fe-strategy race`` (and ``fe-race``): a race through the ROS 2 graph, one or more cars.
 
 Defaults: Marrakesh, T0 = 30 C, no safety car, the A-ECMS strategist with the shipped tables
 (config/aecms_marrakesh.yaml), lockstep pacing, recording to out/race.mcap, JSON to
 out/race.json. This is what ``bash tools/dev.sh race`` runs.
+
+A team: ``--cars 2`` (cars ``car1``, ``car2`` with the common options) or one ``--car`` per
+car, e.g. ``--car name=car23,strategist=sdp,t0=26,sc=15:3 --car name=car24,t0=30``; each car
+runs its own plant and strategist under its own namespace, one recorder writes them all.
 """
 
 from __future__ import annotations
@@ -10,23 +14,48 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fe_strategy_ros.cli.args import (
-    DEFAULT_TRACK,
-    parse_sc,
-    per_lap_table,
-    summary_line,
-)
-from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.cli.args import DEFAULT_TRACK, parse_sc, per_lap_table, summary_line
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.io.messages import sc_periods_of
-from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
+from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
+
+#: --car keys -> (CarConfig field, parser)
+CAR_KEYS = {
+    "name": ("name", str), "strategist": ("strategist", str), "t0": ("t0_c", float),
+    "sc": ("sc_periods", lambda v: sorted(parse_sc(x) for x in v.split("+") if x)),
+    "random_sc": ("random_sc", lambda v: v.lower() in ("1", "true", "yes")),
+    "seed": ("seed", int), "params": ("strategist_params", str),
+    "fallback": ("fallback_policy", str), "command_timeout": ("command_timeout_s", float),
+}
+
+
+def parse_car(text: str) -> dict:
+    """``name=car23,strategist=sdp,t0=26,sc=15:3+20:2`` -> CarConfig fields."""
+    out = {}
+    for item in (x.strip() for x in text.split(",") if x.strip()):
+        key, sep, value = item.partition("=")
+        if not sep or key not in CAR_KEYS:
+            raise argparse.ArgumentTypeError(
+                f"--car {text!r}: {item!r} is not KEY=VALUE with KEY one of "
+                f"{', '.join(CAR_KEYS)}")
+        field, conv = CAR_KEYS[key]
+        try:
+            out[field] = conv(value)
+        except (ValueError, argparse.ArgumentTypeError) as exc:
+            raise argparse.ArgumentTypeError(f"--car {text!r}: {key} = {value!r}: {exc}") \
+                from None
+    return out
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "race", help="run a race through the ROS 2 graph (plant, strategist, recorder)",
-        description="Start plant_simulator, a strategist and mcap_recorder as separate ROS 2 "
-                    "processes on a private domain (loopback only), run one race, print it "
-                    "per lap, write the MCAP recording and a JSON summary.",
+        description="Start plant_simulator and a strategist per car and one mcap_recorder as "
+                    "separate ROS 2 processes, run the race, print it per lap, write the MCAP "
+                    "recording and a JSON summary. ROS_DOMAIN_ID, "
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS are used as set; "
+                    "unset, a free domain and loopback discovery are used.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--track", default=DEFAULT_TRACK,
                    help="track YAML, or a name in config/tracks/")
@@ -43,28 +72,58 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=None,
                    help="timed pacing: sim seconds per wall second (default: params file, 50)")
     p.add_argument("--strategist", default="aecms",
-                   help="aecms, or any registered strategy name (baseline, dp_policy, ...)")
+                   help="aecms, or any registered strategy name (baseline, dp_policy, sdp)")
     p.add_argument("--params", default=None, metavar="YAML",
                    help="strategist parameter file (default for aecms: "
                         "config/aecms_marrakesh.yaml)")
     p.add_argument("--race-params", default=None, metavar="YAML",
-                   help="params file of the three nodes (default: the package's "
+                   help="params file of the nodes (default: the package's "
                         "config/race_params.yaml)")
     p.add_argument("--command-timeout", type=float, default=None, metavar="S",
                    help="plant: wait this long for a command, then fallback")
     p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
                    help="plant's fallback policy when no command came in time")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="the car's namespace (its topics: <root>/NS/car_state, ...)")
+    p.add_argument("--cars", type=int, default=None, metavar="N",
+                   help="race N cars (car1..carN unless named with --car)")
+    p.add_argument("--car", type=parse_car, action="append", default=[], metavar="SPEC",
+                   help="one car, repeatable: comma-separated KEY=VALUE with KEY in "
+                        f"{', '.join(CAR_KEYS)}; sc periods joined by '+' (sc=15:3+25:2); "
+                        "unset keys take the common options above")
+    p.add_argument("--root", default=None, metavar="NS",
+                   help="root namespace of the run (default /fe_<race id>, unique per run so "
+                        "runs sharing a domain never cross-talk; '/' = none)")
     p.add_argument("--record", default="out/race.mcap", metavar="PATH.mcap",
-                   help="MCAP recording of the race")
+                   help="MCAP recording of the race (topics relative to the root namespace)")
     p.add_argument("--json", default="out/race.json", metavar="PATH",
                    help="race summary JSON (the simulate --json keys + fallback_laps, "
-                        "decision_time_s)")
+                        "decision_time_s; with several cars: {'cars': {name: race}})")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     p.set_defaults(func=run)
+
+
+def cars_from_args(args) -> list[CarConfig] | None:
+    common = dict(strategist=args.strategist, t0_c=args.t0, sc_periods=sorted(args.sc) or None,
+                  random_sc=args.random_sc, seed=args.seed, strategist_params=args.params,
+                  fallback_policy=args.fallback, command_timeout_s=args.command_timeout)
+    n = args.cars if args.cars is not None else len(args.car)
+    if args.cars is not None and not 1 <= args.cars <= 16:
+        raise ConfigError(f"--cars = {args.cars}: expected an integer in [1, 16]")
+    if n < len(args.car):
+        raise ConfigError(f"--cars = {n}: fewer than the {len(args.car)} --car given")
+    if n == 0:
+        return None
+    if args.namespace:
+        raise ConfigError(f"--namespace = {args.namespace!r}: with --cars/--car name each car "
+                          f"(--car name=...)")
+    specs = list(args.car) + [{}] * (n - len(args.car))
+    return [CarConfig(**{**common, "name": f"car{i + 1}", **spec}) for i, spec in
+            enumerate(specs)]
 
 
 def config_from_args(args) -> RaceConfig:
@@ -74,12 +133,17 @@ def config_from_args(args) -> RaceConfig:
         pacing=args.pacing, time_scale=args.time_scale,
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
         race_params=args.race_params, strategist_params=args.params, record=args.record,
-        timeout_s=args.timeout, logs_dir=args.logs)
+        timeout_s=args.timeout, logs_dir=args.logs, namespace=args.namespace,
+        cars=cars_from_args(args), root=args.root)
 
 
 def run(args) -> int:
     cfg = config_from_args(args)
+    if args.json:
+        check_writable(args.json, "json")
     out = run_race(cfg)
+    for note in out.notes:
+        print(f"fe-strategy race: {note}", file=sys.stderr)
     for err in out.errors:
         print(f"fe-strategy race: error: {err}", file=sys.stderr)
     for name, log in out.logs.items():
@@ -87,24 +151,33 @@ def run(args) -> int:
             tail = open(log, errors="replace").read().splitlines()[-15:]
             print(f"--- last lines of {name} ({log}):", file=sys.stderr)
             print("\n".join(tail), file=sys.stderr)
-    race = out.race
-    if race is None:
+    if out.race is None:
         return 1
-    race.update(sc_periods=sc_periods_of(race["safety_car"]), mcap=str(args.record),
-                wall_time_s=out.wall_s, exit_codes=out.exit_codes)
+    print(f"race {out.race_id} on ROS domain {out.domain_id}, root namespace {out.root}")
+    for name, race in out.races.items():
+        race.update(sc_periods=sc_periods_of(race["safety_car"]), mcap=str(args.record),
+                    wall_time_s=out.wall_s, exit_codes=out.exit_codes, race_id=out.race_id,
+                    namespace=name)
+        _print_car(args, name, race)
+    print(f"graph wall time {out.wall_s:.2f} s; recording {args.record}")
+    if args.json:
+        doc = out.race if len(out.races) == 1 and cfg.cars is None else \
+            {"race_id": out.race_id, "track": args.track, "cars": out.races}
+        write_json(args.json, doc)
+    if not out.ok:
+        return 1
+    return 0 if all(r["feasible"] for r in out.races.values()) else 1
+
+
+def _print_car(args, name: str, race: dict) -> None:
+    who = f"{name}: " if name else ""
     if not args.quiet:
         dec = [("-" if d is None else f"{d * 1e3:.3f}") for d in race["decision_time_s"]]
         flags = [f"{f:d}" if f else "" for f in race["command_flags"]]
-        print(f"{race['strategy'] or args.strategist} through the ROS graph "
+        print(f"{who}{race['strategy'] or args.strategist} through the ROS graph "
               f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
         print(per_lap_table(race, {"flags": flags, "dec ms": dec}))
         if race["fallback_laps"]:
-            print(f"fallback laps: {race['fallback_laps']}")
-    print(summary_line(race))
-    print(f"race time {race['race_time_s']:.3f} s; graph wall time {out.wall_s:.2f} s; "
-          f"recording {args.record}")
-    if args.json:
-        write_json(args.json, race)
-    if not out.ok:
-        return 1
-    return 0 if race["feasible"] else 1
+            print(f"{who}fallback laps: {race['fallback_laps']}")
+    print(f"{who}{summary_line(race)}")
+    print(f"{who}race time {race['race_time_s']:.3f} s")

@@ -1,7 +1,8 @@
-"""What the race graph's nodes share: parameter declaration, the fallback policy, main().
+"""What the race graph's nodes share: parameter declaration, the fallback policy, /diagnostics,
+main().
 
 Topic names, QoS and message conversion are :mod:`fe_strategy_ros.io.messages` (re-exported
-here for the nodes).
+here for the nodes). Signals and parent death: :mod:`fe_strategy_ros.nodes.lifecycle`.
 """
 
 from __future__ import annotations
@@ -10,10 +11,13 @@ import sys
 from collections.abc import Callable
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
@@ -39,10 +43,22 @@ from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for t
     stamp_to_ns,
     state_to_msg,
 )
-from fe_strategy_ros.nodes.rosenv import force_loopback
+from fe_strategy_ros.nodes.lifecycle import StopFlag
+from fe_strategy_ros.nodes.rosenv import default_loopback
 from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
 FALLBACK_POLICIES = ("baseline", "safe")
+
+#: ROS convention: one absolute /diagnostics topic, status names say which node (the launcher
+#: remaps it to ``<run root>/diagnostics`` so runs sharing a domain stay apart).
+DIAGNOSTICS = "/diagnostics"
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+#: what the recorder can record: the graph's topics and /diagnostics
+RECORDABLE = {**GRAPH_TOPICS, DIAGNOSTICS: (DiagnosticArray, DIAGNOSTICS_QOS)}
+LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
+          "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
 
 
 def declare(node: Node, name: str, default, description: str, lo=None, hi=None,
@@ -73,34 +89,76 @@ def fallback_command(track: Track, obs: Observation, policy: str) -> Command:
     raise ValueError(f"fallback_policy = {policy!r}: expected one of {FALLBACK_POLICIES}")
 
 
-def run_node(prog: str, make_node: Callable[[], Node], args=None) -> int:
-    """The Jazzy main() pattern shared by the graph's executables; returns the exit code.
+def diagnostics_msg(node: Node, task: str, level: str, message: str, values: dict,
+                    stamp_ns: int | None = None) -> DiagnosticArray:
+    """One DiagnosticStatus ``<node fqn>: <task>`` (hardware_id = the node's namespace)."""
+    status = DiagnosticStatus(level=LEVELS[level], name=f"{node.get_fully_qualified_name()}: "
+                              f"{task}", message=message, hardware_id=node.get_namespace())
+    status.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in values.items()]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp_from_ns(node.get_clock().now().nanoseconds if stamp_ns is None
+                                     else stamp_ns)
+    return msg
 
-    Spins until the node's ``finished`` future (if it has one) completes or until SIGINT /
-    SIGTERM. A bad parameter or config file prints ``<prog>: error: <field ...>`` to stderr and
-    returns 2. After an interrupt the node's ``interrupted_exit_code`` (default 0) is returned.
+
+def _kv(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, (list, tuple)):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
+def run_node(prog: str, make_node: Callable[[], Node], args=None) -> int:
+    """The main() shared by the graph's executables; returns the exit code.
+
+    Spins until the node's ``finished`` future (if it has one) completes or a stop signal
+    (SIGINT/SIGTERM/SIGHUP, or the launcher's death) comes; then the node's ``drain(executor)``
+    (if any) takes what is still queued. A bad parameter or config file prints
+    ``<prog>: error: <field ...>`` to stderr and returns 2. After a stop the node's
+    ``interrupted_exit_code`` (default 0) is returned; a stop while starting returns 130.
     """
-    force_loopback()
+    flag = StopFlag().install()
+    note = default_loopback()
+    if flag.stop:
+        return 130
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # malformed --params-file / --ros-args: rcl names the file
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    node = None
+    node, code = None, 130
     try:
+        flag.interruptible = True
         node = make_node()
-        finished = getattr(node, "finished", None)
-        if finished is None:
-            rclpy.spin(node)
-        else:
-            rclpy.spin_until_future_complete(node, finished)
+        flag.interruptible = False
+        if note:
+            node.get_logger().info(note)
+        code = _spin(node, flag)
     except (ConfigError, ParameterException) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        return int(getattr(node, "interrupted_exit_code", 0)) if node is not None else 130
+        code = 130
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        flag.interruptible = False
+        try:
+            if node is not None:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    return code
+
+
+def _spin(node: Node, flag: StopFlag) -> int:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    finished = getattr(node, "finished", None)
+    while not flag.stop and not (finished is not None and finished.done()):
+        executor.spin_once(timeout_sec=0.05)
+    drain = getattr(node, "drain", None)
+    if drain is not None:
+        drain(executor)
+    if finished is not None and finished.done():
+        return 0
+    return int(getattr(node, "interrupted_exit_code", 0))

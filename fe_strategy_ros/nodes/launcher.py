@@ -1,146 +1,97 @@
-"""Start the race graph (plant_simulator, a strategist, mcap_recorder) as three processes.
+"""Start the race graph (per car a plant_simulator and a strategist; one mcap_recorder) as
+processes, wait for the race, stop them, and report each car's race.
 
-There is no ``ros2 launch`` in the PyPI wheels, so this module does its job: one generated
-params file for all nodes (``--ros-args --params-file``), one fresh ``ROS_DOMAIN_ID`` per run
-(loopback discovery, :func:`rosenv.ros_env`), wait for the race to finish, stop the rest
-(SIGINT, then SIGTERM, then SIGKILL + ``fastdds shm clean``), and rebuild the race from the MCAP
-recording. """
+There is no ``ros2 launch`` in the PyPI wheels, so this module does its job:
+
+- everything is validated first (:func:`launch_config.validate`), nothing starts on bad input;
+- the user's ROS environment is used as given; only unset variables get defaults (a free
+  domain, loopback discovery: :func:`rosenv.race_env`), and the notes say which;
+- the run lives under its own root namespace (``/fe_<race id>``) so runs sharing a domain never
+  cross-talk; ``/clock`` and ``/diagnostics`` are remapped under it;
+- children are born with a parent-death signal (:mod:`lifecycle`): they never outlive the
+  launcher, whatever kills it; stopping is SIGINT, then SIGTERM, then SIGKILL;
+- the recording goes to a temporary file renamed into place only for a finished race; a dead
+  or frozen recorder is detected, its file recovered (:func:`io.bag.recover`) and reported;
+- each car's race comes from its plant (the JSON it writes from what it published) and is
+  cross-checked against the recording.
+"""
 
 from __future__ import annotations
 
-import importlib.util
+import json
+import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
-from fe_strategy_ros.core import resources
-from fe_strategy_ros.core.track import load_track, resolve_track_path
-from fe_strategy_ros.core.validation import ConfigError, read_yaml
-from fe_strategy_ros.io.bag import race_from_mcap
-from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
-
-#: strategist name -> (node name, console script, module); other names use the generic node.
-STRATEGIST_NODES = {
-    "aecms": ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
-    "dp_policy": ("dp_policy_strategist", "dp_policy_strategist",
-                  "fe_strategy_ros.nodes.dp_strategist"),
-    "sdp": ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
-}
-#: nodes whose ``strategy`` parameter selects the registered strategy by name
-BY_NAME_NODES = ("strategist", "dp_policy_strategist")
-GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
-
-
-@dataclass
-class RaceConfig:
-    """One run of the graph; ``None`` fields keep the params file's value."""
-
-    track: str = "marrakesh"
-    strategist: str = "aecms"
-    t0_c: float | None = None
-    sc_periods: list[tuple[int, int]] | None = None
-    random_sc: bool = False
-    seed: int | None = None
-    pacing: str = "lockstep"
-    time_scale: float | None = None
-    command_timeout_s: float | None = None
-    fallback_policy: str | None = None
-    race_params: str | Path | None = None  # None: the package's config/race_params.yaml
-    strategist_params: str | Path | None = None
-    record: str | Path = "out/race.mcap"
-    timeout_s: float | None = None
-    logs_dir: str | Path | None = None
-    domain_id: int | None = None
-    extra: dict = field(default_factory=dict)  # node name -> {param: value}
+from fe_strategy_ros.nodes import recording
+from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
+    BY_NAME_NODES,
+    GENERIC_STRATEGIST,
+    PLANT,
+    RECORDER,
+    STRATEGIST_NODES,
+    CarConfig,
+    RaceConfig,
+    params_document,
+    strategist_node,
+    validate,
+)
+from fe_strategy_ros.nodes.lifecycle import child_preexec
+from fe_strategy_ros.nodes.rosenv import race_env, released
 
 
 @dataclass
 class RaceOutcome:
-    race: dict | None
+    race: dict | None  # the first car's race (the only one for a single car)
     exit_codes: dict
     wall_s: float
     logs: dict
     errors: list
     start_ns: int = 0  # wall clock when the first node process was started
+    races: dict = field(default_factory=dict)  # car name ("" = single unnamed car) -> race
+    notes: list = field(default_factory=list)
+    race_id: str = ""
+    root: str = ""
+    domain_id: int | None = None
+    recorder_trouble: str = ""  # the recorder died or froze during the race
 
     @property
     def ok(self) -> bool:
         return not self.errors and self.race is not None
 
 
-# -- params ---------------------------------------------------------------------------------
-def _section(doc: dict, node: str) -> dict:
-    for key in (node, "/" + node, "/**"):
-        if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
-            return dict(doc[key]["ros__parameters"])
-    return {}
-
-
-def _read_yaml(path: str | Path, what: str) -> dict:
-    doc = read_yaml(path, what) or {}
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{what} {path}: expected a mapping of node names")
-    return doc
-
-
-def strategist_node(name: str) -> tuple[str, str, str]:
-    node = STRATEGIST_NODES.get(name)
-    if node and importlib.util.find_spec(node[2]) is not None:
-        return node
-    return GENERIC_STRATEGIST
-
-
-def build_params(cfg: RaceConfig, track_file: str) -> dict:
-    """The merged params document for the three nodes of one run."""
-    base = _read_yaml(cfg.race_params or resources.race_params(), "race params file")
-    s_node = strategist_node(cfg.strategist)[0]
-    plant_p = _section(base, "plant_simulator")
-    strat_p = _section(base, "aecms_strategist" if cfg.strategist == "aecms" else s_node)
-    rec_p = _section(base, "mcap_recorder")
-    tables = cfg.strategist_params
-    if tables is None and cfg.strategist == "aecms":
-        tables = resources.default_aecms_params()
-    if tables is not None:
-        if s_node == GENERIC_STRATEGIST[0]:
-            strat_p["strategy_params"] = str(Path(tables).resolve())
-        else:
-            section = _section(_read_yaml(tables, "strategist params file"), s_node)
-            if not section:
-                raise ConfigError(f"strategist params file {tables}: {s_node}.ros__parameters: "
-                                  f"missing (required mapping)")
-            strat_p = {**section, **strat_p}
-    if s_node in BY_NAME_NODES:
-        strat_p["strategy"] = cfg.strategist
-    plant_p.update(track_file=track_file, pacing=cfg.pacing, random_sc=bool(cfg.random_sc),
-                   min_subscribers=2, min_safety_car_subscribers=1)
-    for key, value in (("t0_c", cfg.t0_c), ("seed", cfg.seed), ("time_scale", cfg.time_scale),
-                       ("command_timeout_s", cfg.command_timeout_s),
-                       ("fallback_policy", cfg.fallback_policy)):
-        if value is not None:
-            plant_p[key] = float(value) if isinstance(value, float) else value
-    if cfg.sc_periods is not None:
-        plant_p["sc_periods"] = [int(x) for p in sorted(cfg.sc_periods) for x in p]
-    timed = cfg.pacing == "timed"
-    strat_p.update(track_file=track_file, min_command_subscribers=2, use_sim_time=timed)
-    rec_p.update(output=str(Path(cfg.record).resolve()), record_clock=timed,
-                 stop_on_race_result=True)
-    doc = {"plant_simulator": plant_p, s_node: strat_p, "mcap_recorder": rec_p}
-    for node, values in cfg.extra.items():
-        doc.setdefault(node, {}).update(values)
-    return {node: {"ros__parameters": p} for node, p in doc.items()}
-
-
 # -- processes ------------------------------------------------------------------------------
 def node_command(script: str, module: str) -> list[str]:
     exe = Path(sys.prefix) / "bin" / script
     return [str(exe)] if exe.is_file() else [sys.executable, "-m", module]
+
+
+def spawn(cmd: list[str], env: dict, log_path: Path, **kwargs) -> subprocess.Popen:
+    """A node process that never outlives this one (parent-death signal, stop signals held
+    until the node's handlers are in: see :mod:`lifecycle`)."""
+    env = {**env, "FE_STRATEGY_PARENT_PID": str(os.getpid())}
+    with open(log_path, "wb") as log:
+        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=child_preexec(os.getpid()), **kwargs)
+
+
+def process_state(proc: subprocess.Popen) -> str:
+    """``R``, ``S``, ``T`` (stopped), ... from /proc; ``""`` if gone or unknown."""
+    try:
+        stat = Path(f"/proc/{proc.pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return ""
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = 3.0) -> int:
@@ -153,7 +104,12 @@ def stop_process(proc: subprocess.Popen, grace_s: float = 3.0) -> int:
             return proc.wait(wait)
         except subprocess.TimeoutExpired:
             pass
-    proc.kill()
+    return kill_process(proc)
+
+
+def kill_process(proc: subprocess.Popen) -> int:
+    if proc.poll() is None:
+        proc.kill()
     proc.wait()
     shm_clean()
     return proc.returncode
@@ -169,92 +125,153 @@ def shm_clean() -> None:
         pass
 
 
+def _ros_args(ns: str, root: str, params_file: Path) -> list[str]:
+    args = ["--ros-args", "--params-file", str(params_file), "-r", "/clock:=clock",
+            "-r", f"/diagnostics:={root}/diagnostics"]
+    return args + (["-r", f"__ns:={ns}"] if ns else [])
+
+
+# -- the run --------------------------------------------------------------------------------
 def run_race(cfg: RaceConfig) -> RaceOutcome:
-    """Run the graph once; the race dict is rebuilt from the recording."""
-    track = load_track(cfg.track)
-    track_file = str(resolve_track_path(cfg.track).resolve())
-    if cfg.pacing not in ("lockstep", "timed"):
-        raise ConfigError(f"pacing = {cfg.pacing!r}: expected lockstep or timed")
-    params = build_params(cfg, track_file)
+    """Run the graph once (validated first: ConfigError before anything starts)."""
+    track, track_file, plans = validate(cfg)
     logs_dir = Path(cfg.logs_dir or tempfile.mkdtemp(prefix="fe_race_"))
     logs_dir.mkdir(parents=True, exist_ok=True)
+    record_tmp = recording.temp_path(cfg.record, cfg.race_id)
+    results = {p.car.name: logs_dir / f"result_{p.car.name or 'car'}.json" for p in plans}
+    for path in results.values():
+        path.unlink(missing_ok=True)
     params_file = logs_dir / "race_params.yaml"
-    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
-    Path(cfg.record).parent.mkdir(parents=True, exist_ok=True)
-    env = ros_env(cfg.domain_id if cfg.domain_id is not None else fresh_domain_id())
+    params_file.write_text(yaml.safe_dump(params_document(cfg, plans, track_file, record_tmp,
+                                                          results), sort_keys=False))
     timeout = cfg.timeout_s
     if timeout is None:
-        scale = float(params["plant_simulator"]["ros__parameters"].get("time_scale", 50.0))
+        scale = float(plans[0].plant_params.get("time_scale", 50.0))
         timeout = 120.0 + (track.laps * 120.0 / scale if cfg.pacing == "timed" else 0.0)
-    s_node, s_script, s_module = strategist_node(cfg.strategist)
-    specs = {"mcap_recorder": ("mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder"),
-             s_node: (s_script, s_module),
-             "plant_simulator": ("plant_simulator", "fe_strategy_ros.nodes.plant_simulator")}
-    procs, logs, errors, codes = {}, {}, [], {}
-    t_start, start_ns = time.monotonic(), time.time_ns()
-    old_term = _on_sigterm_raise()
+    env, claim, notes = race_env(cfg.domain_id)
+    out = RaceOutcome(None, {}, 0.0, {}, [], notes=notes, race_id=cfg.race_id,
+                      root=cfg.root_ns or "/", domain_id=int(env["ROS_DOMAIN_ID"]))
+    with released(claim):
+        procs = _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out)
+    _collect(cfg, plans, procs, results, record_tmp, logs_dir, out)
+    return out
+
+
+def _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out) -> dict:
+    root = cfg.root_ns
+    specs = [("mcap_recorder", RECORDER, root)]
+    for plan in plans:
+        tag = f"{plan.car.name}." if plan.car.name else ""
+        specs.append((f"{tag}{plan.strategist_node[0]}", plan.strategist_node, plan.ns))
+        specs.append((f"{tag}plant_simulator", PLANT, plan.ns))
+    procs: dict[str, subprocess.Popen] = {}
+    t_start, out.start_ns = time.monotonic(), time.time_ns()
+    restore = _signals_raise()
     try:
-        for name, (script, module) in specs.items():
-            logs[name] = logs_dir / f"{name}.log"
-            with open(logs[name], "wb") as log:
-                procs[name] = subprocess.Popen(
-                    [*node_command(script, module), "--ros-args", "--params-file",
-                     str(params_file)], env=env, stdout=log, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL, start_new_session=True)
-        _wait(procs, s_node, timeout, errors)
+        for name, (_node, script, module), ns in specs:
+            log = logs_dir / f"{name}.log"
+            out.logs[name] = str(log)
+            procs[name] = spawn([*node_command(script, module),
+                                 *_ros_args(ns, root, params_file)], env, log)
+        _wait(procs, timeout, out)
     finally:
-        for name, proc in procs.items():
-            codes[name] = stop_process(proc) if proc.poll() is None else proc.returncode
-        wall = time.monotonic() - t_start
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-    for name, code in codes.items():
-        if code not in (0, None):
-            errors.append(f"{name} exited with {code} (log: {logs[name]})")
-    race = None
-    try:
-        race = race_from_mcap(cfg.record)
-    except Exception as exc:  # incomplete recording: report, don't hide the node errors
-        errors.append(f"cannot rebuild the race from {cfg.record}: {exc}")
-    return RaceOutcome(race, codes, wall, {k: str(v) for k, v in logs.items()}, errors,
-                       start_ns)
+        for name in reversed(list(procs)):
+            proc = procs[name]
+            if proc.poll() is None:
+                frozen = name == "mcap_recorder" and process_state(proc) == "T"
+                out.exit_codes[name] = kill_process(proc) if frozen else stop_process(proc)
+            else:
+                out.exit_codes[name] = proc.returncode
+        out.wall_s = time.monotonic() - t_start
+        restore()
+    return procs
 
 
-def _on_sigterm_raise():
-    """SIGTERM -> KeyboardInterrupt, so the nodes are stopped too. Returns the old handler."""
-    import threading
-
+def _signals_raise():
+    """SIGTERM / SIGHUP -> KeyboardInterrupt while the graph runs, so the nodes are stopped and
+    the outputs are left as they were. Returns a function restoring the old handlers."""
     if threading.current_thread() is not threading.main_thread():
-        return None
+        return lambda: None
 
     def handler(signum, frame):
         raise KeyboardInterrupt(f"signal {signum}")
 
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        # a shell starts background jobs with SIGINT ignored; Ctrl-C / kill -INT must still stop
-        # the race and close the recording
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    if old[signal.SIGINT] is signal.SIG_IGN:
+        # a shell starts background jobs with SIGINT ignored; kill -INT must still stop us
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    return signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGHUP, handler)
+
+    def restore():
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    return restore
 
 
-def _wait(procs: dict, strategist: str, timeout: float, errors: list) -> None:
-    """Until the plant and the recorder are done. A strategist that dies mid-race is covered by
-    the plant's fallback (reported at the end); one rejecting its configuration (exit 2)
-    stops the run at once."""
-    plant_p, rec = procs["plant_simulator"], procs["mcap_recorder"]
+def _wait(procs: dict, timeout: float, out: RaceOutcome) -> None:
+    """Until every plant and the recorder are done. A strategist that dies mid-race is covered
+    by its plant's fallback; one rejecting its configuration (exit 2) stops the run at once; a
+    dead or frozen recorder does not stop the race (its file is recovered afterwards)."""
+    plants = {n: p for n, p in procs.items() if n.endswith("plant_simulator")}
+    strategists = {n: p for n, p in procs.items() if n not in plants and n != "mcap_recorder"}
+    rec = procs["mcap_recorder"]
     deadline = time.monotonic() + timeout
-    plant_done_at = None
+    done_at, rec_note = None, ""
     while time.monotonic() < deadline:
         time.sleep(0.02)
-        if procs[strategist].poll() == 2:
-            errors.append(f"{strategist} rejected its configuration (exit 2)")
-            return
-        if plant_p.poll() not in (None, 0) or rec.poll() not in (None, 0):
-            bad = "plant_simulator" if plant_p.poll() not in (None, 0) else "mcap_recorder"
-            errors.append(f"{bad} failed before the race finished")
-            return
-        if plant_p.poll() == 0:
-            plant_done_at = plant_done_at or time.monotonic()
-            if rec.poll() == 0 or time.monotonic() - plant_done_at > 10.0:
+        for name, proc in strategists.items():
+            if proc.poll() == 2:
+                out.errors.append(f"{name} rejected its configuration (exit 2)")
                 return
-    errors.append(f"race did not finish within {timeout:g} s")
+        bad = [n for n, p in plants.items() if p.poll() not in (None, 0)]
+        if bad:
+            out.errors.append(f"{bad[0]} failed before the race finished")
+            return
+        rec_note = out.recorder_trouble = rec_note or _recorder_trouble(rec, out)
+        if all(p.poll() == 0 for p in plants.values()):
+            done_at = done_at or time.monotonic()
+            if rec.poll() is not None or rec_note or time.monotonic() - done_at > 10.0:
+                return
+    out.errors.append(f"race did not finish within {timeout:g} s")
+
+
+def _recorder_trouble(rec: subprocess.Popen, out: RaceOutcome) -> str:
+    code = rec.poll()
+    if code not in (None, 0):
+        note = f"mcap_recorder died (exit {code}) during the race; the race goes on"
+    elif code is None and process_state(rec) == "T":
+        note = "mcap_recorder is frozen (stopped); the race goes on"
+    else:
+        return ""
+    out.notes.append(note)
+    return note
+
+
+def _collect(cfg, plans, procs, results, record_tmp, logs_dir, out: RaceOutcome) -> None:
+    """Each car's race from its plant; the recording checked, recovered, renamed into place."""
+    stopped = (130, -signal.SIGINT, -signal.SIGTERM) if out.errors else ()  # by us, after a fault
+    for name, code in out.exit_codes.items():
+        if code in stopped:
+            continue
+        if code not in (0, None) and not (name == "mcap_recorder" and out.recorder_trouble):
+            out.errors.append(f"{name} exited with {code} (log: {out.logs[name]})")
+    for plan in plans:
+        path = results[plan.car.name]
+        if path.is_file():
+            out.races[plan.car.name] = json.loads(path.read_text())
+    finished = len(out.races) == len(plans) and not out.errors
+    prefixes = {p.car.name: p.ns[len(cfg.root_ns):] for p in plans}  # bag names: root stripped
+    rec = recording.check(record_tmp, prefixes, out.races)
+    out.notes += rec.notes
+    if finished:
+        out.errors += rec.errors
+        recording.publish(rec.path, cfg.record)
+        out.race = out.races[plans[0].car.name]
+    else:
+        kept = recording.keep_partial(rec.path, logs_dir)
+        if kept is not None:
+            out.notes.append(f"partial recording of this failed run kept in {kept}; "
+                             f"{cfg.record} left as it was")
+    recording.discard(record_tmp)

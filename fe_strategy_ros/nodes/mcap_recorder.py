@@ -6,6 +6,11 @@ time, publish_time = the publisher's source timestamp (send time). A byte-identi
 previous message on a stamped topic (the plant republishing its grid state, or a latched sample
 delivered again) is written once.
 
+One recorder can record several cars: ``namespaces`` (e.g. ``[car1, car2]``) subscribes each
+topic under each namespace (relative to the recorder's own namespace), plus ``/diagnostics``
+once. With ``strip_namespace`` the bag's topic names are relative to the recorder's namespace
+(the launcher's per-run root), so the Foxglove layout fits every run.
+
 SIGINT / SIGTERM: stop, take what DDS has already delivered, write the summary and the
 ``rosbag2`` metadata record, exit 0. SIGKILL: every message received so far is in a complete
 chunk (``chunk_size_bytes: 1``); ``python -m fe_strategy_ros.mcap_io recover`` restores the
@@ -15,23 +20,19 @@ final CarState are recorded.
 
 from __future__ import annotations
 
-import signal
 import sys
 import time
 
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.nodes.rosenv import force_loopback
 
-DEFAULT_TOPICS = [c.CAR_STATE, c.STRATEGY_COMMAND, c.SAFETY_CAR, c.RACE_RESULT]
+DEFAULT_TOPICS = [c.CAR_STATE, c.STRATEGY_COMMAND, c.SAFETY_CAR, c.RACE_RESULT, c.DIAGNOSTICS]
 STAMPED = {c.CAR_STATE, c.STRATEGY_COMMAND, c.RACE_RESULT}
 
 
@@ -40,66 +41,98 @@ class McapRecorder(Node):
 
     def __init__(self, **kwargs):
         super().__init__("mcap_recorder", **kwargs)
-        d = c.declare
-        out = d(self, "output", "out/race.mcap", "MCAP file to write (overwritten)",
-                read_only=True)
-        topics = d(self, "topics", DEFAULT_TOPICS, "graph topics to record (relative names)",
-                   read_only=True)
-        clock = d(self, "record_clock", False, "also record /clock (timed pacing)",
-                  read_only=True)
-        chunk = d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is closed and flushed "
-                  "once it holds this many bytes (1 = after every message)", 1, 2**30,
-                  read_only=True)
-        d(self, "stop_on_race_result", False, "close the file and exit once race_result and "
-          "the final car_state are recorded")
-        d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
-          "stragglers [s]", 0.0, 10.0)
-        topics = list(topics) + ([c.CLOCK] if clock and c.CLOCK not in topics else [])
-        for t in topics:
-            if t not in c.GRAPH_TOPICS:
-                raise ConfigError(f"topics: {t!r} is not a topic of the race graph "
-                                  f"({', '.join(c.GRAPH_TOPICS)})")
-        self.bag = BagWriter(out, chunk_size=chunk)
+        p = self._declare()
+        self.bag = BagWriter(p["output"], chunk_size=p["chunk_size_bytes"])
         self.finished = Future()
         self.duplicates = 0
         self._last: dict[str, bytes] = {}
-        self._final_state = False
-        self._result_at: float | None = None
+        self._final_state: set[str] = set()
+        self._result_at: dict[str, float] = {}
         self._subs = []
-        for t in topics:
-            msg_type, offered = c.GRAPH_TOPICS[t]
+        for ns, topic, sub_name in self._plan(p):
+            msg_type, offered = c.RECORDABLE[topic]
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=offered.reliability,
                              durability=offered.durability if offered.durability ==
                              DurabilityPolicy.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE)
-            sub = self.create_subscription(msg_type, t, self._callback(t, msg_type), qos,
-                                           raw=True)
-            self._subs.append(sub)
+            self._subs.append(self.create_subscription(
+                msg_type, sub_name, self._callback(ns, topic, msg_type), qos, raw=True))
         self.create_timer(0.05, self._check_stop)
-        self.get_logger().info(f"recording {', '.join(topics)} to {out}")
+        self.get_logger().info(f"recording {', '.join(s.topic_name for s in self._subs)} to "
+                               f"{p['output']}")
 
-    def _callback(self, topic: str, msg_type):
+    def _declare(self) -> dict:
+        d = c.declare
+        p = {
+            "output": d(self, "output", "out/race.mcap", "MCAP file to write (overwritten)",
+                        read_only=True),
+            "topics": d(self, "topics", DEFAULT_TOPICS, "graph topics to record (relative "
+                        "names; /diagnostics absolute)", read_only=True),
+            "namespaces": d(self, "namespaces", [""], "record the topics under each of these "
+                            "namespaces (relative; '' = the recorder's own)", read_only=True),
+            "strip_namespace": d(self, "strip_namespace", False, "bag topic names relative "
+                                 "to the recorder's namespace", read_only=True),
+            "record_clock": d(self, "record_clock", False, "also record /clock (timed "
+                              "pacing; one per namespace)", read_only=True),
+            "chunk_size_bytes": d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is "
+                                  "closed and flushed once it holds this many bytes (1 = after "
+                                  "every message)", 1, 2**30, read_only=True),
+        }
+        d(self, "stop_on_race_result", False, "close the file and exit once every namespace's "
+          "race_result and final car_state are recorded")
+        d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
+          "stragglers [s]", 0.0, 10.0)
+        for t in p["topics"]:
+            if t not in c.RECORDABLE or t == c.CLOCK:
+                raise ConfigError(f"topics: {t!r} is not a topic of the race graph "
+                                  f"({', '.join(x for x in c.RECORDABLE if x != c.CLOCK)})")
+        return p
+
+    @staticmethod
+    def _plan(p: dict) -> list[tuple[str, str, str]]:
+        """(namespace, graph topic, name to subscribe) for every subscription."""
+        spaces = [ns.strip("/") for ns in p["namespaces"]] or [""]
+        out = []
+        for topic in [*p["topics"], *([c.CLOCK] if p["record_clock"] else [])]:
+            if topic.startswith("/") and not (topic == c.CLOCK and spaces != [""]):
+                out.append(("", topic, topic))  # one per run (remapped by the launcher)
+                continue
+            rel = topic.lstrip("/")
+            out += [(ns, topic, f"{ns}/{rel}" if ns else rel) for ns in spaces]
+        return out
+
+    def _callback(self, ns: str, topic: str, msg_type):
         def on_message(data: bytes, info) -> None:
-            self.on_message(topic, msg_type, data, info)
+            self.on_message(ns, topic, msg_type, data, info)
         return on_message
 
-    def on_message(self, topic: str, msg_type, data: bytes, info) -> None:
+    def bag_name(self, sub_name: str) -> str:
+        name = self.resolve_topic_name(sub_name)
+        own = self.get_namespace().rstrip("/")
+        if self.get_parameter("strip_namespace").value and own and name.startswith(own + "/"):
+            name = name[len(own):]
+        return name
+
+    def on_message(self, ns: str, topic: str, msg_type, data: bytes, info) -> None:
         if self.bag.closed:
             return
         recv_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
         send_ns = int(info.get("source_timestamp") or 0) or recv_ns
-        if topic in STAMPED and self._last.get(topic) == data:
+        key = f"{ns}/{topic}"
+        if topic in STAMPED and self._last.get(key) == data:
             self.duplicates += 1
             return
-        self._last[topic] = data
-        name = self.resolve_topic_name(topic)
+        self._last[key] = data
+        sub_name = f"{ns}/{topic.lstrip('/')}" if ns else topic
+        name = self.bag_name(sub_name)
         if name not in self.bag.channels:
-            self.bag.add_topic(name, type_name_of(msg_type), self._offered_qos(name, topic))
+            self.bag.add_topic(name, type_name_of(msg_type),
+                               self._offered_qos(self.resolve_topic_name(sub_name), topic))
         self.bag.write(name, data, recv_ns, send_ns)
-        if topic == c.CAR_STATE:
-            self._final_state |= bool(deserialize_message(data, msg_type).race_finished)
-        elif topic == c.RACE_RESULT and self._result_at is None:
-            self._result_at = time.monotonic()
+        if topic == c.CAR_STATE and deserialize_message(data, msg_type).race_finished:
+            self._final_state.add(ns)
+        elif topic == c.RACE_RESULT and ns not in self._result_at:
+            self._result_at[ns] = time.monotonic()
 
     def _offered_qos(self, name: str, topic: str) -> str:
         """The QoS the topic's publishers offer (from the graph), else the graph's design."""
@@ -107,18 +140,27 @@ class McapRecorder(Node):
             infos = self.get_publishers_info_by_topic(name)
         except Exception:
             infos = []
-        profiles = [i.qos_profile for i in infos] or [c.GRAPH_TOPICS[topic][1]]
+        profiles = [i.qos_profile for i in infos] or [c.RECORDABLE[topic][1]]
         return qos_yaml(profiles)
 
     def _check_stop(self) -> None:
-        if self._result_at is None or not self.get_parameter("stop_on_race_result").value:
+        spaces = {ns.strip("/") for ns in self.get_parameter("namespaces").value} or {""}
+        if not self.get_parameter("stop_on_race_result").value or \
+                set(self._result_at) < spaces:
             return
-        waited = time.monotonic() - self._result_at
-        if (self._final_state and waited >= self.get_parameter("stop_grace_s").value) \
+        waited = time.monotonic() - max(self._result_at.values())
+        if (self._final_state >= spaces and waited >= self.get_parameter("stop_grace_s").value) \
                 or waited > 5.0:
             self.close()
             if not self.finished.done():
                 self.finished.set_result(True)
+
+    def drain(self, executor) -> None:
+        """After a stop: take what DDS already holds (0.2 s), then close."""
+        end = time.monotonic() + 0.2
+        while not self.finished.done() and not self.bag.closed and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        self.close()
 
     def close(self) -> None:
         if not self.bag.closed:
@@ -132,32 +174,7 @@ class McapRecorder(Node):
 
 
 def main(args=None) -> int:
-    """Own signal handling: SIGINT/SIGTERM stop spinning, then the delivered backlog is taken."""
-    force_loopback()
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:
-        print(f"mcap_recorder: error: {exc}", file=sys.stderr)
-        return 2
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: stop.append(signum))
-    node = None
-    try:
-        node = McapRecorder()
-        while not stop and not node.finished.done():
-            rclpy.spin_once(node, timeout_sec=0.05)
-        end = time.monotonic() + 0.2  # drain what DDS already holds
-        while not node.finished.done() and time.monotonic() < end:
-            rclpy.spin_once(node, timeout_sec=0.02)
-    except (ConfigError, rclpy.exceptions.ParameterException) as exc:
-        print(f"mcap_recorder: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return c.run_node("mcap_recorder", McapRecorder, args)
 
 
 if __name__ == "__main__":

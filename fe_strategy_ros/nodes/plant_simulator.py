@@ -2,14 +2,17 @@
 
 Topics (relative names): publishes ``car_state`` (CarState, latched), ``safety_car``
 (std_msgs/Bool, latched: SC on track for the coming lap), ``race_result`` (RaceResult, latched)
-and, with ``pacing: timed``, ``/clock``; subscribes ``strategy_command`` (StrategyCommand).
+``/diagnostics`` (DiagnosticArray: lap, fallback laps, wrong-lap and late commands, ack
+timeouts) and, with ``pacing: timed``, ``/clock``; subscribes ``strategy_command``.
 
 Each lap: wait for the command for lap ``k`` (up to ``command_timeout_s``; before lap 1 up to
 ``startup_timeout_s``), then ``plant.lap_step`` (the core clamps NaN / out-of-range / AM-rule
 breaks and flags them), publish the new CarState with the flags and a note. A command for another
 lap is not applied (logged, flagged FLAG_WRONG_LAP); when the timeout passes without a valid
-command the fallback policy drives the lap (FLAG_FALLBACK). After the last lap: RaceResult, then
-the process exits 0. See docs/ros_graph.md.
+command the fallback policy drives the lap (FLAG_FALLBACK). After the last lap: RaceResult (and,
+with ``result_file``, the race JSON written from what was published), then the process exits 0.
+Every timer runs on the steady clock, so ``use_sim_time`` cannot stall the node that publishes
+/clock. See docs/ros_graph.md.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import time
 
 import numpy as np
 from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -32,6 +37,8 @@ from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution, sc_weights
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.io.messages import race_from_messages
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.common import run_node
 
@@ -60,12 +67,16 @@ class PlantSimulator(Node):
         self.got_first_command = False
         self._held = None  # a first command that came before min_subscribers
         self._ack_skip: dict[str, int] = {}
+        self.published: dict[int, CarState] = {}  # lap -> the CarState sent after it
+        self.applied_commands: dict[int, StrategyCommand] = {}
+        self.counts = {"wrong_lap_commands": 0, "late_commands": 0, "ack_timeouts": 0}
 
         self.pub_state = self.create_publisher(CarState, c.CAR_STATE, c.LATCHED_QOS)
         self.pub_sc = self.create_publisher(Bool, c.SAFETY_CAR, c.LATCHED_QOS)
         self.pub_result = self.create_publisher(RaceResult, c.RACE_RESULT, c.LATCHED_QOS)
         self.pub_clock = (self.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
-                          if self.pacing == "timed" else None)
+                          if self.pacing == "timed" and p["publish_clock"] else None)
+        self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
         self.create_subscription(StrategyCommand, c.STRATEGY_COMMAND, self.on_command,
                                  c.COMMAND_SUB_QOS)
         self.get_logger().info(
@@ -76,7 +87,9 @@ class PlantSimulator(Node):
         self.last_publish = time.monotonic()
         self.wait_since = time.monotonic()
         period = p["clock_period_s"] if self.pacing == "timed" else 0.01
-        self.create_timer(period, self.on_tick)
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(period, self.on_tick, clock=steady)
+        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
 
     @property
     def interrupted_exit_code(self) -> int:
@@ -127,6 +140,10 @@ class PlantSimulator(Node):
             "republish_period_s": d(self, "republish_period_s", 0.5, "republish the grid "
                                     "state this often until the first command [s]", 0.01,
                                     60.0, read_only=True),
+            "publish_clock": d(self, "publish_clock", True, "timed pacing: publish /clock "
+                               "(one plant per domain or remapped /clock)", read_only=True),
+            "result_file": d(self, "result_file", "", "write the race JSON here at the end "
+                             "(empty: none)", read_only=True),
         }
         for name in ("pacing", "fallback_policy"):
             self._check_choice(name, p[name])
@@ -190,10 +207,13 @@ class PlantSimulator(Node):
                 self._ack_skip.pop(pub.topic_name, None)
             else:
                 self._ack_skip[pub.topic_name] = n
+                self.counts["ack_timeouts"] += 1
                 self.get_logger().warning(f"{pub.topic_name}: a subscriber did not acknowledge "
                                           f"lap {k - 1} in time; not waiting for it again")
         self.pub_sc.publish(Bool(data=sc_next))
         self.pub_state.publish(msg)
+        self.published[k] = msg
+        self.publish_diagnostics()
 
     def on_command(self, msg: StrategyCommand) -> None:
         if self.finished.done():
@@ -205,18 +225,20 @@ class PlantSimulator(Node):
                 self.get_logger().debug
             log(f"late command for lap {msg.lap} (already driven) from '{msg.strategist}' "
                 f"ignored")
+            self.counts["late_commands"] += msg.lap in self.fallback_laps
             return
         if self.driving is not None or msg.lap != lap:
             why = f"command for lap {msg.lap} from '{msg.strategist}' ignored (expected {lap})"
             self.get_logger().warning(why)
             self.pending_flags |= CommandFlag.WRONG_LAP
             self.pending_notes.append(why)
+            self.counts["wrong_lap_commands"] += 1
             return
         if not self._graph_ready():
             self.get_logger().info("first command held: waiting for min_subscribers")
             self._held = msg
             return
-        self._apply(c.msg_to_command(msg), from_strategist=True)
+        self._apply(c.msg_to_command(msg), from_strategist=True, msg=msg)
 
     def _graph_ready(self) -> bool:
         if self.got_first_command or self.state.lap > 0:
@@ -234,12 +256,13 @@ class PlantSimulator(Node):
                                       f"after the startup timeout: starting anyway")
         return ready or late
 
-    def _apply(self, cmd, from_strategist: bool) -> None:
+    def _apply(self, cmd, from_strategist: bool, msg=None) -> None:
         k = self.next_lap
         flags = self.pending_flags
         notes = list(self.pending_notes)
         if from_strategist:
             self.got_first_command = True
+            self.applied_commands[k] = msg
         else:
             flags |= CommandFlag.FALLBACK
             policy = self.param("fallback_policy")
@@ -284,7 +307,7 @@ class PlantSimulator(Node):
         held = self._held
         if held is not None and self._graph_ready():
             self._held = None
-            self._apply(c.msg_to_command(held), from_strategist=True)
+            self._apply(c.msg_to_command(held), from_strategist=True, msg=held)
             return
         first = not self.got_first_command and self.state.lap == 0
         if first and now - self.last_publish >= self.param("republish_period_s"):
@@ -322,9 +345,42 @@ class PlantSimulator(Node):
             f"T {msg.final_battery_temp_c:.2f} C, "
             f"{'feasible' if msg.feasible else 'INFEASIBLE: ' + msg.infeasible_reason}, "
             f"fallback laps {list(msg.fallback_laps)}")
+        self.result = msg
+        self.publish_diagnostics()
+        if self.param("result_file"):
+            write_json(self.param("result_file"), self.race_dict())
         for pub in (self.pub_state, self.pub_sc, self.pub_result):
             pub.wait_for_all_acked(Duration(seconds=2.0))
         self.finished.set_result(msg)
+
+    def race_dict(self) -> dict:
+        """The race as published (the recording's form: io.messages.race_from_messages)."""
+        msgs = [(c.CAR_STATE, m, 0) for m in self.published.values()]
+        msgs += [(c.STRATEGY_COMMAND, m, 0) for m in self.applied_commands.values() if m]
+        return race_from_messages([*msgs, (c.RACE_RESULT, self.result, 0)])
+
+    def publish_diagnostics(self) -> None:
+        """/diagnostics: WARN once a lap was driven on fallback or a command was refused."""
+        n_fb = len(self.fallback_laps)
+        bad = n_fb or self.counts["wrong_lap_commands"]
+        done = self.state.lap >= self.track.laps
+        values = {"lap": self.state.lap, "total_laps": self.track.laps,
+                  "race_time_s": float(self.state.race_time_s[0]), "fallback_laps": n_fb,
+                  "fallback_lap_list": self.fallback_laps, **self.counts,
+                  "last_decision_time_s": self._last_decision_s(),
+                  "pacing": self.pacing, "finished": done}
+        message = (f"lap {self.state.lap}/{self.track.laps}" + (" finished" if done else "")
+                   + (f", {n_fb} fallback laps" if n_fb else ""))
+        self.pub_diag.publish(c.diagnostics_msg(self, "race", "warn" if bad else "ok", message,
+                                                values, self._last_msg_stamp()))
+
+    def _last_decision_s(self) -> float:
+        cmds = [m for m in self.applied_commands.values() if m is not None]
+        return float(cmds[-1].decision_time_s) if cmds else float("nan")
+
+    def _last_msg_stamp(self) -> int:
+        last = getattr(self, "_last_msg", None)
+        return self.epoch_ns if last is None else c.stamp_to_ns(last.header.stamp)
 
 
 def main(args=None) -> int:

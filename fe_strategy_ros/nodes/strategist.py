@@ -1,7 +1,9 @@
 """A generic strategist node: wraps any core Strategy (``decide(track, obs) -> Command``).
 
 Subscribes ``car_state`` (latched), publishes ``strategy_command`` for lap ``lap_completed + 1``
-with ``decision_time_s`` measured from the CarState callback to the publish call. Everything the
+with ``decision_time_s`` measured from the CarState callback to the publish call, and
+``/diagnostics`` (last lap decided, decision time last / max, commands held back, states from
+another track). Everything the
 strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`): no hidden race
 history, so a restarted strategist takes over from the next lap. Finished races are ignored.
 
@@ -63,10 +65,15 @@ class StrategistNode(Node):
         self._pending = None
         self._ready_once = False
         self.decision_times: list[float] = []
+        self.last_lap = 0
+        self.wrong_track_states = 0
         self.pub = self.create_publisher(StrategyCommand, c.STRATEGY_COMMAND, c.COMMAND_QOS)
+        self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
         self.create_subscription(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
-        # Wall-clock timer: with use_sim_time the sim clock stands still between laps.
-        self.create_timer(0.005, self._flush_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Wall-clock timers: with use_sim_time the sim clock stands still between laps.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.005, self._flush_pending, clock=steady)
+        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"strategist '{self.label}' ready on {self.track.name}")
 
     # -- strategy and its parameters --------------------------------------------------------
@@ -121,13 +128,27 @@ class StrategistNode(Node):
         if msg.total_laps != self.track.laps:
             self.get_logger().error(f"CarState has {msg.total_laps} laps but track "
                                     f"{self.track.name} has {self.track.laps}: wrong track?")
+            self.wrong_track_states += 1
         obs = c.msg_to_observation(self.track, msg)
         cmd = self.strategy.decide(self.track, obs)
         dt = time.perf_counter() - t_start
         self.decision_times.append(dt)
         out = c.command_to_msg(cmd, obs.lap, self.label, dt, self.get_clock().now().nanoseconds)
         self._pending = out
+        self.last_lap = obs.lap
         self._flush_pending()
+        self.publish_diagnostics()
+
+    def publish_diagnostics(self) -> None:
+        dts = self.decision_times
+        values = {"lap": self.last_lap, "strategy": self.label, "decisions": len(dts),
+                  "decision_time_s": dts[-1] if dts else float("nan"),
+                  "max_decision_time_s": max(dts, default=float("nan")),
+                  "command_held": self._pending is not None,
+                  "wrong_track_states": self.wrong_track_states}
+        level = "warn" if self.wrong_track_states else "ok"
+        self.pub_diag.publish(c.diagnostics_msg(
+            self, "strategy", level, f"{self.label}: decided lap {self.last_lap}", values))
 
     def _flush_pending(self) -> None:
         if self._pending is None:

@@ -1,0 +1,296 @@
+"""What one launcher run starts: the race configuration, its validation, the params document.
+
+Everything a run needs is checked here, before any process starts (``ConfigError`` naming the
+field, the value and what is allowed): track, pacing, time scale, timeouts, each car's name,
+strategist, scenario and parameter file, and that the outputs can be written.
+
+Names: the run lives under a root namespace (default ``/fe_<race id>``, unique per run, so
+runs sharing a domain never see each other); each car under ``<root>/<car>`` (a single car
+with no name: the root itself). The params document is keyed by each node's fully qualified
+name, so it binds whatever the namespace.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import secrets
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.track import load_track, resolve_track_path
+from fe_strategy_ros.core.validation import ConfigError, read_yaml
+from fe_strategy_ros.io.files import check_writable
+from fe_strategy_ros.nodes.rosenv import parse_domain_id
+
+#: strategist name -> (node name, console script, module); other names use the generic node.
+STRATEGIST_NODES = {
+    "aecms": ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
+    "dp_policy": ("dp_policy_strategist", "dp_policy_strategist",
+                  "fe_strategy_ros.nodes.dp_strategist"),
+    "sdp": ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
+}
+#: nodes whose ``strategy`` parameter selects the registered strategy by name
+BY_NAME_NODES = ("strategist", "dp_policy_strategist")
+GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
+PLANT = ("plant_simulator", "plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
+RECORDER = ("mcap_recorder", "mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
+PACINGS = ("lockstep", "timed")
+FALLBACKS = ("baseline", "safe")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+@dataclass
+class CarConfig:
+    """One car: its namespace (``name``), strategist and scenario; None = the params file's."""
+
+    name: str = ""
+    strategist: str = "aecms"
+    t0_c: float | None = None
+    sc_periods: list[tuple[int, int]] | None = None
+    random_sc: bool = False
+    seed: int | None = None
+    strategist_params: str | Path | None = None
+    fallback_policy: str | None = None
+    command_timeout_s: float | None = None
+
+
+@dataclass
+class RaceConfig:
+    """One run of the graph. The single-car fields describe the car when ``cars`` is None."""
+
+    track: str = "marrakesh"
+    strategist: str = "aecms"
+    t0_c: float | None = None
+    sc_periods: list[tuple[int, int]] | None = None
+    random_sc: bool = False
+    seed: int | None = None
+    pacing: str = "lockstep"
+    time_scale: float | None = None
+    command_timeout_s: float | None = None
+    fallback_policy: str | None = None
+    race_params: str | Path | None = None  # None: the package's config/race_params.yaml
+    strategist_params: str | Path | None = None
+    record: str | Path = "out/race.mcap"
+    timeout_s: float | None = None
+    logs_dir: str | Path | None = None
+    domain_id: int | None = None
+    namespace: str = ""  # the single car's namespace
+    cars: list[CarConfig] | None = None
+    root: str | None = None  # None: /fe_<race id>; "" or "/": the global namespace
+    race_id: str = field(default_factory=lambda: secrets.token_hex(4))
+    extra: dict = field(default_factory=dict)  # node name -> {param: value} (every car)
+
+    def car_list(self) -> list[CarConfig]:
+        if self.cars:
+            return list(self.cars)
+        names = {f.name for f in fields(CarConfig)} - {"name"}
+        return [CarConfig(name=self.namespace.strip("/"),
+                          **{k: getattr(self, k) for k in names})]
+
+    @property
+    def root_ns(self) -> str:
+        """``/fe_<race id>``, the given root, or ``""`` (global)."""
+        if self.root is None:
+            return f"/fe_{self.race_id}"
+        return "/" + self.root.strip("/") if self.root.strip("/") else ""
+
+
+@dataclass
+class CarPlan:
+    car: CarConfig
+    ns: str  # fully qualified namespace ("" = global)
+    strategist_node: tuple[str, str, str]
+    strategist_params: dict
+    plant_params: dict
+
+
+# -- validation -----------------------------------------------------------------------------
+def _positive(value, name: str, hi: float = math.inf) -> None:
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not math.isfinite(value) or not 0 < value <= hi:
+        raise ConfigError(f"{name} = {value!r}: expected a number > 0"
+                          + (f" and <= {hi:g}" if math.isfinite(hi) else ""))
+
+
+def _check_name(value: str, name: str) -> None:
+    parts = [p for p in value.strip("/").split("/") if p]
+    if value.strip("/") and not all(_NAME.match(p) for p in parts):
+        raise ConfigError(f"{name} = {value!r}: expected a ROS name (letters, digits, _; "
+                          f"not starting with a digit; '/' between parts)")
+
+
+def _choice(value, name: str, allowed) -> None:
+    if value is not None and value not in allowed:
+        raise ConfigError(f"{name} = {value!r}: expected one of {', '.join(sorted(allowed))}")
+
+
+def strategist_names() -> list[str]:
+    from fe_strategy_ros.strategies import registry
+
+    return sorted(set(registry.names()) | set(STRATEGIST_NODES))
+
+
+def validate(cfg: RaceConfig) -> tuple:
+    """Check the whole run; return ``(track, track_file, [CarPlan])``. Starts nothing."""
+    track = load_track(cfg.track)
+    track_file = str(resolve_track_path(cfg.track).resolve())
+    _choice(cfg.pacing, "pacing", PACINGS)
+    _positive(cfg.time_scale, "time_scale", 100000.0)
+    _positive(cfg.timeout_s, "timeout_s")
+    if cfg.domain_id is not None:
+        parse_domain_id(cfg.domain_id)
+    if cfg.root is not None:
+        _check_name(cfg.root, "root")
+    _check_name(f"fe_{cfg.race_id}", "race_id")
+    check_writable(cfg.record, "record", folder=Path(cfg.record).suffix != ".mcap")
+    if cfg.logs_dir is not None:
+        check_writable(cfg.logs_dir, "logs", folder=True)
+    base = _read_mapping(cfg.race_params or resources.race_params(), "race params file")
+    cars = cfg.car_list()
+    if not cars:
+        raise ConfigError("cars = []: expected at least one car")
+    names = [car.name.strip("/") for car in cars]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"cars = {names}: car names must be unique")
+    if len(cars) > 1 and "" in names:
+        raise ConfigError(f"cars = {names}: every car of a team needs a name")
+    plans = [_plan_car(cfg, car, base, track, track_file) for car in cars]
+    return track, track_file, plans
+
+
+def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) -> CarPlan:
+    where = f"car {car.name}: " if car.name else ""
+    try:
+        _check_name(car.name, "name")
+        _choice(car.strategist, "strategist", strategist_names())
+        _choice(car.fallback_policy, "fallback_policy", FALLBACKS)
+        _positive(car.command_timeout_s, "command_timeout_s", 3600.0)
+        if car.seed is not None and not 0 <= int(car.seed) < 2**31:
+            raise ConfigError(f"seed = {car.seed}: expected an integer in [0, 2147483647]")
+        plant_p = _section(base, "plant_simulator")
+        if car.random_sc and car.sc_periods:
+            raise ConfigError(f"sc_periods = {car.sc_periods}: give SC periods or random_sc, "
+                              f"not both")
+        t0 = plant_p.get("t0_c", 30.0) if car.t0_c is None else car.t0_c
+        periods = car.sc_periods if car.sc_periods is not None else \
+            _pairs(plant_p.get("sc_periods") or [])
+        if isinstance(t0, bool) or not isinstance(t0, (int, float)):
+            raise ConfigError(f"t0_c = {t0!r}: expected a number in [-30, 80]")
+        Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
+        node = strategist_node(car.strategist)
+        strat_p = _strategist_params(car, base, node)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}{exc}") from None
+    ns = cfg.root_ns + (f"/{car.name.strip('/')}" if car.name.strip("/") else "")
+    return CarPlan(car, ns, node, strat_p, _plant_params(cfg, car, plant_p, track_file))
+
+
+def _pairs(flat: list) -> list[tuple[int, int]]:
+    if len(flat) % 2:
+        raise ConfigError(f"sc_periods = {flat}: expected pairs [start_lap, laps, ...]")
+    return list(zip(flat[0::2], flat[1::2], strict=True))
+
+
+def _read_mapping(path, what: str) -> dict:
+    doc = read_yaml(path, what) or {}
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{what} {path}: expected a mapping of node names")
+    return doc
+
+
+def _section(doc: dict, node: str) -> dict:
+    """A node's ``ros__parameters``: keyed ``node``, ``/node``, ``/**/node`` or ``/**``."""
+    for key in (node, "/" + node, "/**/" + node, "/**"):
+        if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
+            return dict(doc[key]["ros__parameters"])
+    return {}
+
+
+def strategist_node(name: str) -> tuple[str, str, str]:
+    import importlib.util
+
+    node = STRATEGIST_NODES.get(name)
+    if node and importlib.util.find_spec(node[2]) is not None:
+        return node
+    return GENERIC_STRATEGIST
+
+
+def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str]) -> dict:
+    s_node = node[0]
+    strat_p = _section(base, s_node)
+    tables = car.strategist_params
+    if tables is None and car.strategist == "aecms":
+        tables = resources.default_aecms_params()
+    if tables is not None:
+        if s_node == GENERIC_STRATEGIST[0]:
+            _read_mapping(tables, "strategist params file")
+            strat_p["strategy_params"] = str(Path(tables).resolve())
+        else:
+            section = _section(_read_mapping(tables, "strategist params file"), s_node)
+            if not section:
+                raise ConfigError(f"strategist params file {tables}: {s_node}.ros__parameters: "
+                                  f"missing (required mapping)")
+            strat_p = {**section, **strat_p}
+    if s_node == "aecms_strategist":
+        _check_aecms(strat_p, tables)
+    if s_node in BY_NAME_NODES:
+        strat_p["strategy"] = car.strategist
+    return strat_p
+
+
+def _check_aecms(params: dict, path) -> None:
+    from fe_strategy_ros.strategies.aecms.params import (
+        options_from_parameters,
+        tables_from_parameters,
+    )
+
+    try:
+        tables_from_parameters(params)
+        options_from_parameters(params)
+    except ConfigError as exc:
+        raise ConfigError(f"aecms_strategist params file {path}: {exc}") from None
+
+
+def _plant_params(cfg: RaceConfig, car: CarConfig, plant_p: dict, track_file: str) -> dict:
+    p = dict(plant_p)
+    p.update(track_file=track_file, pacing=cfg.pacing, random_sc=bool(car.random_sc),
+             min_subscribers=2, min_safety_car_subscribers=1)
+    for key, value in (("t0_c", car.t0_c), ("seed", car.seed), ("time_scale", cfg.time_scale),
+                       ("command_timeout_s", car.command_timeout_s),
+                       ("fallback_policy", car.fallback_policy)):
+        if value is not None:
+            p[key] = float(value) if key in ("t0_c", "time_scale", "command_timeout_s") \
+                else value
+    if car.sc_periods is not None:
+        p["sc_periods"] = [int(x) for per in sorted(car.sc_periods) for x in per]
+    return p
+
+
+# -- the params document --------------------------------------------------------------------
+def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
+                    record_tmp: Path, results: dict[str, Path]) -> dict:
+    """``{fully qualified node name: {ros__parameters: ...}}`` for every node of the run."""
+    timed = cfg.pacing == "timed"
+    base = _read_mapping(cfg.race_params or resources.race_params(), "race params file")
+    rec_p = _section(base, "mcap_recorder")
+    rel = [plan.ns[len(cfg.root_ns):].strip("/") for plan in plans]
+    rec_p.update(output=str(record_tmp), record_clock=timed, stop_on_race_result=True,
+                 namespaces=rel, strip_namespace=True)
+    doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
+    for plan in plans:
+        plant = dict(plan.plant_params, result_file=str(results[plan.car.name]),
+                     publish_clock=True)
+        strat = dict(plan.strategist_params, track_file=track_file,
+                     min_command_subscribers=2, use_sim_time=timed)
+        doc[f"{plan.ns}/plant_simulator"] = plant
+        doc[f"{plan.ns}/{plan.strategist_node[0]}"] = strat
+    for node, values in cfg.extra.items():
+        for key in list(doc):
+            if key.rsplit("/", 1)[-1] == node:
+                doc[key].update(values)
+    return {node: {"ros__parameters": p} for node, p in doc.items()}

@@ -1,0 +1,74 @@
+"""Process lifecycle of the graph's nodes: start, signals, parent death (no ROS import).
+
+Start (launcher side, :func:`child_preexec`): a node process is born with SIGINT, SIGTERM and
+SIGHUP *blocked* (a signal sent while Python starts or imports stays pending, it cannot raise a
+``KeyboardInterrupt`` traceback half-way through an import) and with a parent-death signal
+(``prctl(PR_SET_PDEATHSIG, SIGTERM)``): the node is stopped whatever kills the launcher,
+SIGKILL included.
+
+Node side (:class:`StopFlag`): handlers that only *record* the signal, then the signals are
+unblocked (a pending one is taken at once). The spin loop polls the flag; nothing is shut down
+under the executor's feet, so no "failed to initialize wait set: the given context is not
+valid". While the node is being built (``interruptible``) a signal raises KeyboardInterrupt so a
+long start (a DP solve) ends at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_PR_SET_PDEATHSIG = 1
+
+
+def child_preexec(parent_pid: int, death_signal: int = signal.SIGTERM):
+    """``preexec_fn`` for a node subprocess: block the stop signals, die with the parent."""
+
+    def preexec() -> None:
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(death_signal), 0, 0, 0)
+        except (OSError, AttributeError):  # not Linux: the node's parent watchdog remains
+            pass
+        if os.getppid() != parent_pid:  # the parent died before prctl took effect
+            os._exit(1)
+
+    return preexec
+
+
+class StopFlag:
+    """SIGINT/SIGTERM/SIGHUP recorded, never raised (except while ``interruptible``)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.interruptible = False
+        self.parent_pid = _parent_to_watch()
+
+    def install(self) -> StopFlag:
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, self._handler)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        return self
+
+    def _handler(self, signum, _frame) -> None:
+        first = self.signum is None
+        self.signum = self.signum or signum
+        if first and self.interruptible:
+            self.interruptible = False
+            raise KeyboardInterrupt(f"signal {signum}")
+
+    @property
+    def stop(self) -> bool:
+        """A signal came, or the launcher that started us is gone (watchdog)."""
+        if self.signum is None and self.parent_pid and os.getppid() != self.parent_pid:
+            self.signum = signal.SIGTERM
+        return self.signum is not None
+
+
+def _parent_to_watch() -> int | None:
+    """The launcher's pid when it started us (``FE_STRATEGY_PARENT_PID``), else None."""
+    raw = os.environ.get("FE_STRATEGY_PARENT_PID", "")
+    return int(raw) if raw.isdigit() and int(raw) == os.getppid() else None
