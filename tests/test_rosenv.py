@@ -6,7 +6,15 @@ import sys
 
 import pytest
 
-from fe_strategy_ros.nodes.rosenv import DOMAIN_ID_MAX, DOMAIN_ID_MIN, fresh_domain_id, ros_env
+from fe_strategy_ros.nodes.rosenv import (
+    DOMAIN_ID_MAX,
+    DOMAIN_ID_MIN,
+    claim_free_domain,
+    default_loopback,
+    fresh_domain_id,
+    race_env,
+    ros_env,
+)
 
 
 def test_defaults_from_empty_base():
@@ -29,13 +37,14 @@ def test_explicit_arg_beats_env_and_base_is_copied():
     assert ros_env(base=base)["ROS_DOMAIN_ID"] == "7"
 
 
-def test_default_base_is_os_environ(monkeypatch):
+def test_default_base_is_os_environ_and_the_users_range_is_kept(monkeypatch):
     monkeypatch.setenv("ROS_DOMAIN_ID", "55")
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    monkeypatch.setenv("ROS_STATIC_PEERS", "192.0.2.7")
     env = ros_env()
     assert env["ROS_DOMAIN_ID"] == "55"
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert env["ROS_STATIC_PEERS"] == "192.0.2.7"
 
 
 @pytest.mark.parametrize("bad", [-1, 233])
@@ -51,12 +60,35 @@ def test_fresh_domain_id_range_and_seed():
     assert fresh_domain_id(random.Random(3)) == fresh_domain_id(random.Random(3))
 
 
-def test_force_loopback_overrides_a_wider_range(monkeypatch):
-    from fe_strategy_ros.nodes.rosenv import force_loopback
+def test_default_loopback_only_when_unset():
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    assert default_loopback(env) is None and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    env = {}
+    assert "LOCALHOST" in default_loopback(env)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    env = {"ROS_LOCALHOST_ONLY": "1"}
+    assert default_loopback(env) is None and "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env
 
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
-    force_loopback()
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE")
-    force_loopback()
-    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+
+def test_race_env_uses_the_users_domain_or_claims_a_free_one_and_says_so():
+    env, claim, notes = race_env(base={"ROS_DOMAIN_ID": "17",
+                                       "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert env["ROS_DOMAIN_ID"] == "17" and claim is None and notes == []
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    env, claim, notes = race_env(base={})
+    try:
+        d = int(env["ROS_DOMAIN_ID"])
+        assert claim.domain_id == d and f"free domain {d}" in notes[0]
+        assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and "LOCALHOST" in notes[1]
+        # a held domain is not handed out again while its claim lives
+        others = [claim_free_domain(random.Random(i)) for i in range(5)]
+        assert d not in {o.domain_id for o in others}
+        for o in others:
+            o.release()
+    finally:
+        claim.release()
+
+
+def test_bad_user_domain_is_refused_naming_the_variable():
+    with pytest.raises(ValueError, match="ROS_DOMAIN_ID"):
+        ros_env(base={"ROS_DOMAIN_ID": "car23"})

@@ -19,6 +19,7 @@ from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
+from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 
 #: --car keys -> (CarConfig field, parser)
 CAR_KEYS = {
@@ -160,6 +161,9 @@ def run(args) -> int:
                     namespace=name)
         _print_car(args, name, race)
     print(f"graph wall time {out.wall_s:.2f} s; recording {args.record}")
+    if any(out.races):  # namespaced cars: the Foxglove layout with their topics
+        layout = write_json(layout_path(args.record), layout_for(list(out.races)))
+        print(f"Foxglove layout for these cars: {layout}")
     if args.json:
         doc = out.race if len(out.races) == 1 and cfg.cars is None else \
             {"race_id": out.race_id, "track": args.track, "cars": out.races}

@@ -100,6 +100,7 @@ def stop_process(proc: subprocess.Popen, grace_s: float = 3.0) -> int:
         if proc.poll() is not None:
             return proc.returncode
         proc.send_signal(sig)
+        proc.send_signal(signal.SIGCONT)  # a stopped (SIGSTOP) node takes the signal too
         try:
             return proc.wait(wait)
         except subprocess.TimeoutExpired:

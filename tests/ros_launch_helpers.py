@@ -1,0 +1,99 @@
+"""Helpers for the launcher tests: the CLI as a process, its children, the offline race."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.strategies import registry
+
+TRACK = load_track("marrakesh")
+
+
+def race_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", *args]
+
+
+def start_race(*args: str, env: dict | None = None) -> subprocess.Popen:
+    return subprocess.Popen(race_cmd(*args), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
+def offline(strategy: str, t0: float, sc=()) -> dict:
+    scen = Scenario(float(t0), tuple(sc))
+    batch = ScenarioBatch.from_scenarios([scen], TRACK.laps)
+    return simulate(TRACK, batch, registry.make_strategy(strategy, TRACK)).race(0)
+
+
+def children(pid: int) -> dict[int, str]:
+    """pid -> command line of every live process whose parent is ``pid``."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                cmd = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+                out[int(stat.parent.name)] = cmd
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def wait_until(predicate, timeout: float, what: str, period: float = 0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def node_pid(launcher: subprocess.Popen, name: str, timeout: float = 60.0) -> int:
+    """The pid of the launcher's child whose command line names ``name``."""
+    def find():
+        for pid, cmd in children(launcher.pid).items():
+            if name in cmd:
+                return pid
+        return None
+    return wait_until(find, timeout, f"{name} to start")
+
+
+def reap(pids) -> None:
+    """SIGKILL whatever of ``pids`` is still alive (a failed test must not leave orphans)."""
+    for pid in pids:
+        if alive(pid):
+            try:
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+
+
+def recorded_messages(folder: Path, record_name: str) -> int:
+    """Messages on disk so far in the run's temporary recording (0 while there is none)."""
+    from fe_strategy_ros.io.bag import recover
+
+    for part in folder.glob(f".{record_name}.*.part*"):
+        if part.name.endswith(".recovered.mcap") or part.name.endswith(".peek"):
+            continue
+        try:
+            return recover(part, folder / "peek.mcap.peek")["messages"]
+        except Exception:
+            return 0
+    return 0

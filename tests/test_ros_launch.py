@@ -1,0 +1,120 @@
+"""The launcher: two namespaced cars, two races at once on one domain, honest outputs."""
+
+import json
+
+import numpy as np
+import pytest
+from ros_launch_helpers import TRACK, offline, race_cmd, start_race
+
+from fe_strategy_ros.io.bag import read_mcap_messages
+from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
+from fe_strategy_ros.nodes.race_layout import layout_for
+from fe_strategy_ros.nodes.recording import car_messages
+
+pytestmark = pytest.mark.ros
+
+
+def assert_equals_offline(race: dict, off: dict) -> None:
+    assert abs(race["race_time_s"] - off["race_time_s"]) <= 1e-9
+    for key in ("be_lap_kwh", "thermal_mode", "lap_time_s", "soc", "battery_temp_c"):
+        np.testing.assert_allclose(race[key], off[key], rtol=0, atol=1e-12, err_msg=key)
+    for key in ("attack_mode", "safety_car", "feasible"):
+        assert race[key] == off[key], key
+    assert race["fallback_laps"] == []
+
+
+def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_path):
+    rec = tmp_path / "team.mcap"
+    cars = [CarConfig(name="car23", strategist="sdp", t0_c=26.0, sc_periods=[(15, 3)]),
+            CarConfig(name="car24", strategist="baseline", t0_c=31.0, sc_periods=[(5, 2)])]
+    out = run_race(RaceConfig(cars=cars, record=rec, logs_dir=tmp_path / "logs"))
+    assert out.ok, (out.errors, out.exit_codes, out.notes)
+    assert set(out.races) == {"car23", "car24"}
+    assert_equals_offline(out.races["car23"], offline("sdp", 26.0, ((15, 3),)))
+    assert_equals_offline(out.races["car24"], offline("baseline", 31.0, ((5, 2),)))
+    assert out.races["car23"]["strategy"] != out.races["car24"]["strategy"]
+
+    # One bag, both cars under their namespaces (relative to the run's root), and /diagnostics
+    msgs = read_mcap_messages(rec)
+    topics = {t for t, _, _ in msgs}
+    assert {"/car23/car_state", "/car24/car_state", "/car23/strategy_command",
+            "/car24/race_result", "/diagnostics"} <= topics
+    for car, t0 in (("car23", 26.0), ("car24", 31.0)):
+        states = [m for t, m, _ in car_messages(msgs, "/" + car) if t == "/car_state"]
+        assert [s.lap_completed for s in states] == list(range(TRACK.laps + 1))
+        assert states[0].battery_temp_c == t0
+    diag = [m.status[0] for t, m, _ in msgs if t == "/diagnostics"]
+    plants = {s.hardware_id for s in diag if s.name.endswith("plant_simulator: race")}
+    assert {h.rsplit("/", 1)[-1] for h in plants} == {"car23", "car24"}
+    final = [s for s in diag if "car23/plant_simulator" in s.name][-1]
+    values = {kv.key: kv.value for kv in final.values}
+    assert values["lap"] == "35" and values["fallback_laps"] == "0"
+    assert {"wrong_lap_commands", "late_commands", "ack_timeouts"} <= set(values)
+    strat = [s for s in diag if s.name.endswith(": strategy")]
+    assert strat and all("decision_time_s" in {kv.key for kv in s.values} for s in strat)
+
+    # The Foxglove layout for these cars names only topics that are in the bag
+    layout = layout_for(["car23", "car24"])
+    paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in layout["configById"].values() if "topicPath" in c]
+    paths += [c["topicToRender"] for c in layout["configById"].values()
+              if "topicToRender" in c]
+    assert paths and all(p.split("{")[0].split(".")[0] in topics for p in paths), paths
+
+
+def test_two_races_at_once_on_one_domain_each_report_their_own(tmp_path):
+    """Both launchers on the test's ROS_DOMAIN_ID (conftest), started together."""
+    runs = [("22", "10:3", "a"), ("30", "20:2", "b")]
+    procs = [start_race("--strategist", "baseline", "--t0", t0, "--sc", sc, "--quiet",
+                        "--record", str(tmp_path / f"{n}.mcap"),
+                        "--json", str(tmp_path / f"{n}.json")) for t0, sc, n in runs]
+    outs = [p.communicate(timeout=180) for p in procs]
+    for p, (so, se) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, so + se
+    for t0, sc, n in runs:
+        data = json.loads((tmp_path / f"{n}.json").read_text())
+        start, laps = (int(x) for x in sc.split(":"))
+        assert_equals_offline(data, offline("baseline", float(t0), ((start, laps),)))
+        rec = read_mcap_messages(tmp_path / f"{n}.mcap")
+        states = [m for t, m, _ in rec if t == "/car_state"]
+        assert [s.lap_completed for s in states] == list(range(TRACK.laps + 1))
+        assert {s.battery_temp_start_c for s in states} == {float(t0)}
+    ids = {json.loads((tmp_path / f"{n}.json").read_text())["race_id"] for *_, n in runs}
+    assert len(ids) == 2
+
+
+def test_failed_run_never_reports_or_overwrites_the_previous_race(tmp_path):
+    """Reproducers 1 and 2 of issue 10."""
+    import subprocess
+
+    rec, js = tmp_path / "s.mcap", tmp_path / "s.json"
+    first = subprocess.run(race_cmd("--t0", "22", "--sc", "10:3", "--strategist", "baseline",
+                                    "--record", str(rec), "--json", str(js), "--quiet"),
+                           capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stdout + first.stderr
+    before = (rec.read_bytes(), js.read_bytes())
+    old_time = f"{json.loads(js.read_text())['race_time_s']:.2f}"
+
+    timeout = subprocess.run(race_cmd("--t0", "30", "--timeout", "0.3", "--record", str(rec),
+                                      "--json", str(js)), capture_output=True, text=True,
+                             timeout=60)
+    assert timeout.returncode == 1
+    assert old_time not in timeout.stdout + timeout.stderr
+    assert "did not finish" in timeout.stderr and "Traceback" not in timeout.stderr
+    assert (rec.read_bytes(), js.read_bytes()) == before
+
+    logs = tmp_path / "never"
+    for bad, field in ((["--sc", "40:3"], "sc_periods"), (["--time-scale", "0"], "time_scale"),
+                       (["--timeout", "-1"], "timeout"), (["--strategist", "x"], "strategist"),
+                       (["--car", "name=c1,t0=95"], "t0_c"),
+                       (["--car", "name=c1", "--car", "name=c1"], "unique"),
+                       (["--json", str(tmp_path)], "json")):
+        args = ["--record", str(rec), "--logs", str(logs)] + (["--json", str(js)]
+                                                             if "--json" not in bad else [])
+        proc = subprocess.run(race_cmd(*bad, *args), capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 2, (bad, proc.stderr)
+        assert field in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+        assert not logs.exists()  # refused before anything started
+        assert (rec.read_bytes(), js.read_bytes()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json", "s.mcap"]
