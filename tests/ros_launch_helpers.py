@@ -85,15 +85,17 @@ def reap(pids) -> None:
                 pass
 
 
-def recorded_messages(folder: Path, record_name: str) -> int:
-    """Messages on disk so far in the run's temporary recording (0 while there is none)."""
-    from fe_strategy_ros.io.bag import recover
+def recorded_laps(folder: Path, record_name: str) -> int:
+    """CarStates on disk so far in the run's temporary recording (0 while there is none)."""
+    from fe_strategy_ros.io.bag import read_mcap_messages, recover
 
+    peek = folder / "peek.mcap.peek"
     for part in folder.glob(f".{record_name}.*.part*"):
-        if part.name.endswith(".recovered.mcap") or part.name.endswith(".peek"):
+        if part.name.endswith(".recovered.mcap"):
             continue
         try:
-            return recover(part, folder / "peek.mcap.peek")["messages"]
+            recover(part, peek)
+            return sum(t.endswith("/car_state") for t, _, _ in read_mcap_messages(peek))
         except Exception:
             return 0
     return 0

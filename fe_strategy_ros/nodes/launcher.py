@@ -252,17 +252,19 @@ def _recorder_trouble(rec: subprocess.Popen, out: RaceOutcome) -> str:
 
 def _collect(cfg, plans, procs, results, record_tmp, logs_dir, out: RaceOutcome) -> None:
     """Each car's race from its plant; the recording checked, recovered, renamed into place."""
+    for plan in plans:
+        path = results[plan.car.name]
+        if path.is_file():
+            out.races[plan.car.name] = json.loads(path.read_text())
+    # every plant finished its race: report it, even if a strategist died on the way (the
+    # fallback drove on; the exit code says so)
+    finished = len(out.races) == len(plans) and not out.errors
     stopped = (130, -signal.SIGINT, -signal.SIGTERM) if out.errors else ()  # by us, after a fault
     for name, code in out.exit_codes.items():
         if code in stopped:
             continue
         if code not in (0, None) and not (name == "mcap_recorder" and out.recorder_trouble):
             out.errors.append(f"{name} exited with {code} (log: {out.logs[name]})")
-    for plan in plans:
-        path = results[plan.car.name]
-        if path.is_file():
-            out.races[plan.car.name] = json.loads(path.read_text())
-    finished = len(out.races) == len(plans) and not out.errors
     prefixes = {p.car.name: p.ns[len(cfg.root_ns):] for p in plans}  # bag names: root stripped
     rec = recording.check(record_tmp, prefixes, out.races)
     out.notes += rec.notes

@@ -1,0 +1,141 @@
+"""Faults around the launcher: SIGKILL / SIGSTOP of each node and of the launcher mid-race.
+
+Each test runs ``fe-strategy race`` as a process (timed pacing, ~8 s races), injects the fault
+once the recording holds a few laps, and checks what the user gets: a correct result or a
+clear failure, the previous outputs untouched, and no process left behind.
+"""
+
+import json
+import os
+import signal
+
+import pytest
+from ros_launch_helpers import (
+    alive,
+    children,
+    node_pid,
+    offline,
+    reap,
+    recorded_laps,
+    start_race,
+    wait_until,
+)
+
+from fe_strategy_ros.io.bag import read_mcap_messages
+
+pytestmark = pytest.mark.ros
+T0 = "25"
+
+
+def timed_race(tmp_path, *extra):
+    rec, js = tmp_path / "r.mcap", tmp_path / "r.json"
+    rec.write_bytes(b"previous recording")
+    js.write_text("{}")
+    proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
+                      "--time-scale", "350", "--command-timeout", "0.3", "--quiet",
+                      "--record", str(rec), "--json", str(js), *extra)
+    return proc, rec, js
+
+
+def mid_race(tmp_path, proc, laps: int = 5) -> dict[int, str]:
+    """Wait until the recording holds a few laps; return the launcher's children."""
+    wait_until(lambda: recorded_laps(tmp_path, "r.mcap") >= laps or
+               proc.poll() is not None, 90, "a few recorded laps")
+    assert proc.poll() is None, proc.communicate()
+    return children(proc.pid)
+
+
+def finish(proc, kids, timeout: float = 120.0):
+    try:
+        so, se = proc.communicate(timeout=timeout)
+    finally:
+        wait_until(lambda: not any(alive(p) for p in kids), 20, "every node to exit")
+        reap(kids)
+    return so, se
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])
+def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_path, sig):
+    proc, rec, js = timed_race(tmp_path)
+    kids = {}
+    try:
+        pid = node_pid(proc, "mcap_recorder")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, sig)
+        so, se = finish(proc, kids)
+    finally:
+        reap(kids)
+    assert proc.returncode == 0, so + se
+    assert "recording recovered:" in se and "Traceback" not in se, se
+    race = json.loads(js.read_text())
+    off = offline("baseline", float(T0))
+    assert abs(race["race_time_s"] - off["race_time_s"]) <= 1e-9
+    laps = [m.lap_completed for t, m, _ in read_mcap_messages(rec) if t == "/car_state"]
+    assert laps == list(range(len(laps))) and 3 <= len(laps) < 36
+    assert f"laps 0-{laps[-1]}" in se
+
+
+@pytest.mark.parametrize("when", ["starting", "mid_race"])
+def test_launcher_sigkill_leaves_no_node_running(tmp_path, when):
+    """Reproducer 3 of issue 10: ``fe-strategy race --pacing timed & kill -KILL $!``."""
+    proc, rec, js = timed_race(tmp_path)
+    kids = {}
+    try:
+        node_pid(proc, "plant_simulator")
+        kids = children(proc.pid) if when == "starting" else mid_race(tmp_path, proc)
+        assert len(kids) == 3, kids
+        proc.kill()
+        proc.communicate(timeout=10)
+        wait_until(lambda: not any(alive(p) for p in kids), 20, "the nodes to die with it")
+    finally:
+        reap(kids)
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+def test_launcher_sigterm_mid_race_stops_every_node_and_keeps_outputs(tmp_path):
+    proc, rec, js = timed_race(tmp_path)
+    kids = {}
+    try:
+        kids = mid_race(tmp_path, proc)
+        proc.send_signal(signal.SIGTERM)
+        so, se = finish(proc, kids, 30)
+    finally:
+        reap(kids)
+    assert proc.returncode == 130 and "Traceback" not in se, se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+def test_plant_killed_mid_race_fails_clearly_and_keeps_outputs(tmp_path):
+    proc, rec, js = timed_race(tmp_path)
+    kids = {}
+    try:
+        pid = node_pid(proc, "plant_simulator")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, signal.SIGKILL)
+        so, se = finish(proc, kids, 60)
+    finally:
+        reap(kids)
+    assert proc.returncode == 1 and "plant_simulator failed" in se, se
+    assert "Traceback" not in se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])
+def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
+    proc, rec, js = timed_race(tmp_path)
+    kids = {}
+    try:
+        pid = node_pid(proc, "strategist")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, sig)
+        so, se = finish(proc, kids)
+    finally:
+        reap(kids)
+    race = json.loads(js.read_text())
+    assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
+    assert "Traceback" not in se
+    if sig == signal.SIGKILL:  # a node crashed: the race is reported, the exit says so
+        assert proc.returncode == 1 and "exited with -9" in se, se
+    else:  # a frozen strategist is resumed and stopped cleanly at the end
+        assert proc.returncode == 0, se
+    assert read_mcap_messages(rec)  # this run's complete recording
