@@ -118,3 +118,34 @@ def test_failed_run_never_reports_or_overwrites_the_previous_race(tmp_path):
         assert not logs.exists()  # refused before anything started
         assert (rec.read_bytes(), js.read_bytes()) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json", "s.mcap"]
+
+
+def test_nodes_started_by_hand_bind_the_shipped_params_under_a_namespace_with_remaps(tmp_path):
+    """``-r __ns:=/car23`` and a topic remap, the shipped config/race_params.yaml (``/**/``
+    keys): the strategist's commands reach the plant (no fallback lap)."""
+    from ros_helpers import GENERIC, PLANT
+
+    from fe_strategy_ros.core.resources import race_params
+    from fe_strategy_ros.nodes.launcher import kill_process, node_command, spawn
+    from fe_strategy_ros.nodes.rosenv import ros_env
+
+    env, result = ros_env(), tmp_path / "result.json"
+    common = ["--params-file", str(race_params()), "-r", "__ns:=/car23",
+              "-r", "strategy_command:=pit/cmd"]
+    strat = spawn([*node_command(*GENERIC), "--ros-args", *common], env, tmp_path / "s.log")
+    plant = spawn([*node_command(*PLANT), "--ros-args", *common, "-p", "t0_c:=27.0",
+                   "-p", f"result_file:={result}", "-p", "min_subscribers:=1"], env,
+                  tmp_path / "p.log")
+    try:
+        assert plant.wait(120) == 0, (tmp_path / "p.log").read_text()
+    finally:
+        for proc in (plant, strat):
+            if proc.poll() is None:
+                proc.send_signal(2)
+                try:
+                    proc.wait(10)
+                except Exception:
+                    kill_process(proc)
+    race = json.loads(result.read_text())
+    assert_equals_offline(race, offline("baseline", 27.0))
+    assert strat.returncode == 0 and "Traceback" not in (tmp_path / "s.log").read_text()

@@ -139,3 +139,18 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
     else:  # a frozen strategist is resumed and stopped cleanly at the end
         assert proc.returncode == 0, se
     assert read_mcap_messages(rec)  # this run's complete recording
+
+
+def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
+    proc, rec, js = timed_race(tmp_path, "--timeout", "15")
+    kids = {}
+    try:
+        pid = node_pid(proc, "plant_simulator")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, signal.SIGSTOP)
+        so, se = finish(proc, kids, 60)
+    finally:
+        reap(kids)
+    assert proc.returncode == 1 and "did not finish within 15 s" in se, se
+    assert "Traceback" not in se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"

@@ -119,6 +119,13 @@ def run_node(prog: str, make_node: Callable[[], Node], args=None) -> int:
     ``interrupted_exit_code`` (default 0) is returned; a stop while starting returns 130.
     """
     flag = StopFlag().install()
+    try:
+        return _run(prog, make_node, args, flag)
+    finally:
+        flag.hold()
+
+
+def _run(prog: str, make_node: Callable[[], Node], args, flag: StopFlag) -> int:
     note = default_loopback()
     if flag.stop:
         return 130

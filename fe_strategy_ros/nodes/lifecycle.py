@@ -53,6 +53,12 @@ class StopFlag:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         return self
 
+    @staticmethod
+    def hold() -> None:
+        """Block the stop signals again for the process's last steps: Python restores the
+        default handlers while it finalises, and a signal then would kill it (-15)."""
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+
     def _handler(self, signum, _frame) -> None:
         first = self.signum is None
         self.signum = self.signum or signum
