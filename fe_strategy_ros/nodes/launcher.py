@@ -69,6 +69,13 @@ class RaceOutcome:
         return not self.errors and self.race is not None
 
 
+class _NoAliases(yaml.SafeDumper):
+    """rcl's params parser refuses YAML aliases (cars sharing one tables section)."""
+
+    def ignore_aliases(self, data):
+        return True
+
+
 # -- processes ------------------------------------------------------------------------------
 def node_command(script: str, module: str) -> list[str]:
     exe = Path(sys.prefix) / "bin" / script
@@ -143,8 +150,8 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
     for path in results.values():
         path.unlink(missing_ok=True)
     params_file = logs_dir / "race_params.yaml"
-    params_file.write_text(yaml.safe_dump(params_document(cfg, plans, track_file, record_tmp,
-                                                          results), sort_keys=False))
+    doc = params_document(cfg, plans, track_file, record_tmp, results)
+    params_file.write_text(yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
     timeout = cfg.timeout_s
     if timeout is None:
         scale = float(plans[0].plant_params.get("time_scale", 50.0))

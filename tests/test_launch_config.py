@@ -1,0 +1,100 @@
+"""The launcher's configuration, without starting anything: validation, params, --car, layout."""
+
+import argparse
+
+import pytest
+import yaml
+
+from fe_strategy_ros.cli.race import parse_car
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.nodes.launch_config import CarConfig, RaceConfig, params_document, validate
+from fe_strategy_ros.nodes.launcher import _NoAliases
+from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
+
+
+@pytest.mark.parametrize(("over", "field"), [
+    ({"track": "no_such_track"}, "track file"),
+    ({"pacing": "warp"}, "pacing"),
+    ({"time_scale": 0.0}, "time_scale"),
+    ({"time_scale": float("nan")}, "time_scale"),
+    ({"timeout_s": -1.0}, "timeout_s"),
+    ({"strategist": "nosuch"}, "strategist"),
+    ({"t0_c": 95.0}, "t0_c"),
+    ({"sc_periods": [(40, 3)]}, "sc_periods[0].start_lap"),
+    ({"sc_periods": [(5, 3), (6, 2)]}, "overlaps"),
+    ({"sc_periods": [(5, 3)], "random_sc": True}, "random_sc"),
+    ({"seed": -3}, "seed"),
+    ({"fallback_policy": "yolo"}, "fallback_policy"),
+    ({"command_timeout_s": 0.0}, "command_timeout_s"),
+    ({"namespace": "9car"}, "name"),
+    ({"root": "a b"}, "root"),
+    ({"domain_id": 500}, "ROS_DOMAIN_ID"),
+    ({"strategist_params": "/nonexistent/tables.yaml"}, "cannot read"),
+    ({"cars": [CarConfig(name="c1"), CarConfig(name="c1")]}, "unique"),
+    ({"cars": [CarConfig(name="c1"), CarConfig(name="")]}, "needs a name"),
+    ({"cars": [CarConfig(name="c1", t0_c=-40.0)]}, "car c1: t0_c"),
+], ids=lambda x: str(x)[:40])
+def test_bad_config_is_refused_naming_the_field(tmp_path, over, field):
+    cfg = RaceConfig(record=tmp_path / "r.mcap", **over)
+    with pytest.raises((ConfigError, ValueError), match=field.replace("[", r"\[")):
+        validate(cfg)
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_unwritable_outputs_are_refused(tmp_path):
+    (tmp_path / "x.mcap").mkdir()
+    with pytest.raises(ConfigError, match="record"):  # a folder where a file is expected
+        validate(RaceConfig(record=tmp_path / "x.mcap"))
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ConfigError, match="logs"):
+        validate(RaceConfig(record=tmp_path / "r.mcap", logs_dir=tmp_path / "f"))
+
+
+def test_params_document_keys_every_node_by_its_full_name_without_yaml_aliases(tmp_path):
+    cfg = RaceConfig(cars=[CarConfig(name="car23", t0_c=26.0, sc_periods=[(15, 3)]),
+                           CarConfig(name="car24")], record=tmp_path / "r.mcap",
+                     race_id="abc123")
+    _track, track_file, plans = validate(cfg)
+    results = {p.car.name: tmp_path / f"{p.car.name}.json" for p in plans}
+    doc = params_document(cfg, plans, track_file, tmp_path / "tmp.mcap", results)
+    assert set(doc) == {"/fe_abc123/mcap_recorder", "/fe_abc123/car23/plant_simulator",
+                        "/fe_abc123/car23/aecms_strategist", "/fe_abc123/car24/plant_simulator",
+                        "/fe_abc123/car24/aecms_strategist"}
+    rec = doc["/fe_abc123/mcap_recorder"]["ros__parameters"]
+    assert rec["namespaces"] == ["car23", "car24"] and rec["strip_namespace"]
+    plant = doc["/fe_abc123/car23/plant_simulator"]["ros__parameters"]
+    assert plant["t0_c"] == 26.0 and plant["sc_periods"] == [15, 3]
+    assert plant["result_file"] == str(results["car23"])
+    assert doc["/fe_abc123/car24/plant_simulator"]["ros__parameters"]["t0_c"] == 30.0
+    text = yaml.dump(doc, Dumper=_NoAliases)  # both cars share the shipped tables
+    assert "&id" not in text and "*id" not in text
+    assert len(doc["/fe_abc123/car24/aecms_strategist"]["ros__parameters"]["s_soc"]) == 125
+
+
+def test_root_namespace_rules():
+    assert RaceConfig(race_id="ab12").root_ns == "/fe_ab12"
+    assert RaceConfig(root="/").root_ns == "" and RaceConfig(root="pit").root_ns == "/pit"
+    assert RaceConfig(race_id="x").race_id != RaceConfig().race_id
+
+
+def test_parse_car_spec():
+    assert parse_car("name=car23,strategist=sdp,t0=26,sc=15:3+25:2") == {
+        "name": "car23", "strategist": "sdp", "t0_c": 26.0, "sc_periods": [(15, 3), (25, 2)]}
+    for bad in ("nme=car23", "t0=hot", "sc=15", "name"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_car(bad)
+
+
+def test_layout_for_two_cars_has_every_panel_per_car():
+    base = layout_for([""])
+    two = layout_for(["car23", "car24"])
+    n_car_panels = sum(1 for k in base["configById"] if not k.startswith("Diagnostic"))
+    assert len(two["configById"]) == 2 * n_car_panels + 1
+    assert two["configById"]["Plot!soc_car24"]["paths"][0]["value"] == "/car24/car_state.soc"
+    assert two["configById"]["DiagnosticSummary!health"]["topicToRender"] == "/diagnostics"
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(
+            node["second"])
+    assert sorted(leaves(two["layout"])) == sorted(two["configById"])
+    assert layout_path("out/team.mcap").name == "team.foxglove.json"
