@@ -15,6 +15,7 @@ from pathlib import Path
 import yaml
 
 from fe_strategy_ros.nodes.launcher import node_command, shm_clean
+from fe_strategy_ros.nodes.lifecycle import child_preexec
 from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
 
 PLANT = ("plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
@@ -48,7 +49,9 @@ class Graph:
             args += ["--params-file", str(pf)]
         label = name or node[0]
         log = open(self.tmp / f"{label}.{len(self.procs)}.log", "wb")  # noqa: SIM115
-        proc = subprocess.Popen(args, env=self.env, stdout=log,
+        # like the launcher: the node dies with this process and takes early signals cleanly
+        proc = subprocess.Popen(args, env={**self.env, "FE_STRATEGY_PARENT_PID": str(os.getpid())},
+                                stdout=log, preexec_fn=child_preexec(os.getpid()),
                                 stderr=subprocess.PIPE if capture else subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL)
         proc.log_path = log.name  # type: ignore[attr-defined]
