@@ -88,10 +88,11 @@ def wait_for(predicate, timeout: float, what: str, period: float = 0.02):
 
 def aecms_params_file(path: Path, s_soc: float = 0.5, s_t: float = 0.2) -> Path:
     """A valid A-ECMS params file with constant tables (save_params, the real writer)."""
+    from fe_strategy_ros.core.track import load_track
     from fe_strategy_ros.io.files import save_params
     from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
-    save_params(path, EquivalenceTables.constant(s_soc, s_t), track_file="marrakesh")
+    save_params(path, EquivalenceTables.constant(s_soc, s_t), track=load_track("marrakesh"))
     return path
 
 

@@ -90,16 +90,16 @@ def test_parameter_file_roundtrip(tmp_path):
     tabs = EquivalenceTables(tabs.s_soc.copy(), tabs.s_t.copy())
     tabs.s_soc[0, 0, 0] = 0.0  # written as 0.0, not 0
     p = tmp_path / "a.yaml"
-    save_params(p, tabs, safety_layer=True, track_file="config/tracks/marrakesh.yaml",
+    save_params(p, tabs, safety_layer=True, track=load_track("marrakesh"),
                 header="seed: 1\ncost: 2900 s")
     back, opts = load_params(p)
     np.testing.assert_array_equal(back.s_soc, tabs.s_soc)
     np.testing.assert_array_equal(back.s_t, tabs.s_t)
     np.testing.assert_array_equal(back.lap_bp, tabs.lap_bp)
-    assert opts["safety_layer"] is True and opts["track_file"].endswith("marrakesh.yaml")
+    assert opts["safety_layer"] is True and opts["calibrated_track"] == "marrakesh"
     text = p.read_text()
     assert text.startswith("# seed: 1")
-    data = yaml.safe_load(text)["aecms_strategist"]["ros__parameters"]
+    data = yaml.safe_load(text)["/**/aecms_strategist"]["ros__parameters"]
     for key in ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints"):
         assert all(isinstance(v, float) for v in data[key]), key
     assert len(data["s_soc"]) == 125 and data["safety_layer"] is True

@@ -46,7 +46,7 @@ def grid_state_msg(t0=30.0, lap_state=None):
 
 def aecms_overrides(path=None):
     path = path or default_aecms_params()
-    params = yaml.safe_load(open(path))["aecms_strategist"]["ros__parameters"]
+    params = yaml.safe_load(open(path))["/**/aecms_strategist"]["ros__parameters"]
     keys = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints",
             "safety_layer")
     return [Parameter(k, value=params[k]) for k in keys]
@@ -137,9 +137,9 @@ def test_aecms_parameters_validated_on_set_and_used_from_the_next_decision():
         probe.destroy_node()
 
 
-def test_aecms_missing_tables_name_the_field():
-    with private_rclpy(fresh_domain_id()) as ctx, pytest.raises(ConfigError, match="s_soc"):
-        AecmsStrategist(context=ctx)
+def test_aecms_incomplete_tables_name_the_missing_field():
+    with private_rclpy(fresh_domain_id()) as ctx, pytest.raises(ConfigError, match="s_t"):
+        AecmsStrategist(context=ctx, parameter_overrides=[Parameter("s_soc", value=[0.5] * 125)])
 
 
 def test_plant_publishes_grid_state_and_rejects_bad_scenarios():

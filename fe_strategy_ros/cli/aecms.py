@@ -101,7 +101,7 @@ def run_calibrate(args) -> int:
     from fe_strategy_ros.io.files import save_params
     from fe_strategy_ros.io.plots import plot_history
 
-    save_params(res["out"], res["tables"], safety_layer=True, track_file=res["track_file"],
+    save_params(res["out"], res["tables"], safety_layer=True, track=track,
                 header=res["header"], n_be=res["n_be"], n_tm=res["n_tm"])
     write_json(res["history"], res["history_data"])
     plot_history(res["history_data"]["iterations"], res["png"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from fe_strategy_ros.cli.args import (
     add_scenario_args,
@@ -31,6 +32,9 @@ def register(sub) -> None:
                    help="parameter file for strategies that need one (A-ECMS tables)")
     p.add_argument("--no-safety-layer", action="store_true",
                    help="A-ECMS only: run the paper-faithful controller without the safety layer")
+    p.add_argument("--allow-track-mismatch", action="store_true",
+                   help="A-ECMS only: use tables calibrated for another track (a warning is "
+                        "printed and written to the JSON)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.set_defaults(func=run)
@@ -41,10 +45,17 @@ def run(args) -> int:
     opts = {"params": args.params} if args.params else {}
     if args.no_safety_layer:
         opts["safety_layer"] = False
+    if args.allow_track_mismatch:
+        opts["allow_track_mismatch"] = True
     strategy = registry.make_strategy(args.strategy, track, **opts)
     log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
     race = log.race(0)
     race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods])
+    warnings = list(getattr(strategy, "warnings", []))
+    if warnings:
+        race["warnings"] = warnings
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(f"{track.name}: {scen.label()}, strategy {strategy.name}")
         print(per_lap_table(race))

@@ -102,6 +102,28 @@ def track_from_dict(d: Any) -> Track:
     if tm_bp[0] > tm_range[0] or tm_bp[-1] < tm_range[1]:
         raise ConfigError(f"lap_time_table.thermal_mode = [{tm_bp[0]:g} .. {tm_bp[-1]:g}]: must "
                           f"cover thermal_mode_range [{tm_range[0]:g}, {tm_range[1]:g}]")
+    attack = _attack_mode(am)
+    safety = _safety_car(sc)
+    return Track(
+        name=str(d["name"]),
+        description=str(d.get("description", "")),
+        source=str(d.get("source", "")),
+        laps=number(require(d, "laps", "track"), "laps", 1, 500, integer=True),
+        battery_kwh=number(require(d, "battery_kwh", "track"), "battery_kwh", 1.0, 1000.0),
+        battery_temp_max_c=number(require(d, "battery_temp_max_c", "track"),
+                                  "battery_temp_max_c", 0.0, 150.0),
+        temp_rise_c_per_lap=number(require(d, "temp_rise_c_per_lap", "track"),
+                                   "temp_rise_c_per_lap", 0.0, 20.0),
+        thermal_base=number(require(d, "thermal_base", "track"), "thermal_base", 0.01, 1.0),
+        be_lap_min_kwh=float(be_range[0]), be_lap_max_kwh=float(be_range[1]),
+        thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
+        attack=attack, safety_car=safety,
+        lap_time=LapTimeTable(be_bp, tm_bp, times),
+    )
+
+
+def _attack_mode(am: Any) -> AttackMode:
+    """Table 1 multipliers and the eq. 3 attack-mode limits, validated."""
     attack = AttackMode(
         soc_mult=number(require(am, "soc_mult", "attack_mode"), "attack_mode.soc_mult", 1.0, 2.0),
         temp_mult=number(require(am, "temp_mult", "attack_mode"), "attack_mode.temp_mult",
@@ -120,6 +142,11 @@ def track_from_dict(d: Any) -> Track:
     if attack.min_laps > attack.max_laps:
         raise ConfigError(f"attack_mode.min_laps = {attack.min_laps}: out of range, expected "
                           f"an integer in [1, max_laps = {attack.max_laps}]")
+    return attack
+
+
+def _safety_car(sc: Any) -> SafetyCar:
+    """The SC lap model of section 3.1, validated."""
     safety = SafetyCar(
         lap_time_s=number(require(sc, "lap_time_s", "safety_car"), "safety_car.lap_time_s",
                           1.0, 3600.0),
@@ -132,22 +159,7 @@ def track_from_dict(d: Any) -> Track:
         weight_before=number(require(sc, "weight_before", "safety_car"),
                              "safety_car.weight_before", 0.01, 1.0),
     )
-    return Track(
-        name=str(d["name"]),
-        description=str(d.get("description", "")),
-        source=str(d.get("source", "")),
-        laps=number(require(d, "laps", "track"), "laps", 1, 500, integer=True),
-        battery_kwh=number(require(d, "battery_kwh", "track"), "battery_kwh", 1.0, 1000.0),
-        battery_temp_max_c=number(require(d, "battery_temp_max_c", "track"),
-                                  "battery_temp_max_c", 0.0, 150.0),
-        temp_rise_c_per_lap=number(require(d, "temp_rise_c_per_lap", "track"),
-                                   "temp_rise_c_per_lap", 0.0, 20.0),
-        thermal_base=number(require(d, "thermal_base", "track"), "thermal_base", 0.01, 1.0),
-        be_lap_min_kwh=float(be_range[0]), be_lap_max_kwh=float(be_range[1]),
-        thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
-        attack=attack, safety_car=safety,
-        lap_time=LapTimeTable(be_bp, tm_bp, times),
-    )
+    return safety
 
 
 def track_to_dict(track: Track) -> dict[str, Any]:
@@ -181,6 +193,17 @@ def track_to_dict(track: Track) -> dict[str, Any]:
             "lap_time_s": [[round(float(x), 4) for x in row] for row in np.asarray(lt.lap_time_s)],
         },
     }
+
+
+def track_fingerprint(track: Track) -> str:
+    """sha256 (16 hex digits) of the track's model data: everything the plant reads, not the
+    name, description or source. Tables calibrated for a track record it."""
+    import hashlib
+    import json
+
+    data = {k: v for k, v in track_to_dict(track).items()
+            if k not in ("name", "description", "source")}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def track_yaml(track: Track, header: str = "", extra: dict[str, Any] | None = None) -> str:

@@ -77,7 +77,7 @@ class RaceOutcome:
 
 # -- params ---------------------------------------------------------------------------------
 def _section(doc: dict, node: str) -> dict:
-    for key in (node, "/" + node, "/**"):
+    for key in ("/**/" + node, node, "/" + node, "/**"):
         if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
             return dict(doc[key]["ros__parameters"])
     return {}

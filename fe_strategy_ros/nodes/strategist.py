@@ -5,16 +5,11 @@ with ``decision_time_s`` measured from the CarState callback to the publish call
 strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`): no hidden race
 history, so a restarted strategist takes over from the next lap. Finished races are ignored.
 
-Reuse it in a few lines (see ``aecms_strategist.py``)::
-
-    class MyStrategist(StrategistNode):
-        STRATEGY_PARAMETERS = {"gain": (1.0, "my gain")}      # declared, validated, live
-
-        def build_strategy(self, values):                      # raise ConfigError naming
-            return MyStrategy(values["gain"])                  # the field on bad values
-
-Run as is, ``python -m fe_strategy_ros.nodes.strategist --ros-args -p strategy:=baseline``
-drives any name registered in :mod:`fe_strategy_ros.strategies.registry`.
+A strategist's options are declared once, with its builder (strategies/options.py); this node
+turns each into a ROS parameter. A node for one strategist is a subclass setting ``STRATEGY``
+(see ``aecms_strategist.py``). Run as is,
+``python -m fe_strategy_ros.nodes.strategist --ros-args -p strategy:=baseline`` drives any
+name registered in :mod:`fe_strategy_ros.strategies.registry`.
 """
 
 from __future__ import annotations
@@ -34,17 +29,21 @@ from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.strategies import registry
 
+#: option kind -> ROS parameter type when the option has no default
+_ROS_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER,
+              "bool": Parameter.Type.BOOL, "str": Parameter.Type.STRING,
+              "float_list": Parameter.Type.DOUBLE_ARRAY}
+
 
 class StrategistNode(Node):
-    """Base strategist node. Subclasses set ``STRATEGY_PARAMETERS`` and ``build_strategy``."""
+    """A strategist node: parameter ``strategy`` names a registered strategist, and every option
+    of that strategist (:mod:`fe_strategy_ros.strategies.options`) is a ROS parameter. The
+    strategy is made by ``registry.make_strategy``, exactly as offline; parameter changes
+    rebuild it (validated first, used from the next decision)."""
 
-    #: name -> (default or rclpy Parameter.Type, description); changes rebuild the strategy.
-    STRATEGY_PARAMETERS: dict = {
-        "strategy": ("baseline", "name of a registered core strategy "
-                                 "(strategies.registry: baseline, aecms, dp_policy, ...)"),
-        "strategy_params": ("", "parameter file handed to the strategy factory as params= "
-                                "(empty: none)"),
-    }
+    #: fixed strategist of a subclass (None: read the ``strategy`` parameter)
+    STRATEGY: str | None = None
+    DEFAULT_STRATEGY = "baseline"
 
     def __init__(self, node_name: str = "strategist", **kwargs):
         super().__init__(node_name, **kwargs)
@@ -52,10 +51,23 @@ class StrategistNode(Node):
                                     "track YAML the strategy plans for", read_only=True)
         c.declare(self, "min_command_subscribers", 1, "hold the first command until "
                   "strategy_command has this many subscribers (plant + recorder)", 0, 100)
-        for name, (default, desc) in self.STRATEGY_PARAMETERS.items():
-            c.declare(self, name, default, desc)
+        name = c.declare(self, "strategy", self.STRATEGY or self.DEFAULT_STRATEGY,
+                         f"registered strategist ({', '.join(registry.names())})",
+                         read_only=True)
+        if self.STRATEGY is not None and name != self.STRATEGY:
+            raise ConfigError(f"strategy = {name!r}: this node runs {self.STRATEGY!r} only")
+        self.builder = registry.builder(name)
+        c.declare(self, "strategy_params", "", "parameter file handed to the strategist as "
+                  "its 'params' option (empty: none)", read_only=True)
+        for opt in self.builder.options:
+            default = _ROS_TYPES[opt.kind] if opt.default is None else opt.default
+            ranged = opt.kind in ("float", "int") and None not in (opt.lo, opt.hi)
+            c.declare(self, opt.name, default, f"{opt.description} ({opt.allowed()})",
+                      opt.lo if ranged else None, opt.hi if ranged else None)
         self.track = load_track(self.track_file)
         self.strategy = self.build_strategy(self.strategy_values())
+        for warning in getattr(self.strategy, "warnings", []):
+            self.get_logger().warning(warning)
         self._next_strategy = None
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -75,26 +87,32 @@ class StrategistNode(Node):
         return str(getattr(self.strategy, "name", type(self.strategy).__name__))
 
     def strategy_values(self, overrides: dict | None = None) -> dict:
-        """Current values of STRATEGY_PARAMETERS, with ``overrides`` (name -> value) applied."""
+        """The strategist's options from the current parameters, with ``overrides`` applied
+        (an option whose parameter is unset is left to the strategist's default)."""
         values = {}
-        for name in self.STRATEGY_PARAMETERS:
+        for opt in self.builder.options:
             try:
-                values[name] = self.get_parameter(name).value
+                value = self.get_parameter(opt.name).value
             except ParameterUninitializedException:  # typed, no default, not in the file
-                values[name] = None
+                value = None
+            if hasattr(value, "tolist"):
+                value = value.tolist()
+            elif isinstance(value, tuple):
+                value = list(value)
+            values[opt.name] = value
         values.update(overrides or {})
-        return values
+        extra = self.get_parameter("strategy_params").value
+        if extra and "params" in values and not values["params"]:
+            values["params"] = extra
+        return {k: v for k, v in values.items() if v is not None}
 
     def build_strategy(self, values: dict):
-        """Return the core Strategy for these parameter values (ConfigError if invalid)."""
-        opts = {"params": values["strategy_params"]} if values.get("strategy_params") else {}
-        try:
-            return registry.make_strategy(values["strategy"], self.track, **opts)
-        except KeyError as exc:
-            raise ConfigError(f"strategy = {values['strategy']!r}: {exc.args[0]}") from None
+        """The core strategy for these option values (ConfigError if invalid)."""
+        return self.builder.make(self.track, **values)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        changed = {p.name: p.value for p in params if p.name in self.STRATEGY_PARAMETERS}
+        names = {o.name for o in self.builder.options}
+        changed = {p.name: p.value for p in params if p.name in names}
         if not changed:
             return SetParametersResult(successful=True)
         try:

@@ -7,6 +7,7 @@ import numpy as np
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.options import Builder, Option
 
 
 class EvenSpreadStrategy:
@@ -33,3 +34,9 @@ class EvenSpreadStrategy:
         tm = np.clip(np.nan_to_num(tm, nan=track.thermal_mode_max), track.thermal_mode_min,
                      track.thermal_mode_max)
         return Command(be, tm, np.zeros(st.batch, dtype=np.int64))
+
+
+BUILDER = Builder("baseline", (
+    Option("reserve_kwh", "float", 0.0, "energy held back to the flag [kWh]", 0.0, 1000.0),
+), lambda track, reserve_kwh: EvenSpreadStrategy(reserve_kwh),
+    "even energy spread, TM just enough for T_max, no attack mode")

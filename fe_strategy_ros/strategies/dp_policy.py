@@ -19,7 +19,7 @@ from fe_strategy_ros.solvers.dp.forward import best_command
 from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
-from fe_strategy_ros.strategies.registry import register
+from fe_strategy_ros.strategies.options import Builder, Option
 
 #: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
 POLICY_GRID = DPGrid(21, 210, 61, 7)
@@ -48,7 +48,7 @@ def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
 
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
               temp_floor_c: float | None = 5.0, refine: int = 4, reserve_sc_laps: float = 0.0,
-              **_) -> TablePolicyStrategy:
+              ) -> TablePolicyStrategy:
     """Deterministic DP for a no-SC future as a closed-loop policy.
 
     ``reserve_sc_laps`` keeps enough energy for that many SC laps above the no-SC floor.
@@ -60,7 +60,7 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
 
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
                temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, **_) -> TablePolicyStrategy:
+               hazard: SCHazard | None = None) -> TablePolicyStrategy:
     """Stochastic-DP policy; hazard defaults to the generator's SC statistics."""
     hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
     tables = backward_stochastic(track, hazard, DPGrid.parse(grid), t_ref_c, temp_floor_c,
@@ -68,5 +68,20 @@ def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 
     return TablePolicyStrategy(tables, refine, "sdp")
 
 
-register("dp_policy", dp_policy)
-register("sdp", sdp_policy)
+_COMMON = (
+    Option("grid", "str", "21,210,61,7", "DP grid of the value tables: a preset (paper, fine, "
+           "coarse) or BE,SOC,T,TM point counts"),
+    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", -30.0, 80.0),
+    Option("temp_floor_c", "float", 5.0, "coldest battery temperature the tables cover [C]",
+           -30.0, 80.0),
+    Option("refine", "int", 4, "the lookahead searches a control set this many times finer",
+           1, 16),
+)
+DP_POLICY = Builder("dp_policy", _COMMON + (
+    Option("reserve_sc_laps", "float", 0.0, "energy held back for this many SC laps", 0.0,
+           100.0),
+), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future")
+SDP = Builder("sdp", _COMMON + (
+    Option("penalty_s", "float", 100.0, "price of not finishing [s] (plus 50 s per kWh or C "
+           "of violation)", 0.0, 1e6),
+), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)")

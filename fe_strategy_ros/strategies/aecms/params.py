@@ -29,10 +29,14 @@ from typing import Any
 
 import numpy as np
 
+from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, vector
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
 NODE_NAME = "aecms_strategist"
+#: the file's key: the node of that name under any namespace (rcl wildcard syntax)
+NODE_KEY = "/**/" + NODE_NAME
+TABLE_KEYS = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints")
 S_RANGE = "[0, 1)"
 
 
@@ -79,8 +83,8 @@ def tables_from_parameters(mapping: Mapping[str, Any]) -> EquivalenceTables:
 
 def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
     """The non-table options, validated, with defaults."""
-    out: dict[str, Any] = {"safety_layer": True, "n_be": 33, "n_tm": 31, "track_file": "",
-                           "sc_reserve_laps": 0}
+    out: dict[str, Any] = {"safety_layer": True, "n_be": 33, "n_tm": 31, "sc_reserve_laps": 0,
+                           "calibrated_track": "", "calibrated_track_fingerprint": ""}
     if "safety_layer" in mapping:
         v = mapping["safety_layer"]
         if not isinstance(v, bool):
@@ -91,26 +95,36 @@ def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
                               ("safety_sc_reserve_laps", "sc_reserve_laps", 0, 1000)):
         if key in mapping:
             out[name] = number(mapping[key], key, lo, hi, integer=True)
-    if "track_file" in mapping:
-        out["track_file"] = str(mapping["track_file"])
+    for key in ("calibrated_track", "calibrated_track_fingerprint"):
+        if key in mapping:
+            if not isinstance(mapping[key], str):
+                raise ConfigError(f"{key} = {mapping[key]!r}: expected a string")
+            out[key] = mapping[key]
     return out
+
+
+def read_params_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """The ``ros__parameters`` of the strategist in a params YAML (keyed ``/**/<node>``,
+    ``<node>``, ``/<node>`` or ``/**``), as a new dict."""
+    p = Path(path)
+    data = read_yaml(p, "parameter file")
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"parameter file {p}: expected a mapping '{NODE_KEY}:'")
+    for key in ("/**/" + node_name, node_name, "/" + node_name, "/**"):
+        node = data.get(key)
+        if isinstance(node, Mapping) and isinstance(node.get("ros__parameters"), Mapping):
+            return dict(node["ros__parameters"])
+    raise ConfigError(f"parameter file {p}: {NODE_KEY}.ros__parameters: missing "
+                      f"(required mapping)")
 
 
 def load_params(path: str | Path, node_name: str = NODE_NAME):
     """Read a params YAML -> ``(EquivalenceTables, options)``; errors name the field."""
-    p = Path(path)
-    data = read_yaml(p, "parameter file")
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"parameter file {p}: expected a mapping '{node_name}:'")
-    node = data.get(node_name, data.get("/**"))
-    if not isinstance(node, Mapping) or not isinstance(node.get("ros__parameters"), Mapping):
-        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters: missing "
-                          f"(required mapping)")
-    params = node["ros__parameters"]
+    params = read_params_mapping(path, node_name)
     try:
         return tables_from_parameters(params), options_from_parameters(params)
     except ConfigError as exc:
-        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters.{exc}") from None
+        raise ConfigError(f"parameter file {path}: ros__parameters.{exc}") from None
 
 
 def _floats(values) -> str:
@@ -122,8 +136,9 @@ def _floats(values) -> str:
     return "[" + ", ".join(out) + "]"
 
 
-def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True, track_file: str = "",
-                    n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> dict[str, Any]:
+def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
+                    track: Track | None = None, n_be: int = 33, n_tm: int = 31,
+                    sc_reserve_laps: int = 0) -> dict[str, Any]:
     """The ``ros__parameters`` mapping (plain Python types) of a table pair."""
     if tables.n_tables != 1:
         raise ValueError("a parameter file holds exactly one table pair")
@@ -136,21 +151,23 @@ def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True, track_
         "safety_layer": bool(safety_layer),
         "candidate_be_points": int(n_be),
         "candidate_tm_points": int(n_tm),
-        "track_file": str(track_file),
+        "calibrated_track": track.name if track else "",
+        "calibrated_track_fingerprint": track_fingerprint(track) if track else "",
         "safety_sc_reserve_laps": int(sc_reserve_laps),
     }
 
 
-def params_yaml(tables: EquivalenceTables, safety_layer: bool = True, track_file: str = "",
-                header: str = "", node_name: str = NODE_NAME, n_be: int = 33, n_tm: int = 31,
-                sc_reserve_laps: int = 0) -> str:
-    """The params YAML text (``header`` lines become ``#`` comments)."""
-    d = parameters_dict(tables, safety_layer, track_file, n_be, n_tm, sc_reserve_laps)
+def params_yaml(tables: EquivalenceTables, safety_layer: bool = True,
+                track: Track | None = None, header: str = "", node_key: str = NODE_KEY,
+                n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> str:
+    """The params YAML text (``header`` lines become ``#`` comments), keyed ``/**/<node>`` so
+    it binds under any namespace; ``track`` binds the tables to the track they are for."""
+    d = parameters_dict(tables, safety_layer, track, n_be, n_tm, sc_reserve_laps)
     lines = [f"# {h}".rstrip() for h in header.strip().splitlines()] if header else []
     lines += [
         "# s_soc, s_t: 125 values each, C order over (soc, temp, lap): "
         "index = 25 * i_soc + 5 * i_temp + i_lap",
-        f"{node_name}:",
+        f"{node_key}:",
         "  ros__parameters:",
         f"    s_soc: {_floats(d['s_soc'])}",
         f"    s_t: {_floats(d['s_t'])}",
@@ -160,7 +177,8 @@ def params_yaml(tables: EquivalenceTables, safety_layer: bool = True, track_file
         f"    safety_layer: {'true' if d['safety_layer'] else 'false'}",
         f"    candidate_be_points: {d['candidate_be_points']}",
         f"    candidate_tm_points: {d['candidate_tm_points']}",
-        f"    track_file: {json.dumps(d['track_file'])}",
+        f"    calibrated_track: {json.dumps(d['calibrated_track'])}",
+        f"    calibrated_track_fingerprint: {json.dumps(d['calibrated_track_fingerprint'])}",
     ]
     if d["safety_sc_reserve_laps"] > 0:
         lines.append(f"    safety_sc_reserve_laps: {d['safety_sc_reserve_laps']}")

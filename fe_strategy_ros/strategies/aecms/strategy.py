@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_strategy_ros.core import attack, resources
+from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
@@ -119,29 +119,3 @@ class AecmsStrategy:
         be = np.where(ok, grid.be_lap_kwh[bi], be_safe)
         tm = np.where(ok, grid.thermal_mode[tj], tm_safe)
         return Command(be, tm, am)
-
-
-
-
-def factory(track: Track, params=None, safety_layer=None, sc_reserve_laps=None,
-            **_ignored) -> AecmsStrategy:
-    """Registry factory: load the parameter file (default ``config/aecms_marrakesh.yaml``)."""
-    from fe_strategy_ros.strategies.aecms.params import load_params
-
-    tables, options = load_params(params or resources.default_aecms_params())
-    if safety_layer is None:
-        safety_layer = options.get("safety_layer", True)
-    if sc_reserve_laps is None:
-        sc_reserve_laps = options.get("sc_reserve_laps", 0)
-    return AecmsStrategy(track, tables, safety_layer=bool(safety_layer),
-                         n_be=int(options.get("n_be", 33)), n_tm=int(options.get("n_tm", 31)),
-                         sc_reserve_laps=int(sc_reserve_laps))
-
-
-def _register() -> None:
-    from fe_strategy_ros.strategies import registry
-
-    registry.register("aecms", factory)
-
-
-_register()

@@ -1,0 +1,91 @@
+"""The one way to make the A-ECMS strategist: from a params file, or from the same values given
+one by one (what the ROS node declares as parameters), with per-option overrides.
+
+The option names are the params file's keys, so ``--ros-args --params-file P.yaml`` and
+``make_strategy("aecms", track, params="P.yaml")`` mean the same thing. Tables carry the track
+they were calibrated for (``calibrated_track``, ``calibrated_track_fingerprint``): using them on
+another track is refused unless ``allow_track_mismatch`` is set, which is then reported in the
+strategy's ``warnings``.
+"""
+
+from __future__ import annotations
+
+from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.track import Track, track_fingerprint
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.strategies.aecms.params import (
+    TABLE_KEYS,
+    options_from_parameters,
+    read_params_mapping,
+    tables_from_parameters,
+)
+from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
+from fe_strategy_ros.strategies.options import Builder, Option
+
+_TABLE_HELP = {
+    "s_soc": "s_SOC at the breakpoint grid (125 doubles, index [soc][temp][lap], C order)",
+    "s_t": "s_T at the breakpoint grid (125 doubles)",
+    "soc_breakpoints": "SOC breakpoints of the tables (increasing)",
+    "temp_breakpoints_c": "battery temperature breakpoints [C] (increasing)",
+    "lap_breakpoints": "lap breakpoints (increasing)",
+}
+
+OPTIONS = (
+    Option("params", "str", "", "A-ECMS params file (written by fe-strategy calibrate); empty: "
+           "the tables given as options, else the shipped Marrakesh tables"),
+    *(Option(k, "float_list", None, _TABLE_HELP[k]) for k in TABLE_KEYS),
+    Option("safety_layer", "bool", None, "mask commands that would break SOC(N) > 0 or "
+           "T(N) <= T_max (default: the params file's value)"),
+    Option("candidate_be_points", "int", None, "BE_lap candidates searched per decision", 2, 1001),
+    Option("candidate_tm_points", "int", None, "thermal-mode candidates per decision", 2, 1001),
+    Option("safety_sc_reserve_laps", "int", None, "safety layer: energy reserve for an SC of "
+           "this many laps (default: the params file's value, 0)", 0, 1000),
+    Option("calibrated_track", "str", None, "track the tables were calibrated for"),
+    Option("calibrated_track_fingerprint", "str", None, "fingerprint of that track's data"),
+    Option("allow_track_mismatch", "bool", False, "use tables calibrated for another track "
+           "(reported as a warning)"),
+)
+
+
+def build(track: Track, params: str, allow_track_mismatch: bool, **values) -> AecmsStrategy:
+    """The strategist for ``track`` (options as in :data:`OPTIONS`, already validated)."""
+    given = {k: v for k, v in values.items() if v is not None}
+    tables_given = [k for k in TABLE_KEYS if k in given]
+    if params or not tables_given:
+        mapping = read_params_mapping(params or resources.default_aecms_params())
+        mapping.update(given)
+    elif len(tables_given) != len(TABLE_KEYS):
+        missing = [k for k in TABLE_KEYS if k not in given]
+        raise ConfigError(f"aecms.{missing[0]}: missing (the tables are given as options, so "
+                          f"all of {', '.join(TABLE_KEYS)} are required)")
+    else:
+        mapping = given
+    tables = tables_from_parameters(mapping)
+    opts = options_from_parameters(mapping)
+    warnings = check_binding(track, opts, allow_track_mismatch)
+    strat = AecmsStrategy(track, tables, safety_layer=opts["safety_layer"], n_be=opts["n_be"],
+                          n_tm=opts["n_tm"], sc_reserve_laps=opts["sc_reserve_laps"])
+    strat.warnings = warnings
+    return strat
+
+
+def check_binding(track: Track, opts: dict, allow: bool) -> list[str]:
+    """Refuse tables calibrated for another track (or warn, with ``allow``)."""
+    name, fp = opts.get("calibrated_track") or "", opts.get("calibrated_track_fingerprint") or ""
+    if not fp:
+        return [f"A-ECMS tables are not bound to a track (no calibrated_track_fingerprint): "
+                f"cannot check that they were calibrated for {track.name}"]
+    have = track_fingerprint(track)
+    if fp == have:
+        return []
+    why = (f"aecms.calibrated_track_fingerprint = {fp!r}: the tables were calibrated for track "
+           f"{name or '?'!r}, not for {track.name!r} (fingerprint {have})")
+    if not allow:
+        raise ConfigError(f"{why}; calibrate tables for this track with 'fe-strategy "
+                          f"calibrate --track {track.name} --out aecms_{track.name}.yaml', or "
+                          f"allow the mismatch explicitly (allow_track_mismatch / "
+                          f"--allow-track-mismatch)")
+    return [f"track mismatch allowed: {why}"]
+
+
+BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables")

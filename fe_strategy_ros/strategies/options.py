@@ -1,0 +1,110 @@
+"""Strategist options as data: one declaration per option, used by the CLI, the studies and the
+ROS nodes alike (a node declares one ROS parameter per option), so no path can drop one.
+
+A :class:`Builder` is a strategist's name, its options and the function that makes it. Every
+option given is checked (unknown name, type, range, choices) before anything is built; the
+error names ``<strategist>.<option>``, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.core.validation import ConfigError
+
+#: option kinds and what they accept
+KINDS = ("float", "int", "bool", "str", "float_list")
+
+
+@dataclass(frozen=True)
+class Option:
+    """One option: ``default`` None means "not set" (the builder decides)."""
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.kind in ("float", "int", "float_list"):
+            what = {"float": "a number", "int": "an integer",
+                    "float_list": "a list of numbers"}[self.kind]
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            return f"{what} in [{lo}, {hi}]"
+        return {"bool": "true or false", "str": "a string"}[self.kind]
+
+    def check(self, value: Any, where: str) -> Any:
+        """The value converted to the option's kind, or ConfigError naming ``where``."""
+        if value is None:
+            return None
+        bad = ConfigError(f"{where} = {value!r}: expected {self.allowed()}")
+        if self.kind == "bool":
+            if not isinstance(value, (bool, np.bool_)):
+                raise bad
+            return bool(value)
+        if self.kind == "str":
+            if not isinstance(value, str):
+                raise bad
+            if self.choices and value not in self.choices:
+                raise bad
+            return value
+        if self.kind == "float_list":
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+                raise bad
+            vals = [self._number(v, bad) for v in value]
+            return [float(v) for v in vals]
+        v = self._number(value, bad)
+        if self.kind == "int":
+            if float(v) != int(v):
+                raise bad
+            return int(v)
+        return float(v)
+
+    def _number(self, value: Any, bad: ConfigError) -> float:
+        if isinstance(value, (bool, np.bool_)) or not isinstance(
+                value, (int, float, np.integer, np.floating)):
+            raise bad
+        if not math.isfinite(float(value)):
+            raise bad
+        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            raise bad
+        return value
+
+
+@dataclass(frozen=True)
+class Builder:
+    """A strategist: its registry name, options, and ``build(track, **options) -> Strategy``."""
+
+    name: str
+    options: tuple[Option, ...]
+    build: Callable[..., Any]
+    description: str = ""
+
+    def option(self, name: str) -> Option:
+        for o in self.options:
+            if o.name == name:
+                return o
+        raise ConfigError(f"{self.name}.{name}: unknown option, expected one of "
+                          f"{', '.join(o.name for o in self.options) or '(none)'}")
+
+    def validate(self, given: Mapping[str, Any]) -> dict[str, Any]:
+        """Every option with its default, ``given`` checked and applied."""
+        values = {o.name: o.default for o in self.options}
+        for key, value in given.items():
+            values[key] = self.option(key).check(value, f"{self.name}.{key}")
+        return values
+
+    def make(self, track: Track, **given: Any):
+        return self.build(track, **self.validate(given))
