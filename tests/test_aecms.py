@@ -191,3 +191,26 @@ def test_sc_reserve_absorbs_a_late_safety_car(track):
     res = simulate(track, batch, AecmsStrategy(track, tabs, safety_layer=True,
                                                sc_reserve_laps=3))
     assert res.feasible[0]
+
+
+def test_safety_caps_count_the_extra_energy_and_heat_of_forced_attack_laps(track):
+    """Activating (AM = 1) makes the next lap an attack lap: the energy and heating caps of AM = 1
+    are lower than those of AM = 0 by exactly the attack multipliers' extra on min_laps laps at
+    BE_min / TM_max (section 2, Table 1); a car already in its last allowed attack lap has no
+    forced lap left."""
+    from fe_strategy_ros.strategies.aecms import safety
+
+    soc, temp = np.array([0.4]), np.array([40.0])
+    cap_s, cap_t = safety.caps(track, 20, soc, temp, np.array([0]), np.array([False]))
+    rules = track.attack
+    extra_kwh = rules.min_laps * (rules.soc_mult - 1.0) * track.be_lap_min_kwh
+    h_min = track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max
+    extra_c = rules.min_laps * (rules.temp_mult - 1.0) * h_min
+    assert (cap_s[0, 0] - cap_s[0, 1]) * track.battery_kwh == pytest.approx(extra_kwh, rel=1e-12)
+    assert cap_t[0, 0] - cap_t[0, 1] == pytest.approx(extra_c, rel=1e-12)
+    laps_after = track.laps - 20
+    assert cap_s[0, 0] * track.battery_kwh == pytest.approx(
+        soc[0] * track.battery_kwh - laps_after * track.be_lap_min_kwh, rel=1e-12)
+    # an attack lap when min_laps (1) are already done forces nothing more
+    cap_s2, _ = safety.caps(track, 20, soc, temp, np.array([2]), np.array([False]))
+    assert cap_s2[0, 2] == pytest.approx(cap_s[0, 0], rel=1e-12)

@@ -13,9 +13,10 @@ def cells():
     return dp_table3(load_track("marrakesh"), "paper")
 
 
-def test_every_table3_dp_cell_within_one_percent(cells):
+def test_every_table3_dp_cell_within_the_claimed_0_3_percent(cells):
+    """README and docs/model.md claim every cell within 0.29 %: the test holds the claim."""
     err = (cells - PAPER_DP_S) / PAPER_DP_S
-    assert np.all(np.abs(err) <= 0.01), err
+    assert np.all(np.abs(err) <= 0.003), err
 
 
 def test_table3_ordering(cells):

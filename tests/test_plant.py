@@ -59,8 +59,10 @@ def test_table1_attack_lap_multipliers(track):
     assert r.state.battery_temp_c[0] == pytest.approx(
         st.battery_temp_c[0] + 1.023 * track.temp_rise_c_per_lap * 0.95 ** 2.0)
     assert r.lap_time_s[0] == pytest.approx(0.983 * track.lap_time(1.6, 2.0))
-    # up to 2.16 kWh drawn in attack mode (section 2)
-    assert 1.079 * track.be_lap_max_kwh == pytest.approx(2.158)
+    # up to 2.16 kWh drawn in attack mode (section 2): what the plant draws at BE max
+    st2 = drive(track, drive(track, at_lap(track, 3), 1.5, 1.0, 1).state, 2.0, 0.0, 2).state
+    st1 = drive(track, at_lap(track, 3), 1.5, 1.0, 1).state
+    assert st2.energy_used_kwh[0] - st1.energy_used_kwh[0] == pytest.approx(2.158)
 
 
 def test_lap_time_table_monotone(track):
@@ -155,6 +157,11 @@ def test_nan_and_out_of_range_commands_are_replaced_and_flagged(track):
 
 
 def test_end_of_race_checks(track):
+    # SOC(N) > 0 is checked with a float slack of 1e-9 only: 1 Wh short is a DNF
+    ok, _ = end_of_race_check(track, np.array([-1e-12, -1e-6, -2e-5]), np.full(3, 50.0))
+    assert ok.tolist() == [True, False, False]
+    ok, _ = end_of_race_check(track, np.full(2, 0.5), np.array([58.0 + 1e-12, 58.0 + 1e-6]))
+    assert ok.tolist() == [True, False]
     ok, why = end_of_race_check(track, np.array([0.01, -0.01, 0.2]), np.array([57.0, 50.0, 58.5]))
     assert ok.tolist() == [True, False, False]
     assert why[0] == ""

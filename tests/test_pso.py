@@ -37,10 +37,33 @@ def test_same_seed_same_calibration(track, cost):
     assert [h["best_cost_s"] for h in a.history] == [h["best_cost_s"] for h in b.history]
     assert not np.array_equal(a.gbest_x, c.gbest_x)
     assert len(a.history) == 3
-    # best cost never increases; positions stay in the bounds
-    best = [h["best_cost_s"] for h in a.history]
-    assert best == sorted(best, reverse=True)
+    # positions stay in the bounds
     assert np.all(a.x >= lo) and np.all(a.x <= hi)
+
+
+def test_global_best_is_the_best_position_ever_evaluated(track, cost):
+    """After every iteration g_best is the cheapest of all positions evaluated so far, and its
+    cost is what the cost function says for it (not merely a non-increasing number)."""
+    lo, hi = np.zeros(8), np.ones(8)
+    seen: list[tuple[float, np.ndarray]] = []
+
+    def rugged(x):  # many local minima: later iterations are often worse than earlier ones
+        return np.sin(40.0 * x).sum(axis=1) + 0.1 * x.sum(axis=1)
+
+    def recording(x):
+        c = rugged(x)
+        seen.extend(zip(c.tolist(), x.copy(), strict=True))
+        return c
+
+    rng = np.random.default_rng(5)
+    cfg = PsoConfig(swarm=10, iters=8)
+    st = init_state(rng, cfg, lo, hi, recording)
+    for _ in range(7):
+        st = step(rng, st, cfg, lo, hi, recording)
+        best_cost, best_x = min(seen, key=lambda cx: cx[0])
+        assert st.gbest_cost == best_cost
+        np.testing.assert_array_equal(st.gbest_x, best_x)
+        assert rugged(st.gbest_x[None])[0] == st.gbest_cost
 
 
 def test_checkpoint_resume_matches_uninterrupted(track, cost, tmp_path):
