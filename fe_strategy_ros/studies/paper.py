@@ -63,8 +63,12 @@ def table3(track: Track, tables: EquivalenceTables, grid: str = "paper",
            safety_layer: bool = True, progress: bool = True, n_be: int = 33,
            n_tm: int = 31, sc_reserve_laps: int = 0) -> dict:
     """12 rows: DP and A-ECMS race time and gap %, with safety layer as selected and both."""
+    from fe_strategy_ros.studies.montecarlo import race_time_track
+
     scens = paper_scenarios()
     dp = solve_dp(track, scens, grid, progress)
+    # the least race time the car could drive knowing the SC laps (mu_SC = 1)
+    least = solve_dp(race_time_track(track), scens, grid, progress, desc="DP (mu_SC = 1)")
     logs = {on: run_aecms(track, tables, scens, on, n_be, n_tm, sc_reserve_laps if on else 0)
             for on in (True, False)}
     rows = []
@@ -73,31 +77,37 @@ def table3(track: Track, tables: EquivalenceTables, grid: str = "paper",
         p_dp, p_ae = PAPER_TABLE3[(s.t0_c, start)]
         d = dp[i]
         dp_t = d.race_time_s if d.feasible else float("nan")
+        least_t = least[i].race_time_s if least[i].feasible else float("nan")
         row = {"label": s.label(), "t0_c": s.t0_c, "sc_start_lap": start,
                "sc_laps": s.sc_periods[0][1] if s.sc_periods else 0,
-               "dp_race_time_s": dp_t, "dp_feasible": bool(d.feasible)}
+               "dp_race_time_s": dp_t, "dp_feasible": bool(d.feasible),
+               "least_race_time_s": least_t}
         for on, log in logs.items():
             key = "on" if on else "off"
             t = float(log.race_time_s[i])
             row[f"aecms_safety_{key}_race_time_s"] = t
             row[f"aecms_safety_{key}_feasible"] = bool(log.feasible[i])
             row[f"aecms_safety_{key}_gap_pct"] = _gap(t, dp_t)
+            row[f"aecms_safety_{key}_gap_to_least_pct"] = _gap(t, least_t)
             row[f"aecms_safety_{key}_final_soc"] = float(log.soc[i, -1])
             row[f"aecms_safety_{key}_final_temp_c"] = float(log.battery_temp_c[i, -1])
         sel = "on" if safety_layer else "off"
         row["aecms_race_time_s"] = row[f"aecms_safety_{sel}_race_time_s"]
         row["gap_pct"] = row[f"aecms_safety_{sel}_gap_pct"]
+        row["gap_to_least_pct"] = row[f"aecms_safety_{sel}_gap_to_least_pct"]
         row["feasible"] = bool(row[f"aecms_safety_{sel}_feasible"] and d.feasible)
         row.update(paper_dp_s=p_dp, paper_aecms_s=p_ae, paper_gap_pct=(p_ae - p_dp) / p_dp * 100)
         rows.append(row)
     summary = {}
     for key in ("on", "off"):
-        gaps = [r[f"aecms_safety_{key}_gap_pct"] for r in rows]
         ok = [r[f"aecms_safety_{key}_feasible"] for r in rows]
-        g = [x for x, f in zip(gaps, ok, strict=True) if f and x is not None]
-        summary[f"safety_{key}"] = {"max_gap_pct": max(g) if g else None,
-                                    "mean_gap_pct": float(np.mean(g)) if g else None,
-                                    "n_feasible": int(sum(ok))}
+        out = {"n_feasible": int(sum(ok)), "n_scenarios": len(rows)}
+        for name, col in (("", "gap_pct"), ("_to_least", "gap_to_least_pct")):
+            gaps = [r[f"aecms_safety_{key}_{col}"] for r in rows]
+            g = [x for x, f in zip(gaps, ok, strict=True) if f and x is not None]
+            out[f"max_gap{name}_pct"] = max(g) if g else None
+            out[f"mean_gap{name}_pct"] = float(np.mean(g)) if g else None
+        summary[f"safety_{key}"] = out
     return {"track": track.name, "grid": grid, "safety_layer": safety_layer,
             "sc_reserve_laps": sc_reserve_laps, "rows": rows,
             "summary": summary, "dp_compute_time_s": [d.compute_time_s for d in dp],
@@ -108,10 +118,17 @@ def table3_markdown(res: dict) -> str:
     sel = "on" if res["safety_layer"] else "off"
     lines = [f"# Table 3: DP vs A-ECMS, {res['track']} (DP grid {res['grid']}, "
              f"safety layer {sel})", "",
-             "Race time (ERT) [s]. Paper = Anselma 2022 Table 3. Gap = (A-ECMS - DP) / DP.", "",
-             "| scenario | DP | A-ECMS | gap % | feasible | safety off: A-ECMS | gap % | "
-             "paper DP | paper A-ECMS | paper gap % |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "Race time (ERT) [s]. Paper = Anselma 2022 Table 3. Two gaps, labelled by what they "
+             "are measured against:", "",
+             "- **gap to least %** = (A-ECMS - least) / least, least = the clairvoyant DP with "
+             "mu_SC = 1: the least race time the car could drive knowing the SC laps.",
+             "- **gap to weighted DP %** = (A-ECMS - DP) / DP, DP = the race time of the "
+             "mu_SC-weighted DP of eq. 3 (the paper's convention; that DP is slower than the "
+             "least race time when an SC comes).", "",
+             "| scenario | least s | weighted DP s | A-ECMS s | gap to least % | gap to "
+             "weighted DP % | feasible | safety off: A-ECMS s | gap to least % | paper DP | "
+             "paper A-ECMS | paper gap % |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(x, nd=1):
         return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
@@ -119,17 +136,22 @@ def table3_markdown(res: dict) -> str:
     for r in res["rows"]:
         off_ok = "" if r["aecms_safety_off_feasible"] else " (INFEASIBLE)"
         lines.append(
-            f"| {r['label']} | {f(r['dp_race_time_s'])} | {f(r['aecms_race_time_s'])} | "
+            f"| {r['label']} | {f(r['least_race_time_s'])} | {f(r['dp_race_time_s'])} | "
+            f"{f(r['aecms_race_time_s'])} | {f(r['gap_to_least_pct'], 2)} | "
             f"{f(r['gap_pct'], 2)} | {'yes' if r['feasible'] else 'NO'} | "
             f"{f(r['aecms_safety_off_race_time_s'])}{off_ok} | "
-            f"{f(r['aecms_safety_off_gap_pct'], 2)} | {r['paper_dp_s']:.1f} | "
+            f"{f(r['aecms_safety_off_gap_to_least_pct'], 2)} | {r['paper_dp_s']:.1f} | "
             f"{r['paper_aecms_s']:.1f} | {r['paper_gap_pct']:.2f} |")
     lines.append("")
     for key, s in res["summary"].items():
-        lines.append(f"- {key.replace('_', ' ')}: max gap {f(s['max_gap_pct'], 2)} %, mean gap "
-                     f"{f(s['mean_gap_pct'], 2)} %, feasible {s['n_feasible']}/12")
+        lines.append(f"- {key.replace('_', ' ')}, over the {s['n_feasible']} of "
+                     f"{s['n_scenarios']} races finished: gap to least mean "
+                     f"{f(s['mean_gap_to_least_pct'], 2)} % (max {f(s['max_gap_to_least_pct'], 2)} "
+                     f"%); gap to weighted DP mean {f(s['mean_gap_pct'], 2)} % (max "
+                     f"{f(s['max_gap_pct'], 2)} %)")
     paper = [r["paper_gap_pct"] for r in res["rows"]]
-    lines.append(f"- paper: max gap {max(paper):.2f} %, mean gap {np.mean(paper):.2f} %")
+    lines.append(f"- paper (its gap to its weighted DP), 12 races: max {max(paper):.2f} %, mean "
+                 f"{np.mean(paper):.2f} %")
     return "\n".join(lines) + "\n"
 
 
