@@ -24,8 +24,8 @@ class LapTimeTable:
         be = np.asarray(be_lap_kwh, dtype=float)
         tm = np.asarray(thermal_mode, dtype=float)
         be, tm = np.broadcast_arrays(be, tm)
-        i, wi = _bracket(self.be_lap_kwh, be)
-        j, wj = _bracket(self.thermal_mode, tm)
+        i, wi = bracket(self.be_lap_kwh, be)
+        j, wj = bracket(self.thermal_mode, tm)
         t = self.lap_time_s
         return ((1 - wi) * (1 - wj) * t[i, j] + wi * (1 - wj) * t[i + 1, j]
                 + (1 - wi) * wj * t[i, j + 1] + wi * wj * t[i + 1, j + 1])
@@ -38,9 +38,10 @@ class LapTimeTable:
         return float(wi @ self.lap_time_s @ wj / (wi.sum() * wj.sum()))
 
 
-def _bracket(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the left breakpoint and the fractional weight towards the right one."""
-    xc = np.clip(x, grid[0], grid[-1])
+def bracket(grid: np.ndarray, x) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the left breakpoint and the fractional weight towards the right one (x clipped
+    to the grid): linear interpolation in the lap-time table and the A-ECMS tables."""
+    xc = np.clip(np.asarray(x, dtype=float), grid[0], grid[-1])
     i = np.clip(np.searchsorted(grid, xc, side="right") - 1, 0, len(grid) - 2)
     w = (xc - grid[i]) / (grid[i + 1] - grid[i])
     return i, w

@@ -64,6 +64,11 @@ class Track:
     description: str = ""
     source: str = ""
 
+    @property
+    def min_heating_c_per_lap(self) -> float:
+        """Least heating of a racing lap: eq. 2 at the maximum thermal mode (AM = 0)."""
+        return self.temp_rise_c_per_lap * self.thermal_base ** self.thermal_mode_max
+
     def with_changes(self, **kwargs: Any) -> Track:
         """A copy with some fields replaced (used by the model fit)."""
         return replace(self, **kwargs)

@@ -16,7 +16,11 @@ import numpy as np
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
+from fe_strategy_ros.strategies.aecms.controller import (
+    N_BE_DEFAULT,
+    N_TM_DEFAULT,
+    CandidateGrid,
+)
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy, candidate_grid
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
@@ -49,8 +53,8 @@ class SwarmCost:
     """J_PSO for a swarm ``[P, 250]`` -> ``[P]`` seconds (12 paper races per particle)."""
 
     def __init__(self, track: Track, scenarios=None, safety_layer: bool = True,
-                 weighted: bool = False, chunk: int = 250, n_be: int = 33, n_tm: int = 31,
-                 breakpoints: dict | None = None, graded: bool = True):
+                 weighted: bool = False, chunk: int = 250, n_be: int = N_BE_DEFAULT,
+                 n_tm: int = N_TM_DEFAULT, breakpoints: dict | None = None, graded: bool = True):
         self.track = track
         self.scen = ScenarioBatch.from_scenarios(list(scenarios or paper_scenarios()),
                                                  track.laps)

@@ -18,6 +18,7 @@ import numpy as np
 from fe_strategy_ros.core.track import Track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, run_pso
+from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
 
@@ -37,7 +38,7 @@ def _paths(out: str | Path, checkpoint: str | Path | None):
 def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig, seed: int,
               safety_layer: bool = True, weighted: bool = False, resume: bool = False,
               checkpoint: str | Path | None = None, progress: bool = True,
-              n_be: int = 33, n_tm: int = 31, s_t_max: float = 0.5,
+              n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT, s_t_max: float = 0.5,
               graded: bool = True) -> dict:
     """Run the PSO (or resume it); returns the tables, the params-file header and the history
     (the CLI writes them: params YAML, ``.history.json``, ``.png``)."""

@@ -13,6 +13,7 @@ from fe_strategy_ros.core.scenarios import (
     paper_scenarios,
 )
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
@@ -36,7 +37,8 @@ def _progress(it, enabled: bool, **kw):
 
 
 def run_aecms(track: Track, tables: EquivalenceTables, scenarios: list[Scenario],
-              safety_layer: bool, n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0):
+              safety_layer: bool, n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT,
+              sc_reserve_laps: int = 0):
     """All scenarios in one batched simulation -> RaceLog."""
     batch = ScenarioBatch.from_scenarios(scenarios, track.laps)
     strat = AecmsStrategy(track, tables, safety_layer=safety_layer, n_be=n_be, n_tm=n_tm,
@@ -60,8 +62,8 @@ def _gap(a: float, d: float) -> float | None:
 
 
 def table3(track: Track, tables: EquivalenceTables, grid: str = "paper",
-           safety_layer: bool = True, progress: bool = True, n_be: int = 33,
-           n_tm: int = 31, sc_reserve_laps: int = 0) -> dict:
+           safety_layer: bool = True, progress: bool = True, n_be: int = N_BE_DEFAULT,
+           n_tm: int = N_TM_DEFAULT, sc_reserve_laps: int = 0) -> dict:
     """12 rows: DP and A-ECMS race time and gap %, with safety layer as selected and both."""
     from fe_strategy_ros.studies.montecarlo import race_time_track
 
@@ -159,8 +161,10 @@ FIGURE_CASES = ((None, "Fig. 11"), (7, "Fig. 8"), (15, "Fig. 9"), (23, "Fig. 10"
 
 
 def figure_races(track: Track, tables: EquivalenceTables, grid: str = "paper",
-                 safety_layer: bool = True, t0_c: float = 26.0, progress: bool = True,
-                 n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> list[dict]:
+                 safety_layer: bool = True, t0_c: float = 26.0,
+                     progress: bool = True,
+                 n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT,
+                 sc_reserve_laps: int = 0) -> list[dict]:
     """Per-lap DP and A-ECMS races at T0 = 26 C for each SC case of Figs. 8-11."""
     scens = [Scenario(t0_c, () if s is None else ((s, 3),)) for s, _ in FIGURE_CASES]
     dp = solve_dp(track, scens, grid, progress)
@@ -176,8 +180,8 @@ def figure_races(track: Track, tables: EquivalenceTables, grid: str = "paper",
 
 
 def generalise(track: Track, tables: EquivalenceTables, n: int, seed: int,
-               grid: str = "paper", progress: bool = True, n_be: int = 33,
-               n_tm: int = 31, distribution: ScenarioDistribution | None = None,
+               grid: str = "paper", progress: bool = True, n_be: int = N_BE_DEFAULT,
+               n_tm: int = N_TM_DEFAULT, distribution: ScenarioDistribution | None = None,
                sc_reserve_laps: tuple[int, ...] = ()) -> dict:
     """Shipped tables on ``n`` seeded random scenarios; clairvoyant DP per scenario.
 

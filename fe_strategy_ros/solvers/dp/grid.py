@@ -118,7 +118,7 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     scm = track.safety_car
     lap_energy_min = np.where(sc, scm.energy_kwh_per_lap, track.be_lap_min_kwh)
     heat_min = np.where(sc, -scm.cooling_c_per_lap,
-                        track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max)
+                        track.min_heating_c_per_lap)
     # energy still needed after k laps: laps k+1..N (index k..N-1)
     energy_to_go = np.concatenate([np.cumsum(lap_energy_min[::-1])[::-1], [0.0]])
     heat_to_go = np.concatenate([np.cumsum(heat_min[::-1])[::-1], [0.0]])

@@ -30,6 +30,8 @@ import numpy as np
 from fe_strategy_ros.core import plant
 from fe_strategy_ros.core.track import Track
 
+#: default candidate grid of the eq.-6 minimisation: BE_lap and TM points over their ranges
+N_BE_DEFAULT, N_TM_DEFAULT = 33, 31
 BLOCK_RACES = 512  # races scored per matrix product (keeps the block in cache)
 BLOCK_RACES_SEPARABLE = 4096
 REFINE_BE, REFINE_TM = 1, 3  # half-widths of the exact float64 re-scoring window
@@ -80,7 +82,8 @@ class CandidateGrid:
         return self.n_be * self.n_tm
 
     @classmethod
-    def build(cls, track: Track, n_be: int = 33, n_tm: int = 31) -> CandidateGrid:
+    def build(cls, track: Track, n_be: int = N_BE_DEFAULT,
+              n_tm: int = N_TM_DEFAULT) -> CandidateGrid:
         if n_be < 2 or n_tm < 2:
             raise ValueError("the candidate grid needs at least 2 BE and 2 TM values")
         be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, n_be)
@@ -189,16 +192,3 @@ class CandidateGrid:
         order = np.argmin(score, axis=1)
         rows = np.arange(cand.shape[0])
         return cand[rows, order], score[rows, order]
-
-    def minimise_exact(self, lam, mu, mode: int, cap_dsoc=None, cap_dtemp_c=None):
-        """Reference brute force in float64 (tests): ``(index [N], value [N])``."""
-        lam = np.asarray(lam, dtype=float)[:, None]
-        mu = np.asarray(mu, dtype=float)[:, None]
-        score = self.f_s[mode][None] + lam * self.dsoc[mode][None] + mu * self.dtemp_c[mode][None]
-        if cap_dsoc is not None:
-            score = np.where(self.dsoc[mode][None] > cap_dsoc[:, mode][:, None], np.inf, score)
-        if cap_dtemp_c is not None:
-            score = np.where(self.dtemp_c[mode][None] > cap_dtemp_c[:, mode][:, None], np.inf,
-                             score)
-        best = np.argmin(score, axis=1)
-        return best, score[np.arange(best.size), best]

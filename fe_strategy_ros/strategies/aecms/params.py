@@ -31,6 +31,7 @@ import numpy as np
 
 from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, vector
+from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
 NODE_NAME = "aecms_strategist"
@@ -83,8 +84,9 @@ def tables_from_parameters(mapping: Mapping[str, Any]) -> EquivalenceTables:
 
 def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
     """The non-table options, validated, with defaults."""
-    out: dict[str, Any] = {"safety_layer": True, "n_be": 33, "n_tm": 31, "sc_reserve_laps": 0,
-                           "calibrated_track": "", "calibrated_track_fingerprint": ""}
+    out: dict[str, Any] = {"safety_layer": True, "n_be": N_BE_DEFAULT, "n_tm": N_TM_DEFAULT,
+                           "sc_reserve_laps": 0, "calibrated_track": "",
+                           "calibrated_track_fingerprint": ""}
     if "safety_layer" in mapping:
         v = mapping["safety_layer"]
         if not isinstance(v, bool):
@@ -137,8 +139,8 @@ def _floats(values) -> str:
 
 
 def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
-                    track: Track | None = None, n_be: int = 33, n_tm: int = 31,
-                    sc_reserve_laps: int = 0) -> dict[str, Any]:
+                    track: Track | None = None, n_be: int = N_BE_DEFAULT,
+                    n_tm: int = N_TM_DEFAULT, sc_reserve_laps: int = 0) -> dict[str, Any]:
     """The ``ros__parameters`` mapping (plain Python types) of a table pair."""
     if tables.n_tables != 1:
         raise ValueError("a parameter file holds exactly one table pair")
@@ -158,8 +160,10 @@ def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
 
 
 def params_yaml(tables: EquivalenceTables, safety_layer: bool = True,
-                track: Track | None = None, header: str = "", node_key: str = NODE_KEY,
-                n_be: int = 33, n_tm: int = 31, sc_reserve_laps: int = 0) -> str:
+                track: Track | None = None, header: str = "",
+                    node_key: str = NODE_KEY,
+                n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT,
+                sc_reserve_laps: int = 0) -> str:
     """The params YAML text (``header`` lines become ``#`` comments), keyed ``/**/<node>`` so
     it binds under any namespace; ``track`` binds the tables to the track they are for."""
     d = parameters_dict(tables, safety_layer, track, n_be, n_tm, sc_reserve_laps)

@@ -55,7 +55,7 @@ def caps(track: Track, lap: int, soc, battery_temp_c, phase, sc_now,
     am_rules = track.attack
     laps_after = track.laps - lap
     e_min = track.be_lap_min_kwh
-    h_min = track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max
+    h_min = track.min_heating_c_per_lap
     cap_s = np.empty(soc.shape + (3,))
     cap_t = np.empty(soc.shape + (3,))
     sc_e = track.safety_car.energy_kwh_per_lap

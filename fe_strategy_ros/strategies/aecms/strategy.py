@@ -26,13 +26,18 @@ from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.aecms import safety
-from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
+from fe_strategy_ros.strategies.aecms.controller import (
+    N_BE_DEFAULT,
+    N_TM_DEFAULT,
+    CandidateGrid,
+)
 from fe_strategy_ros.strategies.aecms.tables import S_MAX, EquivalenceTables, interpolate
 
 _GRID_CACHE: dict[tuple, CandidateGrid] = {}
 
 
-def candidate_grid(track: Track, n_be: int = 33, n_tm: int = 31) -> CandidateGrid:
+def candidate_grid(track: Track, n_be: int = N_BE_DEFAULT,
+                   n_tm: int = N_TM_DEFAULT) -> CandidateGrid:
     """The candidate grid of a track, built once per (track values, grid size)."""
     lt = track.lap_time
     key = (track.name, track.battery_kwh, track.temp_rise_c_per_lap, track.thermal_base,
@@ -51,8 +56,10 @@ class AecmsStrategy:
 
     name = "aecms"
 
-    def __init__(self, track: Track, tables: EquivalenceTables, safety_layer: bool = True,
-                 n_be: int = 33, n_tm: int = 31, table_index=None, sc_reserve_laps: int = 0):
+    def __init__(self, track: Track, tables: EquivalenceTables,
+                 safety_layer: bool = True,
+                 n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT, table_index=None,
+                 sc_reserve_laps: int = 0):
         self.tables = tables
         self.safety_layer = bool(safety_layer)
         self.sc_reserve_laps = int(sc_reserve_laps)

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fe_strategy_ros.core.laptime import bracket
+
 #: Table 2 breakpoints.
 SOC_BREAKPOINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 TEMP_BREAKPOINTS_C = (20.0, 29.5, 39.0, 48.5, 58.0)
@@ -92,13 +94,6 @@ class EquivalenceTables:
                                  self.s_t.reshape((-1,) + shape)[i], **self.breakpoints())
 
 
-def _bracket(bp: np.ndarray, x) -> tuple[np.ndarray, np.ndarray]:
-    """Left breakpoint index and weight towards the right one; x is clipped to the table."""
-    xc = np.clip(np.asarray(x, dtype=float), bp[0], bp[-1])
-    i = np.clip(np.searchsorted(bp, xc, side="right") - 1, 0, bp.size - 2)
-    return i, (xc - bp[i]) / (bp[i + 1] - bp[i])
-
-
 def interpolate(tables: EquivalenceTables, soc, battery_temp_c, lap,
                 table_index=None) -> tuple[np.ndarray, np.ndarray]:
     """Trilinear interpolation of (s_SOC, s_T) at each race's (SOC, T, lap) (section 4.2).
@@ -113,9 +108,9 @@ def interpolate(tables: EquivalenceTables, soc, battery_temp_c, lap,
     ns, nt, nl = tables.table_shape
     idx = (np.zeros(soc.shape, dtype=np.int64) if table_index is None
            else np.broadcast_to(np.asarray(table_index, dtype=np.int64), soc.shape))
-    i, wi = _bracket(tables.soc_bp, soc)
-    j, wj = _bracket(tables.temp_bp_c, temp)
-    k, wk = _bracket(tables.lap_bp, lap)
+    i, wi = bracket(tables.soc_bp, soc)
+    j, wj = bracket(tables.temp_bp_c, temp)
+    k, wk = bracket(tables.lap_bp, lap)
     flat_soc = tables.s_soc.reshape(-1)
     flat_t = tables.s_t.reshape(-1)
     base = idx * (ns * nt * nl) + i * (nt * nl) + j * nl + k
