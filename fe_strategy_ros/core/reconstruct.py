@@ -4,7 +4,7 @@ RECONSTRUCTED, not published data. Parametric form (docs/model.md):
 
     f(BE, TM) = a + b / BE + c_tm * TM ** p_tm                                  [s]
 
-``a + b/BE`` honours the anchors of shared/notes/model.md: the TM = 0 curve extrapolated to the
+``a + b/BE`` honours the paper's anchors (docs/model.md): the TM = 0 curve extrapolated to the
 0.23 kWh of an SC lap gives ~112.91 s, and ~1.486 kWh/lap (52 kWh / 35 laps) gives ~80.3 s. The TM
 term and T_rise, mu_SC are fitted against the DP column of the paper's Table 3 by
 ``fe-strategy fit`` (see :mod:`fe_strategy_ros.fit`). The table is then sampled on a grid and

@@ -1,7 +1,8 @@
 """Race scenarios: initial battery temperature T0 and safety-car (SC) periods.
 
 The paper's 12 training/test scenarios (section 4.2, Table 3) and a seeded random generator whose
-defaults are the F1 2014-2019 statistics of TUMFTM/race-simulation (``shared/notes/safety-car.md``;
+defaults are the F1 2014-2019 statistics of TUMFTM/race-simulation (``racesim/input/parameters/
+pars_mcs.ini``, the source the paper cites for SC durations; see docs/model.md;
 no Formula E statistics are published, so these are labelled, configurable defaults).
 """
 
