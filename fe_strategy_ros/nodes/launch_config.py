@@ -205,7 +205,7 @@ def _read_mapping(path, what: str) -> dict:
 
 def _section(doc: dict, node: str) -> dict:
     """A node's ``ros__parameters``: keyed ``node``, ``/node``, ``/**/node`` or ``/**``."""
-    for key in (node, "/" + node, "/**/" + node, "/**"):
+    for key in ("/**/" + node, node, "/" + node, "/**"):
         if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
             return dict(doc[key]["ros__parameters"])
     return {}
