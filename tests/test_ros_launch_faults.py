@@ -103,6 +103,7 @@ def test_launcher_sigterm_mid_race_stops_every_node_and_keeps_outputs(tmp_path):
         reap(kids)
     assert proc.returncode == 130 and "Traceback" not in se, se
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+    assert not list(tmp_path.glob(".r.mcap.*"))  # no temporary recording left behind
 
 
 def test_plant_killed_mid_race_fails_clearly_and_keeps_outputs(tmp_path):
@@ -153,4 +154,24 @@ def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
         reap(kids)
     assert proc.returncode == 1 and "did not finish within 15 s" in se, se
     assert "Traceback" not in se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+def test_sigint_to_a_two_car_launcher_mid_race_every_node_ends_cleanly(tmp_path):
+    """Issue 9: SIGINT during a two-car run killed strategists with an RCLError traceback."""
+    logs = tmp_path / "logs"
+    proc, rec, js = timed_race(tmp_path, "--cars", "2", "--logs", str(logs))
+    kids = {}
+    try:
+        kids = mid_race(tmp_path, proc, laps=8)
+        assert len(kids) == 5, kids
+        proc.send_signal(signal.SIGINT)
+        so, se = finish(proc, kids, 30)
+    finally:
+        reap(kids)
+    assert proc.returncode == 130, se
+    for log in logs.glob("*.log"):
+        text = log.read_text()
+        for bad in ("Traceback", "RCLError", "context is not valid"):
+            assert bad not in text, (log.name, text)
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"

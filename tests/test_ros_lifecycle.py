@@ -30,10 +30,8 @@ def params_for(node, tmp_path):
          "aecms_strategist": {}}[name]
     files = [tmp_path / "p.yaml"]
     files[0].write_text(yaml.safe_dump({f"/**/{name}": {"ros__parameters": p}}))
-    if node is AECMS:  # its tables file is keyed by the bare node name: bind it anywhere
-        tables = yaml.safe_load(aecms_params_file(tmp_path / "aecms.yaml").read_text())
-        files.append(tmp_path / "aecms_any_ns.yaml")
-        files[-1].write_text(yaml.safe_dump({"/**/aecms_strategist": tables[name]}))
+    if node is AECMS:  # keyed /**/aecms_strategist: binds under the cycle's namespace
+        files.append(aecms_params_file(tmp_path / "aecms.yaml"))
     return files
 
 

@@ -159,8 +159,12 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
     env, claim, notes = race_env(cfg.domain_id)
     out = RaceOutcome(None, {}, 0.0, {}, [], notes=notes, race_id=cfg.race_id,
                       root=cfg.root_ns or "/", domain_id=int(env["ROS_DOMAIN_ID"]))
-    with released(claim):
-        procs = _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out)
+    try:
+        with released(claim):
+            procs = _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out)
+    except BaseException:  # interrupted: the outputs stay as they were
+        recording.discard(record_tmp)
+        raise
     _collect(cfg, plans, procs, results, record_tmp, logs_dir, out)
     return out
 
