@@ -1,8 +1,9 @@
 """The launcher's side of a recording: a temporary path per run, the check against what the
 plants published, recovery of a cut file, and the rename into place.
 
-A run records to ``.<name>.<race id>.part<suffix>`` beside ``--record``; only a finished race
-is renamed onto ``--record``, so a failed run never leaves (or reports) another run's data.
+A run records to ``.<name>.<race id>.part/<name>`` beside ``--record`` (the same name, so a bag
+directory's files are named as they will be); only a finished race is renamed onto
+``--record``, so a failed run never leaves (or reports) another run's data.
 """
 
 from __future__ import annotations
@@ -25,16 +26,20 @@ class RecordingCheck:
 
 def temp_path(record: str | Path, race_id: str) -> Path:
     dest = Path(record)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    return dest.parent / f".{dest.name}.{race_id}.part{dest.suffix}"
+    folder = dest.parent / f".{dest.name}.{race_id}.part"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder / dest.name
 
 
 def _mcap_file(path: Path) -> Path:
-    """The MCAP file of a recording (itself, or the one inside a bag directory)."""
+    """The MCAP file of a recording: itself, the one inside a bag directory, or the ``.part``
+    file a killed writer left."""
     if path.is_dir():
-        files = sorted(path.glob("*.mcap"))
+        files = sorted(path.glob("*.mcap")) or sorted(path.glob("*.mcap.part"))
         if files:
             return files[0]
+    if not path.exists() and path.with_name(path.name + ".part").exists():
+        return path.with_name(path.name + ".part")
     return path
 
 
@@ -46,7 +51,13 @@ def _read(path: Path) -> tuple[list, Path, dict | None]:
         src = _mcap_file(path)
         fixed = src.with_name(src.name + ".recovered.mcap")
         info = recover(src, fixed)
-        return read_mcap_messages(fixed), fixed, info
+        messages = read_mcap_messages(fixed)
+        if path.is_dir():  # a bag directory: the recovered file takes the cut one's place
+            os.replace(fixed, src.with_name(src.name.removesuffix(".part")))
+            if src.name.endswith(".part"):
+                src.unlink(missing_ok=True)
+            return messages, path, info
+        return messages, fixed, info
 
 
 def car_messages(messages: list, prefix: str) -> list:
@@ -62,11 +73,11 @@ def car_messages(messages: list, prefix: str) -> list:
 def check(tmp: Path, prefixes: dict[str, str], races: dict[str, dict]) -> RecordingCheck:
     """Read the run's recording; each car's recorded race must equal its plant's."""
     res = RecordingCheck(None)
-    if not tmp.exists():
+    if not _mcap_file(tmp).exists():
         res.errors.append("the recorder wrote no recording")
         return res
     try:
-        messages, res.path, info = _read(tmp)
+        messages, res.path, info = _read(tmp if tmp.exists() else _mcap_file(tmp))
     except Exception as exc:
         res.errors.append(f"recording {tmp} unreadable even after recovery: {exc}")
         return res
@@ -121,16 +132,11 @@ def publish(path: Path | None, dest: str | Path) -> None:
 def keep_partial(path: Path | None, folder: Path) -> Path | None:
     if path is None or not path.exists():
         return None
-    target = folder / ("partial_" + path.name.lstrip("."))
+    target = folder / ("partial_" + path.name)
     os.replace(path, target)
     return target
 
 
 def discard(tmp: Path) -> None:
-    """Remove what is left of the run's temporary recording."""
-    src = _mcap_file(tmp) if tmp.exists() else tmp
-    for p in (tmp, src.with_name(src.name + ".recovered.mcap")):
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+    """Remove what is left of the run's temporary recording (its ``.part`` folder)."""
+    shutil.rmtree(tmp.parent, ignore_errors=True)
