@@ -1,6 +1,6 @@
 """Faults around the launcher: SIGKILL / SIGSTOP of each node and of the launcher mid-race.
 
-Each test runs ``fe-strategy race`` as a process (timed pacing, ~8 s races), injects the fault
+Each test runs ``fe-strategy race`` as a process (timed pacing, ~5 s races), injects the fault
 once the recording holds a few laps, and checks what the user gets: a correct result or a
 clear failure, the previous outputs untouched, and no process left behind.
 """
@@ -32,7 +32,7 @@ def timed_race(tmp_path, *extra):
     rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
-                      "--time-scale", "350", "--command-timeout", "0.3", "--quiet",
+                      "--time-scale", "600", "--command-timeout", "0.3", "--quiet",
                       "--record", str(rec), "--json", str(js), *extra)
     return proc, rec, js
 

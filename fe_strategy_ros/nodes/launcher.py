@@ -32,6 +32,7 @@ from pathlib import Path
 
 import yaml
 
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import recording
 from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
     BY_NAME_NODES,
@@ -143,6 +144,15 @@ def _ros_args(ns: str, root: str, params_file: Path) -> list[str]:
 def run_race(cfg: RaceConfig) -> RaceOutcome:
     """Run the graph once (validated first: ConfigError before anything starts)."""
     track, track_file, plans = validate(cfg)
+    try:
+        env, claim, notes = race_env(cfg.domain_id)
+    except (ValueError, RuntimeError) as exc:  # e.g. ROS_DOMAIN_ID=car23
+        raise ConfigError(str(exc)) from None
+    with released(claim):
+        return _run(cfg, track, track_file, plans, env, notes)
+
+
+def _run(cfg, track, track_file, plans, env, notes) -> RaceOutcome:
     logs_dir = Path(cfg.logs_dir or tempfile.mkdtemp(prefix="fe_race_"))
     logs_dir.mkdir(parents=True, exist_ok=True)
     record_tmp = recording.temp_path(cfg.record, cfg.race_id)
@@ -156,12 +166,10 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
     if timeout is None:
         scale = float(plans[0].plant_params.get("time_scale", 50.0))
         timeout = 120.0 + (track.laps * 120.0 / scale if cfg.pacing == "timed" else 0.0)
-    env, claim, notes = race_env(cfg.domain_id)
     out = RaceOutcome(None, {}, 0.0, {}, [], notes=notes, race_id=cfg.race_id,
                       root=cfg.root_ns or "/", domain_id=int(env["ROS_DOMAIN_ID"]))
     try:
-        with released(claim):
-            procs = _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out)
+        procs = _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out)
     except BaseException:  # interrupted: the outputs stay as they were
         recording.discard(record_tmp)
         raise

@@ -55,9 +55,11 @@ class StopFlag:
 
     @staticmethod
     def hold() -> None:
-        """Block the stop signals again for the process's last steps: Python restores the
-        default handlers while it finalises, and a signal then would kill it (-15)."""
-        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        """Ignore the stop signals for the process's last steps: Python restores the default
+        handlers while it finalises, and a signal then, taken by a DDS thread, would kill the
+        process (-2, -15) instead of letting it exit with its code."""
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
 
     def _handler(self, signum, _frame) -> None:
         first = self.signum is None
