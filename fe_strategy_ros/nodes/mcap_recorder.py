@@ -49,17 +49,43 @@ class McapRecorder(Node):
         self._final_state: set[str] = set()
         self._result_at: dict[str, float] = {}
         self._subs = []
-        for ns, topic, sub_name in self._plan(p):
-            msg_type, offered = c.RECORDABLE[topic]
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=offered.reliability,
-                             durability=offered.durability if offered.durability ==
-                             DurabilityPolicy.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE)
-            self._subs.append(self.create_subscription(
-                msg_type, sub_name, self._callback(ns, topic, msg_type), qos, raw=True))
+        plan = self._plan(p)
+        for item in plan:
+            if item[1] != c.CAR_STATE:
+                self._subscribe(*item)
+        # car_state last: the plant starts lap 1 only once car_state's readers are in, so
+        # subscribing to it once our strategy_command reader has met its strategist means no
+        # command is missed (the strategist keeps only the last 10 for late readers)
+        self._gated = [item for item in plan if item[1] == c.CAR_STATE]
+        self._gate_until = time.monotonic() + p["gate_timeout_s"]
+        self._gate_timer = self.create_timer(0.01, self._open_gate)
         self.create_timer(0.05, self._check_stop)
-        self.get_logger().info(f"recording {', '.join(s.topic_name for s in self._subs)} to "
-                               f"{p['output']}")
+        self.get_logger().info(f"recording {', '.join(s[2] for s in plan)} to {p['output']}")
+
+    def _subscribe(self, ns: str, topic: str, sub_name: str):
+        msg_type, offered = c.RECORDABLE[topic]
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=offered.reliability,
+                         durability=offered.durability if offered.durability ==
+                         DurabilityPolicy.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE)
+        sub = self.create_subscription(msg_type, sub_name, self._callback(ns, topic, msg_type),
+                                       qos, raw=True)
+        self._subs.append(sub)
+        return sub
+
+    def _open_gate(self) -> None:
+        """Subscribe each namespace's car_state once its strategy_command has a publisher."""
+        commands = {s.topic_name: s for s in self._subs}
+        late = time.monotonic() > self._gate_until
+        for item in list(self._gated):
+            ns = item[0]
+            cmd = commands.get(self.resolve_topic_name(f"{ns}/{c.STRATEGY_COMMAND}" if ns
+                                                       else c.STRATEGY_COMMAND))
+            if late or cmd is None or cmd.get_publisher_count() > 0:
+                self._subscribe(*item)
+                self._gated.remove(item)
+        if not self._gated:
+            self._gate_timer.cancel()
 
     def _declare(self) -> dict:
         d = c.declare
@@ -80,6 +106,9 @@ class McapRecorder(Node):
         }
         d(self, "stop_on_race_result", False, "close the file and exit once every namespace's "
           "race_result and final car_state are recorded")
+        p["gate_timeout_s"] = d(self, "gate_timeout_s", 10.0, "subscribe car_state at the "
+                                "latest this long after start, strategist or not [s]", 0.0,
+                                3600.0, read_only=True)
         d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
           "stragglers [s]", 0.0, 10.0)
         for t in p["topics"]:
