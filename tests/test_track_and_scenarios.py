@@ -77,7 +77,7 @@ def test_malformed_yaml_and_missing_file(tmp_path):
     p.write_text("name: x\nlaps: [1, 2\n")
     with pytest.raises(ConfigError, match="malformed YAML"):
         load_track(p)
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="no such file"):
         load_track(tmp_path / "nope.yaml")
 
 

@@ -119,6 +119,14 @@ def lap_dynamics(track: Track, be_lap_kwh, thermal_mode, attack_on):
     return d_soc, d_temp, a_time * track.lap_time(be_lap_kwh, thermal_mode)
 
 
+def temp_floor_c(track: Track, state: PlantState) -> np.ndarray:
+    """Lowest battery temperature the SC cooling can reach: ``T0 - max_cooling_below_t0_c``
+    (our documented bound; the paper's model cools without limit). Never above the current
+    temperature, so a lap can only be floored, not warmed."""
+    floor = state.battery_temp_start_c - track.safety_car.max_cooling_below_t0_c
+    return np.minimum(floor, state.battery_temp_c)
+
+
 def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) -> LapResult:
     """Drive lap ``state.lap + 1`` with ``cmd``; ``sc_lap`` marks races where the SC is out.
 
@@ -138,7 +146,8 @@ def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) 
     d_temp = np.where(sc, -scm.cooling_c_per_lap, d_temp)
     t_lap = np.where(sc, scm.lap_time_s, t_lap)
     new = replace(
-        state, lap=lap, soc=state.soc + d_soc, battery_temp_c=state.battery_temp_c + d_temp,
+        state, lap=lap, soc=state.soc + d_soc,
+        battery_temp_c=np.maximum(state.battery_temp_c + d_temp, temp_floor_c(track, state)),
         am_phase=phase, am_used=used, am_last=am, race_time_s=state.race_time_s + t_lap,
         weighted_cost_s=state.weighted_cost_s + t_lap * weight,
         energy_used_kwh=state.energy_used_kwh - d_soc * track.battery_kwh,

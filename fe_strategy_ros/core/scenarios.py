@@ -23,7 +23,8 @@ class Scenario:
     name: str = ""
 
     def sc_mask(self, laps: int) -> np.ndarray:
-        """Boolean [laps]: True on laps run behind the SC (periods past the flag are cut)."""
+        """Boolean [laps]: True on laps run behind the SC (:meth:`validate` refuses periods
+        past the flag)."""
         mask = np.zeros(laps, dtype=bool)
         for start, n in self.sc_periods:
             mask[start - 1:min(start - 1 + n, laps)] = True
@@ -37,6 +38,8 @@ class Scenario:
 
     def validate(self, laps: int) -> Scenario:
         """Raise naming the field when a period is outside the race or periods overlap."""
+        if isinstance(self.t0_c, bool) or not isinstance(self.t0_c, (int, float, np.number)):
+            raise ConfigError(f"t0_c = {self.t0_c!r}: expected a number in [-30, 80]")
         if not np.isfinite(self.t0_c) or not -30.0 <= self.t0_c <= 80.0:
             raise ConfigError(f"t0_c = {self.t0_c!r}: out of range, expected a number in [-30, 80]")
         last_end = 0
@@ -47,6 +50,11 @@ class Scenario:
             if n < 1:
                 raise ConfigError(f"sc_periods[{i}].laps = {n}: out of range, expected an "
                                   f"integer >= 1")
+            if start + n - 1 > laps:
+                raise ConfigError(f"sc_periods[{i}].laps = {n}: the SC period {start}:{n} "
+                                  f"ends on lap {start + n - 1}, past the flag; expected an "
+                                  f"integer in [1, {laps - start + 1}] for a start on lap "
+                                  f"{start} of {laps}")
             if start <= last_end:
                 raise ConfigError(f"sc_periods[{i}].start_lap = {start}: overlaps the previous "
                                   f"SC period (ends on lap {last_end})")

@@ -11,7 +11,14 @@ import yaml
 
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.laptime import LapTimeTable
-from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, require, vector
+from fe_strategy_ros.core.validation import (
+    ConfigError,
+    check_keys,
+    number,
+    read_yaml,
+    require,
+    vector,
+)
 from fe_strategy_ros.core.validation import array as num_array
 
 
@@ -37,6 +44,10 @@ class SafetyCar:
     drive_energy_kwh_per_lap: float = 0.23
     deduction_kwh_per_min: float = 1.0
     weight_before: float = 1.0  # mu_SC for the laps before the (first) SC enters
+    #: Behind the SC the battery cools by ``cooling_c_per_lap`` but never below T0 minus this
+    #: (our bound, not the paper's: the coolant cannot take the pack below the ambient, and T0
+    #: is about the ambient on the grid; see docs/model.md "Temperature floor").
+    max_cooling_below_t0_c: float = 15.0
 
     @property
     def energy_kwh_per_lap(self) -> float:
@@ -73,6 +84,10 @@ def load_track(path: str | Path) -> Track:
     """Load a track YAML; a name without a path looks in ``config/tracks/``, and a relative
     path that does not exist from here is also tried from the repository root."""
     p = resolve_track_path(path)
+    if not p.exists():
+        names = ", ".join(sorted(x.stem for x in resources.tracks_dir().glob("*.yaml")))
+        raise ConfigError(f"track = {str(path)!r}: no such file, expected a track YAML path or "
+                          f"one of {names}")
     data = read_yaml(p, "track file")
     try:
         return track_from_dict(data)
@@ -80,12 +95,37 @@ def load_track(path: str | Path) -> Track:
         raise ConfigError(f"track file {p}: {exc}") from None
 
 
+#: Top-level keys of a track file; ``reconstruction`` is informational (:func:`track_metadata`).
+TRACK_KEYS = ("name", "description", "source", "laps", "battery_kwh", "battery_temp_max_c",
+              "temp_rise_c_per_lap", "thermal_base", "be_lap_kwh_range", "thermal_mode_range",
+              "attack_mode", "safety_car", "lap_time_table", "reconstruction")
+ATTACK_KEYS = ("soc_mult", "temp_mult", "time_mult", "max_activations", "max_laps", "min_laps",
+               "first_lap")
+SAFETY_CAR_KEYS = ("lap_time_s", "cooling_c_per_lap", "drive_energy_kwh_per_lap",
+                   "deduction_kwh_per_min", "weight_before", "max_cooling_below_t0_c")
+TABLE_KEYS = ("be_lap_kwh", "thermal_mode", "lap_time_s")
+
+
+def _check_structure(d: Any) -> tuple[Any, Any, Any]:
+    """Required mappings present, no unknown keys anywhere, a non-empty string name."""
+    name = require(d, "name", "track")
+    check_keys(d, TRACK_KEYS, "track")
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"name = {name!r}: expected a non-empty string")
+    parts = []
+    for key, allowed in (("attack_mode", ATTACK_KEYS), ("safety_car", SAFETY_CAR_KEYS),
+                         ("lap_time_table", TABLE_KEYS)):
+        part = require(d, key, "track")
+        if not isinstance(part, dict):
+            raise ConfigError(f"{key} = {part!r}: expected a mapping")
+        check_keys(part, allowed, key)
+        parts.append(part)
+    return tuple(parts)
+
+
 def track_from_dict(d: Any) -> Track:
     """Validate a parsed track mapping field by field."""
-    require(d, "name", "track")
-    am = require(d, "attack_mode", "track")
-    sc = require(d, "safety_car", "track")
-    tab = require(d, "lap_time_table", "track")
+    am, sc, tab = _check_structure(d)
     be_range = vector(require(d, "be_lap_kwh_range", "track"), "be_lap_kwh_range",
                       0.01, 10.0, length=2, increasing=True)
     tm_range = vector(require(d, "thermal_mode_range", "track"), "thermal_mode_range",
@@ -131,6 +171,8 @@ def track_from_dict(d: Any) -> Track:
                                      "safety_car.deduction_kwh_per_min", 0.0, 10.0),
         weight_before=number(require(sc, "weight_before", "safety_car"),
                              "safety_car.weight_before", 0.01, 1.0),
+        max_cooling_below_t0_c=number(sc.get("max_cooling_below_t0_c", 15.0),
+                                      "safety_car.max_cooling_below_t0_c", 0.0, 100.0),
     )
     return Track(
         name=str(d["name"]),
@@ -174,6 +216,8 @@ def track_to_dict(track: Track) -> dict[str, Any]:
             "drive_energy_kwh_per_lap": sc.drive_energy_kwh_per_lap,
             "deduction_kwh_per_min": sc.deduction_kwh_per_min,
             "weight_before": round(sc.weight_before, 6),
+            **({} if sc.max_cooling_below_t0_c == 15.0
+               else {"max_cooling_below_t0_c": sc.max_cooling_below_t0_c}),
         },
         "lap_time_table": {
             "be_lap_kwh": [round(float(x), 6) for x in lt.be_lap_kwh],
@@ -214,5 +258,5 @@ def resolve_track_path(path: str | Path) -> Path:
 def track_metadata(path: str | Path, key: str) -> Any:
     """An informational top-level block of a track file (``None`` when absent)."""
     p = resolve_track_path(path)
-    data = yaml.safe_load(p.read_text())
+    data = read_yaml(p, "track file")
     return data.get(key) if isinstance(data, dict) else None

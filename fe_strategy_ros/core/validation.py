@@ -89,15 +89,60 @@ def array(value: Any, field: str, lo: float | None = None, hi: float | None = No
     return arr
 
 
-def read_yaml(path, what: str) -> Any:
-    """Parse a YAML file; a missing file or malformed YAML raises naming ``what`` and the path."""
-    from pathlib import Path
+def check_keys(mapping: Mapping[str, Any], allowed, where: str) -> None:
+    """Refuse keys not in ``allowed`` (a misspelt key is an error, never silently ignored)."""
+    unknown = sorted(str(k) for k in mapping if k not in allowed)
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key, expected one of "
+                          f"{', '.join(sorted(allowed))}")
 
+
+def _unique_key_loader():
+    """A yaml SafeLoader that refuses a key repeated in one mapping (YAML keeps the last)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        pass
+
+    def construct_mapping(loader, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if key in seen:
+                mark = key_node.start_mark
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (line {mark.line + 1}); each key may "
+                    f"appear once per mapping", mark)
+            seen.add(key)
+        return yaml.SafeLoader.construct_mapping(loader, node, deep)
+
+    UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
+                                    construct_mapping)
+    return UniqueKeyLoader
+
+
+def load_yaml_text(text: str, what: str = "YAML") -> Any:
+    """Parse YAML text with duplicate keys refused; errors name ``what``."""
     import yaml
 
     try:
-        return yaml.safe_load(Path(path).read_text())
+        return yaml.load(text, Loader=_unique_key_loader())  # noqa: S506 (a SafeLoader)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{what}: malformed YAML: {' '.join(str(exc).split())}") from None
+
+
+def read_yaml(path, what: str) -> Any:
+    """Parse a YAML file; a missing file, malformed YAML or a duplicate key raises naming
+    ``what`` and the path."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {path}: is a folder, expected a YAML file")
+    try:
+        text = p.read_text()
     except OSError as exc:
         raise ConfigError(f"{what} {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{what} {path}: malformed YAML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{what} {path}: not a text file (expected YAML)") from None
+    return load_yaml_text(text, f"{what} {path}")

@@ -29,11 +29,15 @@ from typing import Any
 
 import numpy as np
 
-from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, vector
+from fe_strategy_ros.core.validation import ConfigError, check_keys, number, read_yaml, vector
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
 NODE_NAME = "aecms_strategist"
 S_RANGE = "[0, 1)"
+#: Keys a parameter file's ``ros__parameters`` may hold (``use_sim_time``: any ROS 2 node's).
+PARAM_KEYS = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints",
+              "safety_layer", "candidate_be_points", "candidate_tm_points", "track_file",
+              "safety_sc_reserve_laps", "use_sim_time")
 
 
 def _s_table(value: Any, field: str, shape: tuple[int, int, int]) -> np.ndarray:
@@ -92,7 +96,9 @@ def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
         if key in mapping:
             out[name] = number(mapping[key], key, lo, hi, integer=True)
     if "track_file" in mapping:
-        out["track_file"] = str(mapping["track_file"])
+        if not isinstance(mapping["track_file"], str):
+            raise ConfigError(f"track_file = {mapping['track_file']!r}: expected a path string")
+        out["track_file"] = mapping["track_file"]
     return out
 
 
@@ -108,9 +114,11 @@ def load_params(path: str | Path, node_name: str = NODE_NAME):
                           f"(required mapping)")
     params = node["ros__parameters"]
     try:
+        check_keys(params, PARAM_KEYS, "ros__parameters")
         return tables_from_parameters(params), options_from_parameters(params)
     except ConfigError as exc:
-        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters.{exc}") from None
+        msg = str(exc).removeprefix("ros__parameters.")
+        raise ConfigError(f"parameter file {p}: {node_name}.ros__parameters.{msg}") from None
 
 
 def _floats(values) -> str:
