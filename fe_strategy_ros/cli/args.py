@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track, load_track
@@ -29,7 +30,7 @@ def add_track_arg(p: argparse.ArgumentParser) -> None:
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--t0", type=float, default=30.0, metavar="C",
+    p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0, metavar="C",
                    help="initial battery temperature T0 [C] (default 30, the paper's DP case)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
@@ -37,7 +38,10 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def track_and_scenario(args) -> tuple[Track, Scenario]:
     track = load_track(args.track)
-    scen = Scenario(float(args.t0), tuple(sorted(args.sc))).validate(track.laps)
+    try:
+        scen = Scenario(float(args.t0), tuple(sorted(args.sc))).validate(track.laps)
+    except ConfigError as exc:
+        raise ConfigError(f"--sc/--t0: {exc}") from None
     return track, scen
 
 
@@ -64,8 +68,81 @@ def summary_line(race: dict) -> str:
             f"final T {race['battery_temp_c'][-1]:.2f} C, {status}")
 
 
-def require_positive(value: str) -> int:
-    n = int(value)
-    if n < 1:
-        raise ConfigError(f"expected a positive integer, got {value}")
-    return n
+def int_arg(lo: int | None = None, hi: int | None = None):
+    """An argparse ``type`` for an integer in ``[lo, hi]`` (argparse names the option)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is None or (lo is not None and n < lo) or (hi is not None and n > hi):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer in "
+                                              f"[{'-inf' if lo is None else lo}, "
+                                              f"{'inf' if hi is None else hi}]")
+        return n
+    parse.__name__ = "integer"
+    return parse
+
+
+def float_arg(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+              hi_open: bool = False):
+    """An argparse ``type`` for a finite number in a range (open ends where asked)."""
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            x = math.nan
+        bad = (not math.isfinite(x) or (lo is not None and (x < lo or (lo_open and x == lo)))
+               or (hi is not None and (x > hi or (hi_open and x == hi))))
+        if bad:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected a number in {left}{'-inf' if lo is None else f'{lo:g}'}, "
+                f"{'inf' if hi is None else f'{hi:g}'}{right}")
+        return x
+    parse.__name__ = "number"
+    return parse
+
+
+require_positive = int_arg(1)
+
+
+def int_list(text: str, field: str, lo: int = 1, hi: int | None = None) -> list[int]:
+    """``"6,11,16"`` -> [6, 11, 16]; ConfigError naming ``field`` otherwise."""
+    allowed = f"comma-separated integers in [{lo}, {'inf' if hi is None else hi}]"
+    try:
+        values = [int(x) for x in str(text).split(",")]
+    except ValueError:
+        raise ConfigError(f"{field} = {text!r}: expected {allowed}") from None
+    if not values or any(v < lo or (hi is not None and v > hi) for v in values):
+        raise ConfigError(f"{field} = {text!r}: out of range, expected {allowed}")
+    return values
+
+
+def add_force_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="run even when the memory/time estimate is past the limit")
+
+
+def dp_cost_guard(track: Track, scenarios: list[Scenario], grid, force: bool, runs: int = 0,
+                  parallel: int = 1, field: str = "--grid", value: str | None = None):
+    """Estimate the DP solves a command will make and refuse past the limit (before any work).
+
+    ``runs`` solves (default: one per scenario) at the costliest scenario's size, ``parallel``
+    at a time. Returns the estimate.
+    """
+    from fe_strategy_ros.solvers.dp import cost
+
+    per = max((cost.estimate(track, s, grid) for s in scenarios), key=lambda c: c.memory_bytes)
+    total = cost.combine(per, runs or len(scenarios), parallel)
+    return cost.check(total, force, field, str(grid) if value is None else value)
+
+
+def parse_grid(text: str, field: str = "--grid"):
+    from fe_strategy_ros.solvers.dp import DPGrid
+
+    try:
+        return DPGrid.parse(text)
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("grid = ", f"{field} = ", 1)) from None

@@ -8,18 +8,27 @@ import sys
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    add_force_arg,
     add_scenario_args,
     add_track_arg,
+    dp_cost_guard,
+    float_arg,
+    int_arg,
+    int_list,
+    parse_grid,
+    parse_sc,
     per_lap_table,
     summary_line,
     track_and_scenario,
 )
-from fe_strategy_ros.core.scenarios import Scenario
-from fe_strategy_ros.core.track import load_track, track_metadata
-from fe_strategy_ros.io.files import save_track, write_json
-from fe_strategy_ros.solvers.dp import GRID_PRESETS, DPGrid, solve
+from fe_strategy_ros.core.scenarios import Scenario, paper_scenarios
+from fe_strategy_ros.core.track import load_track, resolve_track_path, track_metadata
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import check_writable, output_set, save_track, write_json
+from fe_strategy_ros.solvers.dp import GRID_PRESETS, solve
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
+DP_OUTPUTS = ["result.json", "race.png", "race.mcap"]
 
 
 def register(sub) -> None:
@@ -35,6 +44,7 @@ def register(sub) -> None:
                    help=f"preset ({', '.join(GRID_PRESETS)}) or BE,SOC,T,TM point counts")
     p.add_argument("--out", default="out/dp", metavar="DIR", help="output folder")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
+    add_force_arg(p)
     p.set_defaults(func=run_dp)
 
     s = sub.add_parser(
@@ -42,12 +52,14 @@ def register(sub) -> None:
         description="Race time and compute time of the DP over the paper's grid sweep "
                     "(BE points x T points, SOC = 10 x BE, TM = ceil(T/5)).")
     add_track_arg(s)
-    s.add_argument("--t0", type=float, default=30.0, help="T0 [C] (paper's DP case: 30)")
+    s.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0,
+                   help="T0 [C] (paper's DP case: 30)")
     s.add_argument("--sc", default="15:3", help="SC period START:LAPS, or 'none'")
     s.add_argument("--be-points", default="6,11,16,21,26,31", help="BE point counts")
     s.add_argument("--temp-points", default="11,21,31,41,51,61,71,81,91,101",
                    help="T point counts")
     s.add_argument("--out", default="out/dp-sweep", metavar="DIR", help="output folder")
+    add_force_arg(s)
     s.set_defaults(func=run_sweep)
 
     f = sub.add_parser(
@@ -59,67 +71,98 @@ def register(sub) -> None:
                     "a JSON report.")
     add_track_arg(f)
     f.add_argument("--grid", default="paper", help="DP grid used inside the fit")
-    f.add_argument("--max-evals", type=int, default=150, help="objective evaluations")
+    f.add_argument("--max-evals", type=int_arg(1, 100000), default=150,
+                   help="objective evaluations")
     f.add_argument("--out", default=None, metavar="YAML",
                    help="fitted track file (default: overwrite --track)")
     f.add_argument("--report", default="out/fit/fit_report.json", help="JSON report")
+    add_force_arg(f)
     f.set_defaults(func=run_fit)
+
+
+def _dp_progress(est, enabled: bool, laps: int, desc: str = "DP backward"):
+    """A per-lap progress bar for solves estimated to take more than a few seconds."""
+    if not enabled or est.time_s < 5.0:
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=laps, desc=desc, unit="lap")
+    return bar, lambda done: bar.update(done - bar.n)
 
 
 def run_dp(args) -> int:
     track, scen = track_and_scenario(args)
-    grid = DPGrid.parse(args.grid)
-    res = solve(track, scen, grid)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    grid = parse_grid(args.grid)
+    out = check_writable(args.out, "--out", folder=True)
+    est = dp_cost_guard(track, [scen], grid, args.force, value=args.grid)
+    bar, progress = _dp_progress(est, not args.quiet, track.laps)
+    print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})")
+    res = solve(track, scen, grid, progress=progress)
+    if bar is not None:
+        bar.close()
+    if not res.feasible:
+        print(f"infeasible: {res.reason}", file=sys.stderr)
+        print(f"nothing written: the previous outputs in {out} (if any) are untouched",
+              file=sys.stderr)
+        return 1
     result = {"track": track.name, "t0_c": scen.t0_c,
               "sc_periods": [list(p) for p in scen.sc_periods], **res.summary()}
-    print(f"{track.name}: {scen.label()}, DP grid {grid.label()}")
-    if not res.feasible:
-        write_json(out / "result.json", result)
-        print(f"infeasible: {res.reason}", file=sys.stderr)
-        return 1
     race = res.log.race(0)
     result.update({k: v for k, v in race.items() if k not in result})
-    write_json(out / "result.json", result)
     if not args.quiet:
         print(per_lap_table(race))
     print(summary_line(race))
     print(f"DP value {res.value_s:.3f} s vs re-simulated weighted cost {res.weighted_cost_s:.3f} s "
           f"(gap {res.resim_gap_pct:.4f} %), compute {res.compute_time_s:.3f} s")
+    written = _write_dp_set(out, track, scen, race, result)
+    print(f"wrote {out}/" + ", ".join(written))
+    return 0
+
+
+def _write_dp_set(out: Path, track, scen, race: dict, result: dict) -> list[str]:
+    """result.json, race.png and race.mcap of one run, renamed into place together."""
     from fe_strategy_ros.io.plots import plot_races
 
-    plot_races({"DP": race}, out / "race.png", f"DP optimum, {track.name}, {scen.label()}")
-    try:
-        from fe_strategy_ros.io.bag import write_race_mcap
-    except ImportError as exc:  # recorder module not installed
-        print(f"note: race.mcap not written ({exc})", file=sys.stderr)
-    else:
-        write_race_mcap(out / "race.mcap", track, race, strategist="dp")
-    print(f"wrote {out}/result.json, race.png" +
-          (", race.mcap" if (out / "race.mcap").exists() else ""))
-    return 0
+    with output_set(out, DP_OUTPUTS) as paths:
+        write_json(paths["result.json"], result)
+        plot_races({"DP": race}, paths["race.png"], f"DP optimum, {track.name}, {scen.label()}")
+        try:
+            from fe_strategy_ros.io.bag import write_race_mcap
+
+            write_race_mcap(paths["race.mcap"], track, race, strategist="dp")
+        except ImportError as exc:  # no ROS message support in this environment
+            print(f"note: race.mcap not written ({exc}); an older one is removed",
+                  file=sys.stderr)
+        return [n for n in DP_OUTPUTS if paths[n].exists()]
 
 
 def run_sweep(args) -> int:
     from tqdm import tqdm
 
-    from fe_strategy_ros.cli.args import parse_sc
     from fe_strategy_ros.io.files import write_csv
     from fe_strategy_ros.io.plots import plot_sweep
+    from fe_strategy_ros.solvers.dp import cost
     from fe_strategy_ros.studies.dp_sweep import paper_sweep_grids
     from fe_strategy_ros.studies.dp_sweep import run_sweep as sweep
 
     track = load_track(args.track)
-    periods = () if args.sc == "none" else (parse_sc(args.sc),)
-    scen = Scenario(args.t0, periods).validate(track.laps)
-    grids = paper_sweep_grids([int(x) for x in args.be_points.split(",")],
-                              [int(x) for x in args.temp_points.split(",")])
+    try:
+        periods = () if args.sc == "none" else (parse_sc(args.sc),)
+        scen = Scenario(args.t0, periods).validate(track.laps)
+    except (argparse.ArgumentTypeError, ConfigError) as exc:
+        raise ConfigError(f"--sc/--t0: {exc} (or 'none')") from None
+    grids = paper_sweep_grids(int_list(args.be_points, "--be-points", 2),
+                              int_list(args.temp_points, "--temp-points", 2))
+    out = check_writable(args.out, "--out", folder=True)
+    ests = [cost.estimate(track, scen, g) for g in grids]
+    cost.check(cost.Cost(max(e.memory_bytes for e in ests), sum(e.time_s for e in ests),
+                         len(ests)), args.force, "--be-points/--temp-points",
+               f"{args.be_points} x {args.temp_points}")
     rows = sweep(track, scen, grids, progress=lambda g: tqdm(g, desc="dp-sweep", unit="grid"))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(out / "sweep.csv", rows)
-    plot_sweep(rows, out / "sweep.png", f"DP grid sensitivity, {track.name}, {scen.label()}")
+    with output_set(out, ["sweep.csv", "sweep.png"]) as paths:
+        write_csv(paths["sweep.csv"], rows)
+        plot_sweep(rows, paths["sweep.png"],
+                   f"DP grid sensitivity, {track.name}, {scen.label()}")
     print(f"{'BE':>3} {'SOC':>4} {'T':>4} {'TM':>3} {'race s':>9} {'CT s':>7}")
     for r in rows:
         print(f"{r['n_be']:>3} {r['n_soc']:>4} {r['n_temp']:>4} {r['n_tm']:>3} "
@@ -135,8 +178,13 @@ def run_fit(args) -> int:
     from fe_strategy_ros.studies.fit import PAPER_DP_S, FitParams, fit
 
     track = load_track(args.track)
+    grid = parse_grid(args.grid)
+    out = check_writable(args.out or resolve_track_path(args.track), "--out")
+    check_writable(args.report, "--report")
+    dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                  runs=args.max_evals * len(paper_scenarios()), value=args.grid)
     meta = track_metadata(args.track, "reconstruction") or {}
-    model = LapTimeModel(**{k: meta[k] for k in ("a_s", "b_s_kwh", "c_tm_s") if k in meta})
+    model = _reconstruction_model(LapTimeModel, meta)
     start = FitParams.from_track(track, model)
     bar = tqdm(total=args.max_evals, desc="fit", unit="eval")
 
@@ -144,10 +192,9 @@ def run_fit(args) -> int:
         bar.update(1)
         bar.set_postfix(loss=f"{val:.4f}")
 
-    best, terms = fit(track, start, args.grid, args.max_evals, progress)
+    best, terms = fit(track, start, grid, args.max_evals, progress)
     bar.close()
     fitted = best.apply(track)
-    out = Path(args.out or args.track)
     cells = [{"scenario": s, "paper_dp_s": p, "ours_dp_s": o, "err_pct": e * 100}
              for s, p, o, e in zip(_labels(), PAPER_DP_S, terms["dp_s"], terms["rel_err"],
                                    strict=True)]
@@ -174,6 +221,14 @@ def run_fit(args) -> int:
 
 
 def _labels() -> list[str]:
-    from fe_strategy_ros.core.scenarios import paper_scenarios
-
     return [s.label() for s in paper_scenarios()]
+
+
+def _reconstruction_model(model_cls, meta):
+    """The lap-time model of a track file's ``reconstruction`` block, validated."""
+    from fe_strategy_ros.core.validation import number
+
+    if not isinstance(meta, dict):
+        raise ConfigError(f"reconstruction = {meta!r}: expected a mapping")
+    return model_cls(**{k: number(meta[k], f"reconstruction.{k}", -1e4, 1e4)
+                        for k in ("a_s", "b_s_kwh", "c_tm_s") if k in meta})

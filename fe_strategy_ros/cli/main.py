@@ -8,8 +8,13 @@ code.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import importlib
+import os
 import sys
+import tempfile
+import traceback
+from pathlib import Path
 
 from fe_strategy_ros.core.validation import ConfigError
 
@@ -37,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "optimum, A-ECMS strategist with PSO calibration, and the ROS 2 race graph.",
         epilog="Run 'fe-strategy <command> --help' for each command's options.",
     )
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an unexpected error (anywhere on the "
+                             "command line; also FE_STRATEGY_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
     for name in command_modules():
         module = importlib.import_module(name)
@@ -45,17 +53,60 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def crash_log_dir() -> Path:
+    """Where full tracebacks go: ``$XDG_CACHE_HOME`` or ``~/.cache``, else the temp dir."""
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "fe_strategy_ros"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if os.access(cache, os.W_OK):
+            return cache
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir())
+
+
+def log_traceback(argv: list[str]) -> Path | None:
+    """Write the current exception's traceback to a new file; its path (None if impossible)."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    try:
+        fd, name = tempfile.mkstemp(prefix=f"crash-{stamp}-", suffix=".log",
+                                    dir=crash_log_dir())
+        with os.fdopen(fd, "w") as fh:
+            fh.write("fe-strategy " + " ".join(argv) + "\n\n" + traceback.format_exc())
+        return Path(name)
+    except OSError:
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit 0 ok, 1 failed (infeasible, or an unexpected error: one line and
+    the log file of its traceback), 2 bad input (``field = value: what is allowed``), 130
+    interrupted."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("FE_STRATEGY_DEBUG") == "1"
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args([a for a in argv if a != "--debug"])
+    except SystemExit as exc:  # argparse's own errors (exit 2) and --help (exit 0)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    name = f"fe-strategy {args.command}"
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f"fe-strategy {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"fe-strategy {args.command}: interrupted", file=sys.stderr)
+        print(f"{name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 (the one place that turns a bug into one line)
+        if debug:
+            traceback.print_exc()
+            return 1
+        log = log_traceback(argv)
+        where = f"full traceback in {log}" if log else "no traceback log could be written"
+        what = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        print(f"{name}: unexpected error: {what} ({where}; --debug shows it)", file=sys.stderr)
+        return 1
 
 
 def race_main(argv: list[str] | None = None) -> int:

@@ -13,7 +13,8 @@ from fe_strategy_ros.cli.args import (
 )
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
-from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.strategies import registry
 
 
@@ -36,8 +37,19 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def check_strategy_name(name: str, field: str = "--strategy") -> str:
+    names = registry.names()
+    if name not in names:
+        raise ConfigError(f"{field} = {name!r}: unknown strategy, expected one of "
+                          f"{', '.join(names)}")
+    return name
+
+
 def run(args) -> int:
     track, scen = track_and_scenario(args)
+    check_strategy_name(args.strategy)
+    if args.json:
+        check_writable(args.json, "--json")
     opts = {"params": args.params} if args.params else {}
     if args.no_safety_layer:
         opts["safety_layer"] = False

@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,6 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from fe_strategy_ros.core.validation import ConfigError
+
+
+def _default_mode(path: Path) -> None:
+    """Give a temporary file (mkstemp makes it 0600) the mode a plain ``open`` would."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    if path.exists() and path.stat().st_mode & 0o777 == 0o600:
+        os.chmod(path, 0o666 & ~umask)
 
 
 @contextlib.contextmanager
@@ -32,9 +41,33 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        _default_mode(tmp_path)
         os.replace(tmp_path, dest)
     finally:
         tmp_path.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def output_set(folder: str | Path, names: list[str]) -> Iterator[dict[str, Path]]:
+    """Temporary paths for the files of one output set (e.g. result.json, race.png, race.mcap).
+
+    They are written into a hidden staging folder inside ``folder``. If the block succeeds,
+    every file written is renamed into place and every member of ``names`` the block did not
+    write is removed (a stale file from an earlier run); if it raises, ``folder`` is left
+    exactly as it was. So the set in ``folder`` is always from one run.
+    """
+    dest = Path(folder)
+    dest.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".staging.", dir=dest))
+    try:
+        yield {n: stage / n for n in names}
+        for n in names:
+            if (stage / n).is_file():
+                os.replace(stage / n, dest / n)
+            else:
+                (dest / n).unlink(missing_ok=True)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:
@@ -89,11 +122,17 @@ def check_writable(path: str | Path, field: str, folder: bool = False) -> Path:
             raise ConfigError(f"{field} = {str(p)!r}: is a folder, expected a file path")
         parent = p.parent
     probe = parent
-    while not probe.exists():
+    while not probe.exists() and probe != probe.parent:
         probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"{field} = {str(p)!r}: cannot write there ({probe} is not a "
-                          f"writable folder)")
+    if not probe.is_dir():
+        raise ConfigError(f"{field} = {str(p)!r}: cannot write there ({probe} is not a folder)")
+    try:  # a real probe file: permissions, read-only mounts and pseudo file systems alike
+        fd, tmp = tempfile.mkstemp(prefix=".probe.", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise ConfigError(f"{field} = {str(p)!r}: cannot write there ({probe}: "
+                          f"{exc.strerror}); expected a path in a writable folder") from None
     return p
 
 

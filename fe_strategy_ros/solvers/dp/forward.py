@@ -124,7 +124,7 @@ def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          keep_tables: bool = False, refine: int = 4) -> DPResult:
+          keep_tables: bool = False, refine: int = 4, progress=None) -> DPResult:
     """Clairvoyant DP optimum of eq. 3 for one scenario, re-simulated through the plant.
 
     The backward pass runs on ``grid``; the forward pass picks each lap's command from a
@@ -133,7 +133,7 @@ def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
     grid = DPGrid.parse(grid)
     scenario.validate(track.laps)
     t_start = time.perf_counter()
-    tables = backward(track, scenario, grid)
+    tables = backward(track, scenario, grid, progress=progress)
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
         return DPResult(False, infeasibility(track, scenario, tables), grid,

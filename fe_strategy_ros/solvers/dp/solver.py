@@ -154,11 +154,12 @@ class LapProblem:
 
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
-             temp_floor_c: float | None = None) -> ValueTables:
+             temp_floor_c: float | None = None, progress=None) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
-    maps nodes onto nodes, so it needs no interpolation.
+    maps nodes onto nodes, so it needs no interpolation. ``progress(laps_done)``, if given,
+    is called after each lap.
     """
     n = track.laps
     boxes = state_boxes(track, scenario, grid, temp_floor_c)
@@ -172,6 +173,8 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
             value[k] = weights[k] * track.safety_car.lap_time_s + value[k + 1][prob.sc_target]
         else:
             value[k] = prob.racing_lap(k, value[k + 1], weights[k])
+        if progress is not None:  # called once per lap: the CLI's progress bar
+            progress(n - k)
     return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
                        prob.n_ph, track.attack.max_activations)
 
