@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import add_track_arg, require_positive
+from fe_strategy_ros.cli.args import add_force_arg, add_track_arg, float_arg, int_arg
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
-from fe_strategy_ros.io.files import write_json, write_text
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import (
+    atomic_path,
+    check_writable,
+    output_set,
+    write_json,
+    write_text,
+)
 
 DEFAULT_PARAMS = None  # the shipped tables: resources.default_aecms_params()
 
@@ -20,6 +28,7 @@ def _params_arg(p) -> None:
     p.add_argument("--grid", default="paper", help="DP grid preset or BE,SOC,T,TM")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_track_arg(p)
+    add_force_arg(p)
 
 
 def register(sub) -> None:
@@ -29,20 +38,23 @@ def register(sub) -> None:
         help="PSO calibration of the A-ECMS equivalence-factor tables (section 4.2)",
         description="Calibrate the 250 values of the s_SOC / s_T tables by particle swarm "
                     "optimisation over the 12 paper scenarios (Table 2 parameters by default). "
-                    "Ctrl-C saves a checkpoint; --resume continues from it.")
+                    "A checkpoint is saved atomically after every iteration; --resume "
+                    "continues from it.")
     add_track_arg(p)
-    p.add_argument("--swarm", type=require_positive, default=5000, help="swarm size")
-    p.add_argument("--iters", type=require_positive, default=25,
+    p.add_argument("--swarm", type=int_arg(1), default=5000, help="swarm size")
+    p.add_argument("--iters", type=int_arg(1), default=25,
                    help="iterations (iteration 1 = the random initial swarm)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the numpy Generator")
-    p.add_argument("--inertia", type=float, default=1.0)
-    p.add_argument("--inertia-damp", type=float, default=1.0, help="inertia *= this per iter")
-    p.add_argument("--cognitive", type=float, default=5.0)
-    p.add_argument("--social", type=float, default=2.0)
-    p.add_argument("--vmax-frac", type=float, default=0.2,
-                   help="velocity clamp as a fraction of each coordinate's range")
-    p.add_argument("--s-t-max", type=float, default=0.5, help="upper bound of s_T")
-    p.add_argument("--chunk", type=require_positive, default=250,
+    p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the numpy Generator")
+    p.add_argument("--inertia", type=float_arg(0.0), default=1.0)
+    p.add_argument("--inertia-damp", type=float_arg(0.0), default=1.0,
+                   help="inertia *= this per iter")
+    p.add_argument("--cognitive", type=float_arg(0.0), default=5.0)
+    p.add_argument("--social", type=float_arg(0.0), default=2.0)
+    p.add_argument("--vmax-frac", type=float_arg(0.0, 1.0, lo_open=True), default=0.2,
+                   help="velocity clamp as a fraction of each coordinate's range, in (0, 1]")
+    p.add_argument("--s-t-max", type=float_arg(0.0, 1.0, lo_open=True, hi_open=True),
+                   default=0.5, help="upper bound of s_T, in (0, 1)")
+    p.add_argument("--chunk", type=int_arg(1), default=250,
                    help="particles simulated per batch (memory bound)")
     p.add_argument("--no-safety-layer", action="store_true",
                    help="calibrate without the safety layer (paper-faithful)")
@@ -51,9 +63,13 @@ def register(sub) -> None:
     p.add_argument("--flat-penalty", action="store_true",
                    help="infeasible race = flat 1e5 s (paper) instead of 1e5 x (1 + violation)")
     p.add_argument("--out", required=True, help="parameter file to write (.yaml)")
-    p.add_argument("--checkpoint", default=None, help="checkpoint .npz (default OUT.ckpt.npz)")
-    p.add_argument("--resume", action="store_true", help="resume from the checkpoint")
+    p.add_argument("--checkpoint", default=None,
+                   help="checkpoint file, used exactly as given (default OUT.ckpt.npz)")
+    p.add_argument("--resume", action="store_true",
+                   help="resume from the checkpoint (refused if made for another track, "
+                        "scenario set, hyperparameters or options)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_force_arg(p)
     p.set_defaults(func=run_calibrate)
 
     p = sub.add_parser("table3", formatter_class=fmt,
@@ -68,75 +84,170 @@ def register(sub) -> None:
                        help="Figs. 8-11: per-lap DP vs A-ECMS at T0 = 26 C, each SC case")
     _params_arg(p)
     p.add_argument("--no-safety-layer", action="store_true")
-    p.add_argument("--t0", type=float, default=26.0, help="initial battery temperature [C]")
+    p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=26.0,
+                   help="initial battery temperature [C]")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_figures)
 
     p = sub.add_parser("generalise", formatter_class=fmt,
                        help="A-ECMS tables on N seeded random scenarios vs the DP optimum")
     _params_arg(p)
-    p.add_argument("--n", type=require_positive, default=200, help="number of scenarios")
-    p.add_argument("--sc-reserve-laps", type=int, action="append", default=[], metavar="R",
+    p.add_argument("--n", type=int_arg(1, 100000), default=200, help="number of scenarios")
+    p.add_argument("--sc-reserve-laps", type=int_arg(0, 1000), action="append", default=[],
+                   metavar="R",
                    help="also evaluate the safety layer with an R-lap SC energy reserve "
                         "(repeatable)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_arg(0), default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_generalise)
 
 
+PSO_S_PER_PARTICLE = 1.2e-3  # 12 races of one particle in a swarm batch (bench, 33 x 31)
+
+
+def _calibrate_paths(args) -> dict[str, Path]:
+    out = Path(args.out)
+    stem = out.with_suffix("")
+    paths = {"--out": out, "history": Path(f"{stem}.history.json"), "png": Path(f"{stem}.png"),
+             "--checkpoint": Path(args.checkpoint or f"{stem}.ckpt.npz")}
+    for field, path in paths.items():
+        check_writable(path, field)
+    if paths["--checkpoint"].resolve() in {p.resolve() for k, p in paths.items()
+                                           if k != "--checkpoint"}:
+        raise ConfigError(f"--checkpoint = {str(paths['--checkpoint'])!r}: is one of the "
+                          f"outputs, expected another file")
+    return paths
+
+
+def _calibrate_cost(cfg, force: bool, n_be: int = 33, n_tm: int = 31):
+    from fe_strategy_ros.solvers.dp.cost import Cost, check
+
+    per = PSO_S_PER_PARTICLE * n_be * n_tm / (33 * 31)
+    memory = 8.0 * (cfg.swarm * 250 * 6 + min(cfg.chunk, cfg.swarm) * 12 * n_be * n_tm * 12)
+    return check(Cost(memory, cfg.swarm * cfg.iters * per), force, "--swarm x --iters",
+                 f"{cfg.swarm} x {cfg.iters} (chunk {cfg.chunk})")
+
+
 def run_calibrate(args) -> int:
     from fe_strategy_ros.solvers.pso import PsoConfig
-    from fe_strategy_ros.studies.calibrate import calibrate
+    from fe_strategy_ros.studies import calibrate as study
 
     track = load_track(args.track)
     cfg = PsoConfig(swarm=args.swarm, iters=args.iters, inertia=args.inertia,
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
-                    social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk)
-    track_file = args.track
-    res = calibrate(track, track_file, args.out, cfg, args.seed,
-                    safety_layer=not args.no_safety_layer, weighted=args.weighted,
-                    resume=args.resume, checkpoint=args.checkpoint,
-                    progress=not args.no_progress, s_t_max=args.s_t_max,
-                    graded=not args.flat_penalty)
-    from fe_strategy_ros.io.files import save_params
-    from fe_strategy_ros.io.plots import plot_history
+                    social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk).validate()
+    paths = _calibrate_paths(args)
+    est = _calibrate_cost(cfg, args.force)
+    options = {"seed": args.seed, "safety_layer": not args.no_safety_layer,
+               "weighted": args.weighted, "graded": not args.flat_penalty, "n_be": 33,
+               "n_tm": 31, "s_t_max": args.s_t_max, "track_file": args.track}
+    ckpt = paths["--checkpoint"]
+    state, bounds = None, None
+    if args.resume:
+        state, *bounds = study.load_checkpoint(
+            ckpt, study.fingerprint(track, cfg, study._fp_options(options)))
+        if state.iteration > cfg.iters:
+            raise ConfigError(f"--iters = {cfg.iters}: the checkpoint already has "
+                              f"{state.iteration} iterations, expected >= {state.iteration}")
+    print(f"PSO swarm {cfg.swarm} x {cfg.iters} iterations: {est.label()}")
+    saved = {"iteration": None}
+    bar = _pso_bar(cfg, state, args.no_progress)
 
-    save_params(res["out"], res["tables"], safety_layer=True, track_file=res["track_file"],
-                header=res["header"], n_be=res["n_be"], n_tm=res["n_tm"])
-    write_json(res["history"], res["history_data"])
-    plot_history(res["history_data"]["iterations"], res["png"])
-    print(f"best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; wrote {res['out']}, "
-          f"{res['history']}, {res['png']}")
+    def save_checkpoint(st, config, lo, hi, meta) -> None:
+        with atomic_path(ckpt) as tmp, open(tmp, "wb") as fh:
+            st.save(fh, config, lo, hi, meta)
+            fh.flush()
+            os.fsync(fh.fileno())
+        saved["iteration"] = st.iteration
+        if bar is not None:
+            bar.set_postfix(iter=st.iteration, best=f"{st.gbest_cost:.2f}s")
+
+    try:
+        res = study.calibrate(track, cfg, options, state, bounds, save_checkpoint,
+                              on_particles=bar.update if bar is not None else None)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        _report_interrupt(ckpt, saved["iteration"], cfg.iters, args.resume)
+        return 130
+    if bar is not None:
+        bar.close()
+    _write_calibration(paths, res)
+    print(f"best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; wrote "
+          f"{paths['--out']}, {paths['history']}, {paths['png']} (checkpoint {ckpt})")
     return 0
 
 
-def _load(args):
+def _pso_bar(cfg, state, disabled: bool):
+    if disabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=cfg.iters * cfg.swarm, unit="particle", desc="PSO", smoothing=0.1,
+                initial=(state.iteration if state else 0) * cfg.swarm)
+
+
+def _report_interrupt(ckpt: Path, iteration: int | None, iters: int, resumed: bool) -> None:
+    """Say exactly what is on disk after Ctrl-C."""
+    if iteration is not None:
+        print(f"interrupted: {ckpt} holds iteration {iteration} of {iters} (saved by this run); "
+              f"continue with the same options plus --resume --checkpoint {ckpt}",
+              file=sys.stderr)
+    elif resumed:
+        print(f"interrupted before an iteration completed: {ckpt} is unchanged (the checkpoint "
+              f"this run resumed from)", file=sys.stderr)
+    else:
+        earlier = f"; {ckpt} is from an earlier run, untouched" if ckpt.exists() else ""
+        print(f"interrupted before the first iteration completed: nothing saved{earlier}",
+              file=sys.stderr)
+
+
+def _write_calibration(paths: dict[str, Path], res: dict) -> None:
+    """Params YAML, history JSON and PNG of one run, renamed into place together."""
+    from fe_strategy_ros.io.plots import plot_history
+
+    files = {k: paths[k] for k in ("--out", "history", "png")}  # siblings: one stem, one folder
+    with output_set(paths["--out"].parent, [p.name for p in files.values()]) as tmp:
+        write_json(tmp[files["history"].name], res["history_data"])
+        plot_history(res["history_data"]["iterations"], tmp[files["png"].name])
+        write_text(tmp[files["--out"].name], res["params_text"])
+
+
+def _load(args, folder_field: str = "--out", runs: int = 12):
+    """Inputs of table3/figures/generalise, checked before any work: the params file, the
+    track, the grid, the output folder, and the cost of ``runs`` DP solves."""
+    from fe_strategy_ros.cli.args import dp_cost_guard, parse_grid
+    from fe_strategy_ros.core.scenarios import Scenario
     from fe_strategy_ros.strategies.aecms.params import load_params
 
     tables, opts = load_params(args.params or resources.default_aecms_params())
-    return load_track(args.track), tables, opts
+    track = load_track(args.track)
+    grid = parse_grid(args.grid)
+    out = check_writable(args.out, folder_field, folder=True)
+    scen = Scenario(getattr(args, "t0", 30.0), ((min(15, track.laps), 1),))
+    dp_cost_guard(track, [scen], grid, args.force, runs=runs, value=args.grid)
+    return track, tables, opts, grid, out
 
 
 def run_table3(args) -> int:
     from fe_strategy_ros.io.plots import plot_table3
     from fe_strategy_ros.studies.paper import table3, table3_markdown
 
-    track, tables, opts = _load(args)
-    res = table3(track, tables, args.grid, safety_layer=not args.no_safety_layer,
+    track, tables, opts, grid, out = _load(args)
+    res = table3(track, tables, grid, safety_layer=not args.no_safety_layer,
                  progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                  sc_reserve_laps=opts["sc_reserve_laps"])
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     keys = ("t0_c", "sc_start_lap", "sc_laps", "dp_race_time_s", "aecms_race_time_s", "gap_pct",
             "feasible")
     rows = [{k: r[k] for k in keys} | {k: v for k, v in r.items() if k not in keys}
             for r in res["rows"]]
-    write_json(out / "table3.json", rows)
     md = table3_markdown(res)
-    write_text(out / "table3.md", md)
     sel = "on" if not args.no_safety_layer else "off"
-    plot_table3(res["rows"], [r["paper_gap_pct"] for r in res["rows"]], out / "table3.png",
-                f"A-ECMS vs DP, safety layer {sel}")
+    with output_set(out, ["table3.json", "table3.md", "table3.png"]) as tmp:
+        write_json(tmp["table3.json"], rows)
+        write_text(tmp["table3.md"], md)
+        plot_table3(res["rows"], [r["paper_gap_pct"] for r in res["rows"]], tmp["table3.png"],
+                    f"A-ECMS vs DP, safety layer {sel}")
     sys.stdout.write(md)
     return 0
 
@@ -145,33 +256,34 @@ def run_figures(args) -> int:
     from fe_strategy_ros.io.plots import plot_race_comparison
     from fe_strategy_ros.studies.paper import figure_races
 
-    track, tables, opts = _load(args)
-    cases = figure_races(track, tables, args.grid, not args.no_safety_layer, args.t0,
+    track, tables, opts, grid, out = _load(args, runs=4)
+    cases = figure_races(track, tables, grid, not args.no_safety_layer, args.t0,
                          progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                          sc_reserve_laps=opts["sc_reserve_laps"])
-    out = Path(args.out)
-    for c in cases:
-        s = c["sc_start_lap"]
-        name = "no_sc" if s is None else f"sc_{s}_{s + 2}"
-        times = ", ".join(f"{k} {v['race_time_s']:.1f} s" for k, v in c["races"].items())
-        plot_race_comparison(c["races"], out / f"fig_{name}.png",
-                             f"{c['paper_figure']} style: {c['scenario'].label()} ({times})")
-        write_json(out / f"fig_{name}.json", c["races"])
-        print(f"{out / f'fig_{name}.png'}: {times}")
+    names = ["no_sc" if c["sc_start_lap"] is None
+             else f"sc_{c['sc_start_lap']}_{c['sc_start_lap'] + 2}" for c in cases]
+    lines = []
+    with output_set(out, [f"fig_{n}.{e}" for n in names for e in ("png", "json")]) as tmp:
+        for c, name in zip(cases, names, strict=True):
+            times = ", ".join(f"{k} {v['race_time_s']:.1f} s" for k, v in c["races"].items())
+            plot_race_comparison(c["races"], tmp[f"fig_{name}.png"],
+                                 f"{c['paper_figure']} style: {c['scenario'].label()} ({times})")
+            write_json(tmp[f"fig_{name}.json"], c["races"])
+            lines.append(f"{out / f'fig_{name}.png'}: {times}")
+    print("\n".join(lines))
     return 0
 
 
 def run_generalise(args) -> int:
     from fe_strategy_ros.studies.paper import generalise, generalise_markdown
 
-    track, tables, opts = _load(args)
-    res = generalise(track, tables, args.n, args.seed, args.grid,
+    track, tables, opts, grid, out = _load(args, runs=args.n)
+    res = generalise(track, tables, args.n, args.seed, grid,
                      progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                      sc_reserve_laps=tuple(args.sc_reserve_laps))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "generalise.json", res)
     md = generalise_markdown(res)
-    write_text(out / "generalise.md", md)
+    with output_set(out, ["generalise.json", "generalise.md"]) as tmp:
+        write_json(tmp["generalise.json"], res)
+        write_text(tmp["generalise.md"], md)
     sys.stdout.write(md)
     return 0

@@ -22,8 +22,11 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from fe_strategy_ros.core.validation import ConfigError, number
 
 
 @dataclass
@@ -36,6 +39,20 @@ class PsoConfig:
     social: float = 2.0
     vmax_frac: float = 0.2
     chunk: int = 250  # particles per simulation batch
+
+    def validate(self) -> PsoConfig:
+        """Refuse, before any evaluation, hyperparameters the update cannot use."""
+        for name, lo, hi, integer in (("swarm", 1, None, True), ("iters", 1, None, True),
+                                      ("chunk", 1, None, True), ("inertia", 0.0, None, False),
+                                      ("inertia_damp", 0.0, None, False),
+                                      ("cognitive", 0.0, None, False),
+                                      ("social", 0.0, None, False),
+                                      ("vmax_frac", 0.0, 1.0, False)):
+            number(getattr(self, name), name, lo, hi, integer)
+        if self.vmax_frac <= 0.0:
+            raise ConfigError(f"vmax_frac = {self.vmax_frac!r}: out of range, expected a number "
+                              f"in (0, 1]")
+        return self
 
 
 @dataclass
@@ -53,8 +70,13 @@ class PsoState:
     rng_state: dict = field(default_factory=dict)
     w: float = 1.0
 
-    def save(self, path, config: PsoConfig, lo, hi, meta: dict | None = None) -> None:
-        np.savez(path, x=self.x, v=self.v, pbest_x=self.pbest_x, pbest_cost=self.pbest_cost,
+    def save(self, file, config: PsoConfig, lo, hi, meta: dict | None = None) -> None:
+        """Write to ``file``: an open binary file (the caller makes it atomic) or a path used
+        exactly as given (numpy would append ``.npz`` to a bare path name; we never do)."""
+        if isinstance(file, (str, Path)):
+            with open(file, "wb") as fh:
+                return self.save(fh, config, lo, hi, meta)
+        np.savez(file, x=self.x, v=self.v, pbest_x=self.pbest_x, pbest_cost=self.pbest_cost,
                  gbest_x=self.gbest_x, gbest_cost=self.gbest_cost, iteration=self.iteration,
                  w=self.w, lo=lo, hi=hi,
                  history=json.dumps(self.history), rng_state=json.dumps(self.rng_state),

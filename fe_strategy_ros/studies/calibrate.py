@@ -1,132 +1,175 @@
-"""``fe-strategy calibrate``: PSO calibration of the A-ECMS tables with checkpoint and resume.
+"""PSO calibration of the A-ECMS tables (paper section 4.2) with checkpoint and resume.
 
-Outputs, next to ``--out PATH.yaml``: the ROS 2 parameter file, ``PATH.history.json`` (best
-cost per iteration, times) and ``PATH.png`` (best J_PSO per iteration, as the paper's Fig. 6).
-The checkpoint (default ``PATH.ckpt.npz``) is written after every iteration and on Ctrl-C.
+The study computes and returns; it neither prints nor writes files. The CLI
+(``fe-strategy calibrate``) passes ``save_checkpoint`` (an atomic writer) and progress callbacks,
+and writes the params YAML, ``PATH.history.json`` and ``PATH.png``. A checkpoint carries a
+fingerprint of what it was made for (track data, scenario set, hyperparameters and options);
+:func:`load_checkpoint` refuses one made for anything else, naming the difference.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from fe_strategy_ros.core.track import Track, resolve_track_path
-from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.core.scenarios import paper_scenarios
+from fe_strategy_ros.core.track import Track, track_to_dict
+from fe_strategy_ros.core.validation import ConfigError, load_yaml_text
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, run_pso
+from fe_strategy_ros.strategies.aecms.params import (
+    NODE_NAME,
+    options_from_parameters,
+    params_yaml,
+    tables_from_parameters,
+)
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
 
-
-def _sha(path: str) -> str:
-    p = resolve_track_path(path)
-    return hashlib.sha256(p.read_bytes()).hexdigest()[:12] if p.is_file() else "n/a"
+#: Hyperparameters a resumed run may change: more iterations, another batch size.
+RESUMABLE_CHANGES = ("iters", "chunk")
 
 
-def _paths(out: str | Path, checkpoint: str | Path | None):
-    out = Path(out)
-    stem = out.with_suffix("")
-    ckpt = Path(checkpoint) if checkpoint else Path(f"{stem}.ckpt.npz")
-    return out, Path(f"{stem}.history.json"), Path(f"{stem}.png"), ckpt
+def _digest(data) -> str:
+    text = json.dumps(data, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig, seed: int,
-              safety_layer: bool = True, weighted: bool = False, resume: bool = False,
-              checkpoint: str | Path | None = None, progress: bool = True,
-              n_be: int = 33, n_tm: int = 31, s_t_max: float = 0.5,
-              graded: bool = True) -> dict:
-    """Run the PSO (or resume it); returns the tables, the params-file header and the history
-    (the CLI writes them: params YAML, ``.history.json``, ``.png``)."""
-    out, hist_path, png_path, ckpt = _paths(out, checkpoint)
-    cost_fn = SwarmCost(track, safety_layer=safety_layer, weighted=weighted,
-                        chunk=config.chunk, n_be=n_be, n_tm=n_tm, graded=graded)
-    rng = np.random.default_rng(seed)
-    state = None
-    meta = {"seed": seed, "safety_layer": safety_layer, "weighted": weighted, "graded": graded,
-            "track_file": track_file, "n_be": n_be, "n_tm": n_tm}
-    if resume:
-        if not ckpt.exists():
-            raise ConfigError(f"--resume: checkpoint {ckpt} does not exist")
-        state, saved_cfg, lo, hi, saved_meta = PsoState.load(ckpt)
-        if saved_cfg.swarm != config.swarm:
-            raise ConfigError(f"--swarm {config.swarm}: the checkpoint {ckpt} has swarm "
-                              f"{saved_cfg.swarm}")
-        meta.update({k: saved_meta[k] for k in ("seed", "safety_layer", "weighted", "graded")
-                     if k in saved_meta})
-        cost_fn.safety_layer, cost_fn.weighted = meta["safety_layer"], meta["weighted"]
-        cost_fn.graded = meta["graded"]
-    else:
-        lo, hi = default_bounds(track, s_t_max=s_t_max)
-    t_start = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
+def fingerprint(track: Track, config: PsoConfig, options: dict) -> dict:
+    """What a checkpoint is valid for: track data, scenario set, hyperparameters, options."""
+    scen = [[s.t0_c, [list(p) for p in s.sc_periods]] for s in paper_scenarios()]
+    hyper = {k: v for k, v in asdict(config).items() if k not in RESUMABLE_CHANGES}
+    return {"track": f"{track.name} (data sha256 {_digest(track_to_dict(track))})",
+            "scenarios": f"{len(scen)} paper scenarios (sha256 {_digest(scen)})",
+            **{f"pso.{k}": v for k, v in hyper.items()},
+            **{f"option.{k}": v for k, v in sorted(options.items())}}
 
-        bar = tqdm(total=config.iters * config.swarm, unit="particle", desc="PSO",
-                   initial=(state.iteration if state else 0) * config.swarm, smoothing=0.1)
-        inner = cost_fn.race_costs
 
-        def with_bar(x):
-            res = []
-            for lo_i in range(0, x.shape[0], config.chunk):
-                res.append(inner(x[lo_i:lo_i + config.chunk]))
-                bar.update(res[-1].shape[0])
-            return np.concatenate(res).mean(axis=1)
-        with_bar.n_scenarios = cost_fn.n_scenarios
-        evaluate = with_bar
-    else:
-        evaluate = cost_fn
-
-    def on_iteration(st: PsoState) -> None:
-        st.save(ckpt, config, lo, hi, meta)
-        if bar is not None:
-            bar.set_postfix(iter=st.iteration, best=f"{st.gbest_cost:.2f}s")
-
-    ckpt.parent.mkdir(parents=True, exist_ok=True)
+def load_checkpoint(path: Path, expected: dict) -> tuple[PsoState, np.ndarray, np.ndarray]:
+    """Load a checkpoint and refuse it unless it was made for ``expected`` (a fingerprint)."""
+    if not path.is_file():
+        raise ConfigError(f"--checkpoint = {str(path)!r}: does not exist, expected the "
+                          f"checkpoint file of the run to resume")
     try:
-        state = run_pso(rng, config, lo, hi, evaluate, state, on_iteration)
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        if ckpt.exists():
-            print(f"interrupted: checkpoint {ckpt} holds the last completed iteration; "
-                  f"resume with --resume --checkpoint {ckpt}")
-        else:
-            print("interrupted before the first iteration completed: nothing to resume")
-        raise
-    if bar is not None:
-        bar.close()
+        state, _cfg, lo, hi, meta = PsoState.load(path)
+    except Exception as exc:  # noqa: BLE001 (any damage: truncated zip, missing array, bad JSON)
+        raise ConfigError(f"--checkpoint = {str(path)!r}: not a readable calibrate checkpoint "
+                          f"({type(exc).__name__}: {exc})") from None
+    saved = meta.get("fingerprint")
+    if not isinstance(saved, dict):
+        raise ConfigError(f"--checkpoint = {str(path)!r}: has no fingerprint (made by an "
+                          f"older version), expected a checkpoint of this version")
+    for key in sorted(set(saved) | set(expected)):
+        if saved.get(key) != expected.get(key):
+            raise ConfigError(f"--resume: {key} = {expected.get(key)!r} here, but the "
+                              f"checkpoint {path} was made with {saved.get(key)!r}; expected "
+                              f"the same as the checkpoint")
+    return state, lo, hi
+
+
+def _evaluator(cost_fn: SwarmCost, chunk: int, on_particles: Callable[[int], None] | None):
+    """The swarm cost, calling ``on_particles(n)`` after every batch of n particles."""
+    if on_particles is None:
+        return cost_fn
+
+    def evaluate(x):
+        res = []
+        for lo_i in range(0, x.shape[0], chunk):
+            res.append(cost_fn.race_costs(x[lo_i:lo_i + chunk]))
+            on_particles(res[-1].shape[0])
+        return np.concatenate(res).mean(axis=1)
+
+    evaluate.n_scenarios = cost_fn.n_scenarios
+    evaluate.feasible_fraction = cost_fn.feasible_fraction
+    return evaluate
+
+
+def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | None = None,
+              bounds: tuple | None = None, save_checkpoint: Callable | None = None,
+              on_particles: Callable[[int], None] | None = None,
+              on_iteration: Callable[[PsoState], None] | None = None) -> dict:
+    """Run the PSO from scratch (or on from ``state``, with its ``bounds``).
+
+    ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file.
+    ``save_checkpoint(state, lo, hi, meta)`` is called after every iteration. Returns the
+    tables, the params-file text (already checked by the project's own loader) and the
+    history; KeyboardInterrupt propagates (the last saved iteration is the caller's to report).
+    """
+    o = options
+    cost_fn = SwarmCost(track, safety_layer=o["safety_layer"], weighted=o["weighted"],
+                        chunk=config.chunk, n_be=o["n_be"], n_tm=o["n_tm"], graded=o["graded"])
+    lo, hi = bounds if bounds is not None else default_bounds(track, s_t_max=o["s_t_max"])
+    meta = {"fingerprint": fingerprint(track, config, _fp_options(o)), **_fp_options(o)}
+    rng = np.random.default_rng(o["seed"])
+    t_start = time.perf_counter()
+
+    def after_iteration(st: PsoState) -> None:
+        if save_checkpoint is not None:
+            save_checkpoint(st, config, lo, hi, meta)
+        if on_iteration is not None:
+            on_iteration(st)
+
+    state = run_pso(rng, config, lo, hi, _evaluator(cost_fn, config.chunk, on_particles), state,
+                    after_iteration)
     wall = time.perf_counter() - t_start
     tables = EquivalenceTables.from_vectors(state.gbest_x)
     race_costs = cost_fn.race_costs(state.gbest_x[None])[0]
-    date = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    header = "\n".join([
-        "A-ECMS equivalence-factor tables (Anselma 2022, section 4), calibrated by PSO",
-        f"fe-strategy calibrate --swarm {config.swarm} --iters {config.iters} --seed "
-        f"{meta['seed']}" + ("" if meta["safety_layer"] else " --no-safety-layer")
-        + (" --weighted" if meta["weighted"] else "")
-        + ("" if meta["graded"] else " --flat-penalty"),
-        f"seed: {meta['seed']}",
-        f"cost J_PSO: {state.gbest_cost:.3f} s (mean "
-        f"{'weighted cost' if meta['weighted'] else 'race time'} over the 12 paper scenarios; "
-        f"infeasible = {INFEASIBLE_COST_S:g} s" + (" x (1 + violation)" if meta["graded"]
-                                                   else "") + ")",
-        f"swarm: {config.swarm}, iters: {config.iters}, inertia {config.inertia:g}, cognitive "
-        f"{config.cognitive:g}, social {config.social:g}, vmax {config.vmax_frac:g} x range",
-        f"calibrated with safety layer: {'on' if meta['safety_layer'] else 'off'}",
-        f"date: {date}; wall time this run {wall:.1f} s",
-        f"track: {track.name} ({track_file}, sha256 {_sha(track_file)})",
-    ])
+    text = params_yaml(tables, safety_layer=True, track_file=o["track_file"],
+                       header=_header(track, config, o, state, wall), n_be=o["n_be"],
+                       n_tm=o["n_tm"])
+    check_params_text(text, tables)
     history = {"config": asdict(config), "meta": meta, "best_cost_s": state.gbest_cost,
                "wall_s_this_run": wall, "race_costs_s": race_costs.tolist(),
                "bounds": {"s_soc": [float(lo[0]), float(hi[0])],
                           "s_t": [float(lo[-1]), float(hi[-1])]},
                "iterations": state.history}
-    return {"out": str(out), "history": str(hist_path), "png": str(png_path),
-            "checkpoint": str(ckpt), "best_cost_s": state.gbest_cost, "wall_s": wall,
-            "race_costs_s": race_costs, "tables": tables, "header": header,
-            "history_data": history, "track_file": track_file, "n_be": n_be, "n_tm": n_tm}
+    return {"best_cost_s": state.gbest_cost, "wall_s": wall, "race_costs_s": race_costs,
+            "tables": tables, "params_text": text, "history_data": history,
+            "iterations": state.iteration}
+
+
+def _fp_options(o: dict) -> dict:
+    return {k: o[k] for k in ("seed", "safety_layer", "weighted", "graded", "n_be", "n_tm",
+                              "s_t_max")}
+
+
+def check_params_text(text: str, tables: EquivalenceTables) -> None:
+    """The params file must load back through the project's own loader into these tables."""
+    try:
+        node = load_yaml_text(text, "calibrated params")[NODE_NAME]["ros__parameters"]
+        back = tables_from_parameters(node)
+        options_from_parameters(node)
+    except ConfigError as exc:
+        raise RuntimeError(f"the calibrated tables fail the params loader, not written: "
+                           f"{exc}") from None
+    if not (np.array_equal(back.s_soc, tables.s_soc) and np.array_equal(back.s_t, tables.s_t)):
+        raise RuntimeError("the calibrated params file does not load back into the same tables")
+
+
+def _header(track: Track, config: PsoConfig, o: dict, state: PsoState, wall: float) -> str:
+    date = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    flags = (("" if o["safety_layer"] else " --no-safety-layer")
+             + (" --weighted" if o["weighted"] else "")
+             + ("" if o["graded"] else " --flat-penalty"))
+    what = "weighted cost" if o["weighted"] else "race time"
+    graded = " x (1 + violation)" if o["graded"] else ""
+    return "\n".join([
+        "A-ECMS equivalence-factor tables (Anselma 2022, section 4), calibrated by PSO",
+        f"fe-strategy calibrate --swarm {config.swarm} --iters {config.iters} --seed "
+        f"{o['seed']}{flags}",
+        f"seed: {o['seed']}",
+        f"cost J_PSO: {state.gbest_cost:.3f} s (mean {what} over the 12 paper scenarios; "
+        f"infeasible = {INFEASIBLE_COST_S:g} s{graded})",
+        f"swarm: {config.swarm}, iters: {config.iters}, inertia {config.inertia:g}, cognitive "
+        f"{config.cognitive:g}, social {config.social:g}, vmax {config.vmax_frac:g} x range",
+        f"calibrated with safety layer: {'on' if o['safety_layer'] else 'off'}",
+        f"date: {date}; wall time this run {wall:.1f} s",
+        f"track: {track.name} ({o['track_file']}, data sha256 "
+        f"{_digest(track_to_dict(track))})",
+    ])
