@@ -20,11 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from fe_strategy_ros.core.scenarios import paper_scenarios
-from fe_strategy_ros.core.track import Track, track_to_dict
-from fe_strategy_ros.core.validation import ConfigError, load_yaml_text
+from fe_strategy_ros.core.track import Track, track_fingerprint
+from fe_strategy_ros.core.validation import ConfigError, check_keys, load_yaml_text
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, run_pso
 from fe_strategy_ros.strategies.aecms.params import (
-    NODE_NAME,
+    NODE_KEY,
+    PARAM_KEYS,
     options_from_parameters,
     params_yaml,
     tables_from_parameters,
@@ -45,7 +46,7 @@ def fingerprint(track: Track, config: PsoConfig, options: dict) -> dict:
     """What a checkpoint is valid for: track data, scenario set, hyperparameters, options."""
     scen = [[s.t0_c, [list(p) for p in s.sc_periods]] for s in paper_scenarios()]
     hyper = {k: v for k, v in asdict(config).items() if k not in RESUMABLE_CHANGES}
-    return {"track": f"{track.name} (data sha256 {_digest(track_to_dict(track))})",
+    return {"track": f"{track.name} (data sha256 {track_fingerprint(track)})",
             "scenarios": f"{len(scen)} paper scenarios (sha256 {_digest(scen)})",
             **{f"pso.{k}": v for k, v in hyper.items()},
             **{f"option.{k}": v for k, v in sorted(options.items())}}
@@ -120,7 +121,7 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
     wall = time.perf_counter() - t_start
     tables = EquivalenceTables.from_vectors(state.gbest_x)
     race_costs = cost_fn.race_costs(state.gbest_x[None])[0]
-    text = params_yaml(tables, safety_layer=True, track_file=o["track_file"],
+    text = params_yaml(tables, safety_layer=True, track=track,
                        header=_header(track, config, o, state, wall), n_be=o["n_be"],
                        n_tm=o["n_tm"])
     check_params_text(text, tables)
@@ -142,7 +143,8 @@ def _fp_options(o: dict) -> dict:
 def check_params_text(text: str, tables: EquivalenceTables) -> None:
     """The params file must load back through the project's own loader into these tables."""
     try:
-        node = load_yaml_text(text, "calibrated params")[NODE_NAME]["ros__parameters"]
+        node = load_yaml_text(text, "calibrated params")[NODE_KEY]["ros__parameters"]
+        check_keys(node, PARAM_KEYS, "ros__parameters")
         back = tables_from_parameters(node)
         options_from_parameters(node)
     except ConfigError as exc:
@@ -170,6 +172,5 @@ def _header(track: Track, config: PsoConfig, o: dict, state: PsoState, wall: flo
         f"{config.cognitive:g}, social {config.social:g}, vmax {config.vmax_frac:g} x range",
         f"calibrated with safety layer: {'on' if o['safety_layer'] else 'off'}",
         f"date: {date}; wall time this run {wall:.1f} s",
-        f"track: {track.name} ({o['track_file']}, data sha256 "
-        f"{_digest(track_to_dict(track))})",
+        f"track: {track.name} ({o['track_file']}, data sha256 {track_fingerprint(track)})",
     ])
