@@ -15,9 +15,7 @@ def test_every_subcommand_has_help(capsys):
     sub = next(a for a in parser._actions if a.dest == "command")
     assert {"simulate", "dp", "dp-sweep", "fit", "bench", "montecarlo"} <= set(sub.choices)
     for name in sub.choices:
-        with pytest.raises(SystemExit) as exc:
-            main([name, "--help"])
-        assert exc.value.code == 0
+        assert main([name, "--help"]) == 0
         assert "usage: fe-strategy" in capsys.readouterr().out
 
 
@@ -56,9 +54,9 @@ def test_dp_infeasible_exit_code_and_reason(tmp_path, capsys):
     rc = main(["dp", "--t0", "26", "--sc", "2:12", "--sc", "18:12", "--grid", "coarse",
                "--out", str(tmp_path)])
     assert rc == 1
-    assert "SOC(N) > 0 is impossible" in capsys.readouterr().err
-    res = json.loads((tmp_path / "result.json").read_text())
-    assert res["feasible"] is False and "SOC(N)" in res["infeasible_reason"]
+    err = capsys.readouterr().err
+    assert "SOC(N) > 0 is impossible" in err and "nothing written" in err
+    assert not (tmp_path / "result.json").exists()
 
 
 def test_dp_sweep(tmp_path):
@@ -77,6 +75,5 @@ def test_bad_track_file_names_the_field(tmp_path, capsys):
 
 
 def test_bad_sc_argument(capsys):
-    with pytest.raises(SystemExit):
-        main(["simulate", "--sc", "15"])
+    assert main(["simulate", "--sc", "15"]) == 2
     assert "START:LAPS" in capsys.readouterr().err

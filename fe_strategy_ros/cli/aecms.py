@@ -33,6 +33,11 @@ def _params_arg(p) -> None:
 
 def register(sub) -> None:
     fmt = argparse.ArgumentDefaultsHelpFormatter
+    _register_calibrate(sub, fmt)
+    _register_paper(sub, fmt)
+
+
+def _register_calibrate(sub, fmt) -> None:
     p = sub.add_parser(
         "calibrate", formatter_class=fmt,
         help="PSO calibration of the A-ECMS equivalence-factor tables (section 4.2)",
@@ -72,6 +77,8 @@ def register(sub) -> None:
     add_force_arg(p)
     p.set_defaults(func=run_calibrate)
 
+
+def _register_paper(sub, fmt) -> None:
     p = sub.add_parser("table3", formatter_class=fmt,
                        help="DP vs A-ECMS race time on the 12 paper scenarios (Table 3)")
     _params_arg(p)
