@@ -14,10 +14,10 @@ import tracemalloc
 
 import numpy as np
 
-from fe_strategy_ros.cli.args import DEFAULT_TRACK
+from fe_strategy_ros.cli.args import DEFAULT_TRACK, int_arg
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track
-from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.solvers.dp import solve
 
 PAPER_DP_PAPER_GRID_S = 21.2 * 60
@@ -37,7 +37,8 @@ def register(sub) -> None:
                     "the paper's figure as a ratio.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--track", default=DEFAULT_TRACK, help="track YAML")
-    p.add_argument("--repeats", type=int, default=3, help="DP repeats (median reported)")
+    p.add_argument("--repeats", type=int_arg(1, 100), default=3,
+                   help="DP repeats (median reported)")
     p.add_argument("--quick", action="store_true",
                    help="smaller PSO run, extrapolated (labelled as such)")
     p.add_argument("--only", choices=["dp", "aecms", "ros"], default=None,
@@ -93,6 +94,9 @@ def bench_policies(track_path: str) -> dict:
 
 
 def run(args) -> int:
+    load_track(args.track)  # a bad track is refused before any timing
+    if args.json:
+        check_writable(args.json, "--json")
     report: dict = {}
     if args.only in (None, "dp"):
         dp = bench_dp(args.track, args.repeats)

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-import yaml
-
-from fe_strategy_ros.cli.args import add_track_arg
+from fe_strategy_ros.cli.args import (
+    add_force_arg,
+    add_track_arg,
+    dp_cost_guard,
+    int_arg,
+    parse_grid,
+)
+from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.files import write_json, write_text
+from fe_strategy_ros.io.files import check_writable, output_set, write_json, write_text
 
 
 def register(sub) -> None:
@@ -22,17 +26,19 @@ def register(sub) -> None:
                     "runs every strategist on all of them and on the 12 paper scenarios, and "
                     "writes DIR/montecarlo.json, montecarlo.md and montecarlo.png.")
     add_track_arg(p)
-    p.add_argument("--n", type=int, default=200, help="random scenarios")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenario draw")
+    p.add_argument("--n", type=int_arg(1, 100000), default=200, help="random scenarios")
+    p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the scenario draw")
     p.add_argument("--strategists", default="aecms,dp_policy,sdp",
                    help="comma-separated strategist names")
     p.add_argument("--params", default=None, help="A-ECMS parameter file (default: shipped)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
-    p.add_argument("--workers", type=int, default=2, help="processes for the DP references")
+    p.add_argument("--workers", type=int_arg(1, 256), default=2,
+                   help="processes for the DP references")
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. sdp.penalty_s=300 or "
                         "dp_policy.reserve_sc_laps=2")
     p.add_argument("--out", default="out/montecarlo", metavar="DIR", help="output folder")
+    add_force_arg(p)
     p.set_defaults(func=run)
 
 
@@ -43,24 +49,50 @@ def run(args) -> int:
     from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
     track = load_track(args.track)
-    names = [s.strip() for s in args.strategists.split(",") if s.strip()]
-    opts: dict[str, dict] = {"aecms": {"params": args.params}} if args.params else {}
-    for item in args.set:
+    names, opts = strategist_options(args.strategists, args.set, args.params)
+    grid = parse_grid(args.grid)
+    out = check_writable(args.out, "--out", folder=True)
+    dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,
+                  parallel=args.workers, value=args.grid)
+    report = run_montecarlo(track, args.n, args.seed, names, grid, args.workers, opts,
+                            progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
+                                                            unit="race"))
+    md = markdown_table(report)
+    with output_set(out, ["montecarlo.json", "montecarlo.md", "montecarlo.png"]) as tmp:
+        write_json(tmp["montecarlo.json"], report)
+        write_text(tmp["montecarlo.md"], md)
+        plot_gaps(report, tmp["montecarlo.png"])
+    print(md)
+    print(f"wrote {out}/montecarlo.json, montecarlo.md, montecarlo.png")
+    return 0
+
+
+def strategist_options(strategists: str, sets: list[str], params: str | None):
+    """``--strategists`` and ``--set NAME.KEY=VALUE`` checked against each strategist's
+    declared options before anything is built (unknown names and keys refused)."""
+    from fe_strategy_ros.core.validation import load_yaml_text
+    from fe_strategy_ros.strategies import registry
+
+    names = [s.strip() for s in strategists.split(",") if s.strip()]
+    if not names:
+        raise ConfigError(f"--strategists = {strategists!r}: expected comma-separated names "
+                          f"from {', '.join(registry.names())}")
+    for name in names:
+        if name not in registry.names():
+            raise ConfigError(f"--strategists = {strategists!r}: unknown strategist {name!r}, "
+                              f"expected names from {', '.join(registry.names())}")
+    opts: dict[str, dict] = {"aecms": {"params": params}} if params else {}
+    for item in sets:
         try:
             key, value = item.split("=", 1)
             name, opt = key.split(".", 1)
         except ValueError:
-            raise ConfigError(f"--set {item!r}: expected NAME.KEY=VALUE") from None
-        opts.setdefault(name, {})[opt] = yaml.safe_load(value)
-    report = run_montecarlo(track, args.n, args.seed, names, args.grid, args.workers, opts,
-                            progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
-                                                            unit="race"))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "montecarlo.json", report)
-    md = markdown_table(report)
-    write_text(out / "montecarlo.md", md)
-    plot_gaps(report, out / "montecarlo.png")
-    print(md)
-    print(f"wrote {out}/montecarlo.json, montecarlo.md, montecarlo.png")
-    return 0
+            raise ConfigError(f"--set = {item!r}: expected NAME.KEY=VALUE") from None
+        if name not in names:
+            raise ConfigError(f"--set = {item!r}: strategist {name!r} is not in --strategists "
+                              f"({', '.join(names)})")
+        opts.setdefault(name, {})[opt] = load_yaml_text(value, f"--set {item!r}")
+    for name, given in opts.items():
+        if name in names:
+            registry.builder(name).validate(given)
+    return names, {k: v for k, v in opts.items() if k in names}

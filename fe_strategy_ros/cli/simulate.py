@@ -51,14 +51,15 @@ def check_strategy_name(name: str, field: str = "--strategy") -> str:
 
 def run(args) -> int:
     track, scen = track_and_scenario(args)
-    check_strategy_name(args.strategy)
-    if args.json:
-        check_writable(args.json, "--json")
     opts = {"params": args.params} if args.params else {}
     if args.no_safety_layer:
         opts["safety_layer"] = False
     if args.allow_track_mismatch:
         opts["allow_track_mismatch"] = True
+    check_strategy_name(args.strategy)
+    registry.builder(args.strategy).validate(opts)
+    if args.json:
+        check_writable(args.json, "--json")
     strategy = registry.make_strategy(args.strategy, track, **opts)
     log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
     race = log.race(0)
