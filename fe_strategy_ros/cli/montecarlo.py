@@ -49,7 +49,7 @@ def run(args) -> int:
     from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
     track = load_track(args.track)
-    names, opts = strategist_options(args.strategists, args.set, args.params)
+    names, opts = strategist_options(args.strategists, args.set, args.params, track)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, "--out", folder=True)
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,
@@ -67,9 +67,10 @@ def run(args) -> int:
     return 0
 
 
-def strategist_options(strategists: str, sets: list[str], params: str | None):
+def strategist_options(strategists: str, sets: list[str], params: str | None, track):
     """``--strategists`` and ``--set NAME.KEY=VALUE`` checked against each strategist's
-    declared options before anything is built (unknown names and keys refused)."""
+    declared options before any work (unknown names and keys refused); the strategists that
+    are cheap to make (baseline, A-ECMS: its params file) are made once here to check them."""
     from fe_strategy_ros.core.validation import load_yaml_text
     from fe_strategy_ros.strategies import registry
 
@@ -92,7 +93,8 @@ def strategist_options(strategists: str, sets: list[str], params: str | None):
             raise ConfigError(f"--set = {item!r}: strategist {name!r} is not in --strategists "
                               f"({', '.join(names)})")
         opts.setdefault(name, {})[opt] = load_yaml_text(value, f"--set {item!r}")
-    for name, given in opts.items():
-        if name in names:
-            registry.builder(name).validate(given)
+    for name in names:
+        registry.builder(name).validate(opts.get(name, {}))
+        if name in ("baseline", "aecms"):
+            registry.make_strategy(name, track, **opts.get(name, {}))
     return names, {k: v for k, v in opts.items() if k in names}

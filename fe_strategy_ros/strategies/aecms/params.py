@@ -118,6 +118,10 @@ def read_params_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict[st
     for key in ("/**/" + node_name, node_name, "/" + node_name, "/**"):
         node = data.get(key)
         if isinstance(node, Mapping) and isinstance(node.get("ros__parameters"), Mapping):
+            try:
+                check_keys(node["ros__parameters"], PARAM_KEYS, "ros__parameters")
+            except ConfigError as exc:
+                raise ConfigError(f"parameter file {p}: {exc}") from None
             return dict(node["ros__parameters"])
     raise ConfigError(f"parameter file {p}: {NODE_KEY}.ros__parameters: missing "
                       f"(required mapping)")
@@ -127,7 +131,6 @@ def load_params(path: str | Path, node_name: str = NODE_NAME):
     """Read a params YAML -> ``(EquivalenceTables, options)``; errors name the field."""
     params = read_params_mapping(path, node_name)
     try:
-        check_keys(params, PARAM_KEYS, "ros__parameters")
         return tables_from_parameters(params), options_from_parameters(params)
     except ConfigError as exc:
         msg = str(exc).removeprefix("ros__parameters.")
