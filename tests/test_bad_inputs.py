@@ -106,6 +106,7 @@ CLI_CASES = [
     ("simulate --strategy aecms --params {dupparams}", "duplicate key"),
     ("simulate --strategy baseline --no-safety-layer", "safety_layer"),
     ("simulate --nosuch-flag", "unrecognized arguments"),
+    ("simulate --strategy dp_policy --set-nothing", "unrecognized arguments"),
     # dp
     ("dp --grid 1,2,3 --out {out}", "--grid"),
     ("dp --grid x --out {out}", "--grid"),
@@ -191,6 +192,8 @@ CLI_CASES = [
     ("montecarlo --set dp_policy.reserve_sc_laps=abc --out {out}", "dp_policy.reserve_sc_laps"),
     ("montecarlo --set baseline.x=1 --out {out}", "--set"),
     ("montecarlo --set sdp.penalty_s=[ --out {out}", "--set"),
+    ("montecarlo --set dp_policy.grid=100000,100000,1000,100 --out {out}", "dp_policy.grid"),
+    ("montecarlo --set sdp.grid=3,3 --out {out}", "sdp.grid"),
     ("montecarlo --grid bad --out {out}", "--grid"),
     ("montecarlo --out {file}", "--out"),
     ("montecarlo --n 100000 --grid fine --out {out}", "--force"),

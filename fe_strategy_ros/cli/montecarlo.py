@@ -10,6 +10,7 @@ from fe_strategy_ros.cli.args import (
     dp_cost_guard,
     int_arg,
     parse_grid,
+    policy_cost_guard,
 )
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
@@ -50,6 +51,8 @@ def run(args) -> int:
 
     track = load_track(args.track)
     names, opts = strategist_options(args.strategists, args.set, args.params, track)
+    for name in names:
+        policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, "--out", folder=True)
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,

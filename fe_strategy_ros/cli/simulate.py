@@ -6,9 +6,11 @@ import argparse
 import sys
 
 from fe_strategy_ros.cli.args import (
+    add_force_arg,
     add_scenario_args,
     add_track_arg,
     per_lap_table,
+    policy_cost_guard,
     summary_line,
     track_and_scenario,
 )
@@ -38,6 +40,7 @@ def register(sub) -> None:
                         "printed and written to the JSON)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    add_force_arg(p)
     p.set_defaults(func=run)
 
 
@@ -58,6 +61,7 @@ def run(args) -> int:
         opts["allow_track_mismatch"] = True
     check_strategy_name(args.strategy)
     registry.builder(args.strategy).validate(opts)
+    policy_cost_guard(args.strategy, opts, track, args.force)
     if args.json:
         check_writable(args.json, "--json")
     strategy = registry.make_strategy(args.strategy, track, **opts)

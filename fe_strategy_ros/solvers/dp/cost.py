@@ -55,10 +55,12 @@ def _duration(s: float) -> str:
     return f"{s / 60:.1f} min" if s >= 60 else f"{s:.1f} s"
 
 
-def estimate(track: Track, scenario: Scenario, grid: str | DPGrid) -> Cost:
-    """Peak memory and time of ``solve(track, scenario, grid)``, without solving."""
+def estimate(track: Track, scenario: Scenario, grid: str | DPGrid,
+             temp_floor_c: float | None = None) -> Cost:
+    """Peak memory and time of ``solve(track, scenario, grid)`` (or, with ``temp_floor_c``, of
+    a DP policy's wide tables), without solving."""
     grid = DPGrid.parse(grid)
-    boxes = state_boxes(track, scenario, grid)
+    boxes = state_boxes(track, scenario, grid, temp_floor_c)
     n_d = attack.n_phases(track.attack) * (track.attack.max_activations + 1)
     cells = float(n_d) * boxes.n_soc * boxes.n_temp
     memory = 8.0 * cells * ((track.laps + 1) + 3 * grid.n_tm + 3)
