@@ -185,6 +185,7 @@ CLI_CASES = [
     ("montecarlo --workers 0 --out {out}", "--workers"),
     ("montecarlo --strategists nosuch --out {out}", "--strategists"),
     ("montecarlo --strategists , --out {out}", "--strategists"),
+    ("montecarlo --strategists sdp,sdp --out {out}", "--strategists"),
     ("montecarlo --set sdp.nosuch=1 --out {out}", "sdp.nosuch"),
     ("montecarlo --set nosuch --out {out}", "--set"),
     ("montecarlo --set aecms.safety_layer=maybe --out {out}", "aecms.safety_layer"),

@@ -240,8 +240,8 @@ def run_table3(args) -> int:
     from fe_strategy_ros.io.plots import plot_table3
     from fe_strategy_ros.studies.paper import table3, table3_markdown
 
-    track, tables, opts, grid, out = _load(args)
-    res = table3(track, tables, grid, safety_layer=not args.no_safety_layer,
+    track, tables, opts, _grid, out = _load(args)
+    res = table3(track, tables, args.grid, safety_layer=not args.no_safety_layer,
                  progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                  sc_reserve_laps=opts["sc_reserve_laps"])
     keys = ("t0_c", "sc_start_lap", "sc_laps", "dp_race_time_s", "aecms_race_time_s", "gap_pct",
@@ -263,8 +263,8 @@ def run_figures(args) -> int:
     from fe_strategy_ros.io.plots import plot_race_comparison
     from fe_strategy_ros.studies.paper import figure_races
 
-    track, tables, opts, grid, out = _load(args, runs=4)
-    cases = figure_races(track, tables, grid, not args.no_safety_layer, args.t0,
+    track, tables, opts, _grid, out = _load(args, runs=4)
+    cases = figure_races(track, tables, args.grid, not args.no_safety_layer, args.t0,
                          progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                          sc_reserve_laps=opts["sc_reserve_laps"])
     names = ["no_sc" if c["sc_start_lap"] is None
@@ -284,8 +284,8 @@ def run_figures(args) -> int:
 def run_generalise(args) -> int:
     from fe_strategy_ros.studies.paper import generalise, generalise_markdown
 
-    track, tables, opts, grid, out = _load(args, runs=args.n)
-    res = generalise(track, tables, args.n, args.seed, grid,
+    track, tables, opts, _grid, out = _load(args, runs=args.n)
+    res = generalise(track, tables, args.n, args.seed, args.grid,
                      progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                      sc_reserve_laps=tuple(args.sc_reserve_laps))
     md = generalise_markdown(res)

@@ -81,6 +81,9 @@ def strategist_options(strategists: str, sets: list[str], params: str | None, tr
     if not names:
         raise ConfigError(f"--strategists = {strategists!r}: expected comma-separated names "
                           f"from {', '.join(registry.names())}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--strategists = {strategists!r}: a name is repeated, expected each "
+                          f"strategist once")
     for name in names:
         if name not in registry.names():
             raise ConfigError(f"--strategists = {strategists!r}: unknown strategist {name!r}, "
