@@ -137,6 +137,7 @@ def _calibrate_cost(cfg, force: bool, n_be: int = 33, n_tm: int = 31):
 
 def run_calibrate(args) -> int:
     from fe_strategy_ros.solvers.pso import PsoConfig
+    from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
     from fe_strategy_ros.studies import calibrate as study
 
     track = load_track(args.track)
@@ -144,10 +145,11 @@ def run_calibrate(args) -> int:
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
                     social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk).validate()
     paths = _calibrate_paths(args)
-    est = _calibrate_cost(cfg, args.force)
+    est = _calibrate_cost(cfg, args.force, N_BE_DEFAULT, N_TM_DEFAULT)
     options = {"seed": args.seed, "safety_layer": not args.no_safety_layer,
-               "weighted": args.weighted, "graded": not args.flat_penalty, "n_be": 33,
-               "n_tm": 31, "s_t_max": args.s_t_max, "track_file": args.track}
+               "weighted": args.weighted, "graded": not args.flat_penalty,
+               "n_be": N_BE_DEFAULT, "n_tm": N_TM_DEFAULT, "s_t_max": args.s_t_max,
+               "track_file": args.track}
     ckpt = paths["--checkpoint"]
     state, bounds = None, None
     if args.resume:
