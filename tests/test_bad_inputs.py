@@ -513,6 +513,31 @@ def test_write_failure_mid_save_keeps_the_old_file(tmp_path, killed):
     assert target.read_bytes() == b"previous good checkpoint"
 
 
+def test_checkpoint_save_past_the_file_size_limit_keeps_the_good_one(tmp_path):
+    """Reproducer 5, disk full: a resumed calibrate whose checkpoint save fails (RLIMIT_FSIZE
+    below the checkpoint's size) exits 1 in one line and the previous checkpoint still loads."""
+    import resource
+
+    from fe_strategy_ros.solvers.pso import PsoState
+
+    ckpt = tmp_path / "my.ckpt"
+    args = [*CALIB, "--out", str(tmp_path / "c.yaml"), "--checkpoint", str(ckpt)]
+    assert main(args) == 0
+    good = ckpt.read_bytes()
+    limit = len(good) - 1000
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    args[args.index("--iters") + 1] = "3"
+    r = subprocess.run([sys.executable, "-m", "fe_strategy_ros.cli", *args, "--resume"],
+                       capture_output=True, text=True, timeout=120, preexec_fn=small_files,
+                       env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)})
+    assert r.returncode == 1 and "File too large" in r.stderr and "Traceback" not in r.stderr
+    assert ckpt.read_bytes() == good and PsoState.load(ckpt)[0].iteration == 2
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
 @pytest.mark.parametrize(("argv", "field"), [
     (["dp", "--grid", "100000,100000,1000,100"], "--grid"),
     (["simulate", "--strategy", "nosuch"], "--strategy"),

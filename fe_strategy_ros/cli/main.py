@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{name}: interrupted", file=sys.stderr)
+        done = "" if args.command == "race" else ": no output of this run was written"
+        print(f"{name}: interrupted{done}", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 (the one place that turns a bug into one line)
         if debug:
