@@ -36,8 +36,10 @@ def register(sub) -> None:
         "dp", formatter_class=FMT, help="clairvoyant DP optimum of one race",
         description="Solve eq. 3 by dynamic programming with the SC laps known in advance, "
                     "re-simulate the optimal controls through the plant, and write "
-                    "DIR/result.json, DIR/race.mcap and DIR/race.png. Exit code 1 when the "
-                    "scenario is infeasible (the reason names the constraint).")
+                    "DIR/result.json, DIR/race.mcap and DIR/race.png together. Exit code 1 when "
+                    "the scenario is infeasible (the reason names the constraint; nothing is "
+                    "written, earlier outputs stay). The memory and time are estimated first; "
+                    "past 4 GiB or 10 min the run is refused unless --force.")
     add_track_arg(p)
     add_scenario_args(p)
     p.add_argument("--grid", default="paper",
