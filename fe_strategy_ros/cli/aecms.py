@@ -130,7 +130,9 @@ def _calibrate_cost(cfg, force: bool, n_be: int = 33, n_tm: int = 31):
     from fe_strategy_ros.solvers.dp.cost import Cost, check
 
     per = PSO_S_PER_PARTICLE * n_be * n_tm / (33 * 31)
-    memory = 8.0 * (cfg.swarm * 250 * 6 + min(cfg.chunk, cfg.swarm) * 12 * n_be * n_tm * 12)
+    # swarm arrays (x, v, pbest, r1, r2, clipped x) + one batch's candidate costs (one double
+    # per race and candidate: 24 MiB for chunk 250 against 13 MiB measured by tracemalloc)
+    memory = 8.0 * (cfg.swarm * 250 * 6 + min(cfg.chunk, cfg.swarm) * 12 * n_be * n_tm)
     return check(Cost(memory, cfg.swarm * cfg.iters * per), force, "--swarm x --iters",
                  f"{cfg.swarm} x {cfg.iters} (chunk {cfg.chunk})")
 
