@@ -70,7 +70,10 @@ def files(tmp_path_factory) -> dict[str, str]:
     (d / "dupparams.yaml").write_text(resources.default_aecms_params().read_text()
                                       + "    safety_layer: false\n")
     (d / "corrupt.npz").write_bytes(b"PK\x03\x04 not a zip at all")
+    for name in ("result.json", "sweep.csv"):
+        (d / "setdir" / name).mkdir(parents=True)
     return {"out": str(out), "file": str(out / "result.json"), "dir": str(d),
+            "setdir": str(d / "setdir"),
             **{k: str(d / f"{k}.yaml") for k in ("badtrack", "duptrack", "badparams",
                                                   "unkparams", "dupparams")},
             "corrupt": str(d / "corrupt.npz")}
@@ -115,6 +118,8 @@ CLI_CASES = [
     ("dp --grid 100000,100000,1000,100 --out {out}", "memory"),
     ("dp --grid 61,6100,301,31 --out {out}", "--force"),
     ("dp --out {file}", "--out"),
+    ("dp --out {setdir}", "result.json there is a folder"),
+    ("dp-sweep --out {setdir}", "sweep.csv there is a folder"),
     ("dp --out /proc/nosuch/dp", "--out"),
     ("dp --t0 -40 --out {out}", "--t0"),
     ("dp --sc 35:2 --out {out}", "sc_periods"),

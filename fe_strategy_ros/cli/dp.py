@@ -29,6 +29,7 @@ from fe_strategy_ros.solvers.dp import GRID_PRESETS, solve
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
 DP_OUTPUTS = ["result.json", "race.png", "race.mcap"]
+SWEEP_OUTPUTS = ["sweep.csv", "sweep.png"]
 
 
 def register(sub) -> None:
@@ -95,7 +96,7 @@ def _dp_progress(est, enabled: bool, laps: int, desc: str = "DP backward"):
 def run_dp(args) -> int:
     track, scen = track_and_scenario(args)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out, "--out", folder=True)
+    out = check_writable(args.out, "--out", folder=True, members=DP_OUTPUTS)
     est = dp_cost_guard(track, [scen], grid, args.force, value=args.grid)
     bar, progress = _dp_progress(est, not args.quiet, track.laps)
     print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})")
@@ -155,13 +156,13 @@ def run_sweep(args) -> int:
         raise ConfigError(f"--sc/--t0: {exc} (or 'none')") from None
     grids = paper_sweep_grids(int_list(args.be_points, "--be-points", 2),
                               int_list(args.temp_points, "--temp-points", 2))
-    out = check_writable(args.out, "--out", folder=True)
+    out = check_writable(args.out, "--out", folder=True, members=SWEEP_OUTPUTS)
     ests = [cost.estimate(track, scen, g) for g in grids]
     cost.check(cost.Cost(max(e.memory_bytes for e in ests), sum(e.time_s for e in ests),
                          len(ests)), args.force, "--be-points/--temp-points",
                f"{args.be_points} x {args.temp_points}")
     rows = sweep(track, scen, grids, progress=lambda g: tqdm(g, desc="dp-sweep", unit="grid"))
-    with output_set(out, ["sweep.csv", "sweep.png"]) as paths:
+    with output_set(out, SWEEP_OUTPUTS) as paths:
         write_csv(paths["sweep.csv"], rows)
         plot_sweep(rows, paths["sweep.png"],
                    f"DP grid sensitivity, {track.name}, {scen.label()}")

@@ -17,6 +17,8 @@ from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, output_set, write_json, write_text
 
+OUTPUTS = ["montecarlo.json", "montecarlo.md", "montecarlo.png"]
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -54,14 +56,14 @@ def run(args) -> int:
     for name in names:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out, "--out", folder=True)
+    out = check_writable(args.out, "--out", folder=True, members=OUTPUTS)
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,
                   parallel=args.workers, value=args.grid)
     report = run_montecarlo(track, args.n, args.seed, names, grid, args.workers, opts,
                             progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
                                                             unit="race"))
     md = markdown_table(report)
-    with output_set(out, ["montecarlo.json", "montecarlo.md", "montecarlo.png"]) as tmp:
+    with output_set(out, OUTPUTS) as tmp:
         write_json(tmp["montecarlo.json"], report)
         write_text(tmp["montecarlo.md"], md)
         plot_gaps(report, tmp["montecarlo.png"])

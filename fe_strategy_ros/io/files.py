@@ -105,17 +105,23 @@ def write_csv(path: str | Path, rows: list[dict]) -> Path:
     return write_text(path, buf.getvalue())
 
 
-def check_writable(path: str | Path, field: str, folder: bool = False) -> Path:
+def check_writable(path: str | Path, field: str, folder: bool = False,
+                   members: tuple[str, ...] | list[str] = ()) -> Path:
     """Refuse, before any work, an output path that cannot be written (names the field).
 
     A file path must not be an existing folder, and its folder must exist or be creatable and
-    be writable; ``folder=True`` checks a folder the command will fill.
+    be writable; ``folder=True`` checks a folder the command will fill (with ``members``: the
+    file names it will put there, none of which may be a folder).
     """
     p = Path(path)
     if folder:
         if p.exists() and not p.is_dir():
             raise ConfigError(f"{field} = {str(p)!r}: exists and is not a folder, expected a "
                               f"folder to write into")
+        for name in members:
+            if (p / name).is_dir():
+                raise ConfigError(f"{field} = {str(p)!r}: {name} there is a folder, expected "
+                                  f"a file (or nothing) of that name")
         parent = p
     else:
         if p.is_dir():
