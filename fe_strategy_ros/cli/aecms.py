@@ -109,6 +109,8 @@ def _register_paper(sub, fmt) -> None:
     p.set_defaults(func=run_generalise)
 
 
+TABLE3_OUTPUTS = ("table3.json", "table3.md", "table3.png")
+GENERALISE_OUTPUTS = ("generalise.json", "generalise.md")
 PSO_S_PER_PARTICLE = 1.2e-3  # 12 races of one particle in a swarm batch (bench, 33 x 31)
 
 
@@ -224,7 +226,7 @@ def _write_calibration(paths: dict[str, Path], res: dict) -> None:
         write_text(tmp[files["--out"].name], res["params_text"])
 
 
-def _load(args, folder_field: str = "--out", runs: int = 12):
+def _load(args, folder_field: str = "--out", runs: int = 12, members: tuple[str, ...] = ()):
     """Inputs of table3/figures/generalise, checked before any work: the params file, the
     track, the grid, the output folder, and the cost of ``runs`` DP solves."""
     from fe_strategy_ros.cli.args import dp_cost_guard, parse_grid
@@ -234,7 +236,7 @@ def _load(args, folder_field: str = "--out", runs: int = 12):
     tables, opts = load_params(args.params or resources.default_aecms_params())
     track = load_track(args.track)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out, folder_field, folder=True)
+    out = check_writable(args.out, folder_field, folder=True, members=members)
     scen = Scenario(getattr(args, "t0", 30.0), ((min(15, track.laps), 1),))
     dp_cost_guard(track, [scen], grid, args.force, runs=runs, value=args.grid)
     return track, tables, opts, grid, out
@@ -244,7 +246,7 @@ def run_table3(args) -> int:
     from fe_strategy_ros.io.plots import plot_table3
     from fe_strategy_ros.studies.paper import table3, table3_markdown
 
-    track, tables, opts, _grid, out = _load(args)
+    track, tables, opts, _grid, out = _load(args, members=TABLE3_OUTPUTS)
     res = table3(track, tables, args.grid, safety_layer=not args.no_safety_layer,
                  progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                  sc_reserve_laps=opts["sc_reserve_laps"])
@@ -254,7 +256,7 @@ def run_table3(args) -> int:
             for r in res["rows"]]
     md = table3_markdown(res)
     sel = "on" if not args.no_safety_layer else "off"
-    with output_set(out, ["table3.json", "table3.md", "table3.png"]) as tmp:
+    with output_set(out, TABLE3_OUTPUTS) as tmp:
         write_json(tmp["table3.json"], rows)
         write_text(tmp["table3.md"], md)
         plot_table3(res["rows"], [r["paper_gap_pct"] for r in res["rows"]], tmp["table3.png"],
@@ -288,12 +290,12 @@ def run_figures(args) -> int:
 def run_generalise(args) -> int:
     from fe_strategy_ros.studies.paper import generalise, generalise_markdown
 
-    track, tables, opts, _grid, out = _load(args, runs=args.n)
+    track, tables, opts, _grid, out = _load(args, runs=args.n, members=GENERALISE_OUTPUTS)
     res = generalise(track, tables, args.n, args.seed, args.grid,
                      progress=not args.no_progress, n_be=opts["n_be"], n_tm=opts["n_tm"],
                      sc_reserve_laps=tuple(args.sc_reserve_laps))
     md = generalise_markdown(res)
-    with output_set(out, ["generalise.json", "generalise.md"]) as tmp:
+    with output_set(out, GENERALISE_OUTPUTS) as tmp:
         write_json(tmp["generalise.json"], res)
         write_text(tmp["generalise.md"], md)
     sys.stdout.write(md)

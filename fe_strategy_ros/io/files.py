@@ -48,7 +48,7 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def output_set(folder: str | Path, names: list[str]) -> Iterator[dict[str, Path]]:
+def output_set(folder: str | Path, names: list[str] | tuple[str, ...]) -> Iterator[dict[str, Path]]:
     """Temporary paths for the files of one output set (e.g. result.json, race.png, race.mcap).
 
     They are written into a hidden staging folder inside ``folder``. If the block succeeds,
