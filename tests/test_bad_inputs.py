@@ -243,7 +243,7 @@ def _set(path: str, value):
 
 TRACK_CASES = [
     ("laps", 0, "laps"), ("laps", "x", "laps"), ("laps", 1.5, "laps"), ("laps", True, "laps"),
-    ("laps", 501, "laps"), ("battery_kwh", -1.0, "battery_kwh"),
+    ("laps", 501, "laps"), ("battery_kwh", -1.0, "battery_kwh"), ("source", [1], "source"),
     ("battery_kwh", float("nan"), "battery_kwh"), ("name", 5, "name"), ("name", "", "name"),
     ("lapz", 35, "lapz"), ("attack_mode.boost", 1, "attack_mode.boost"),
     ("safety_car.speed", 1, "safety_car.speed"), ("safety_car", KeyError, "safety_car"),

@@ -117,6 +117,9 @@ def _check_structure(d: Any) -> tuple[Any, Any, Any]:
     check_keys(d, TRACK_KEYS, "track")
     if not isinstance(name, str) or not name.strip():
         raise ConfigError(f"name = {name!r}: expected a non-empty string")
+    for key in ("description", "source"):
+        if not isinstance(d.get(key, ""), str):
+            raise ConfigError(f"{key} = {d[key]!r}: expected a string")
     parts = []
     for key, allowed in (("attack_mode", ATTACK_KEYS), ("safety_car", SAFETY_CAR_KEYS),
                          ("lap_time_table", TABLE_KEYS)):
