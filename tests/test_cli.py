@@ -44,7 +44,8 @@ def test_dp_writes_result_png_and_mcap(tmp_path):
     assert (tmp_path / "race.png").stat().st_size > 0
     from fe_strategy_ros.io.bag import read_mcap_messages
 
-    msgs = read_mcap_messages(tmp_path / "race.mcap")
+    msgs = read_mcap_messages(tmp_path / "race")  # a rosbag2 bag directory
+    assert (tmp_path / "race" / "metadata.yaml").is_file()
     states = [m for topic, m, _ in msgs if topic.endswith("car_state")]
     commands = [m for topic, m, _ in msgs if topic.endswith("strategy_command")]
     assert len(states) == 36 and len(commands) == 35  # the grid state + one per lap

@@ -12,6 +12,7 @@ from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.io.bag import (
     SEPARATOR,
     BagWriter,
+    part_path,
     qos_yaml,
     race_from_mcap,
     read_mcap_messages,
@@ -75,8 +76,9 @@ def test_recover_a_cut_file_gives_the_complete_chunks(tmp_path, chunk_size):
     sizes = []
     for i in range(20):
         bag.write("/car_state", serialize_message(CarState(lap_completed=i)), 1000 + i, 999 + i)
-        sizes.append(path.stat().st_size)  # flushed: what a SIGKILL would leave
-    data = path.read_bytes()
+        sizes.append(part_path(path).stat().st_size)  # flushed: what a SIGKILL would leave
+    assert not path.exists()  # the final name appears only when the file is complete
+    data = part_path(path).read_bytes()
     for cut in (sizes[4], sizes[12] + 7, sizes[-1]):
         cut_file = tmp_path / f"cut{cut}.mcap"
         cut_file.write_bytes(data[:cut])
@@ -87,4 +89,5 @@ def test_recover_a_cut_file_gives_the_complete_chunks(tmp_path, chunk_size):
             assert len(laps) == sum(s <= cut for s in sizes)
         assert info["truncated"]
     bag.close()
+    assert path.exists() and not part_path(path).exists()
     assert recover(path, tmp_path / "whole.mcap")["messages"] == 20

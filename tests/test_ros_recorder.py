@@ -12,7 +12,7 @@ from rclpy.qos import QoSProfile
 from ros_helpers import RECORDER, Graph, private_rclpy, wait_for
 from std_msgs.msg import Bool
 
-from fe_strategy_ros.io.bag import SEPARATOR, read_mcap_messages, recover
+from fe_strategy_ros.io.bag import SEPARATOR, part_path, read_mcap_messages, recover
 from fe_strategy_ros.nodes import common as c
 
 pytestmark = pytest.mark.ros
@@ -62,7 +62,7 @@ def test_sigint_closes_a_complete_rosbag2_style_file(tmp_path):
     try:
         rec = start_recorder(g, out)
         sent = publish_all(g.domain_id)
-        wait_for(lambda: recover(out, tmp_path / "peek.mcap")["messages"] == sent, 10,
+        wait_for(lambda: recover(part_path(out), tmp_path / "peek.mcap")["messages"] == sent, 10,
                  "every message received")
         rec.send_signal(signal.SIGINT)
         assert rec.wait(10) == 0, g.log(rec)
@@ -98,8 +98,9 @@ def test_sigint_closes_a_complete_rosbag2_style_file(tmp_path):
            for ch in summary.channels.values()}
     assert set(dur.values()) == {"transient_local"}
     (md,) = [m for m in metadata if m.name == "rosbag2"]
-    info = yaml.safe_load(md.metadata["serialized_metadata"])["rosbag2_bagfile_information"]
-    assert info["message_count"] == sent and info["storage_identifier"] == "mcap"
+    info = yaml.safe_load(md.metadata["serialized_metadata"])  # version at the top level
+    assert info["version"] == 9 and info["message_count"] == sent
+    assert info["storage_identifier"] == "mcap"
 
 
 def test_sigkill_then_recover_gives_every_message_received(tmp_path):
@@ -108,13 +109,15 @@ def test_sigkill_then_recover_gives_every_message_received(tmp_path):
     try:
         rec = start_recorder(g, out)
         sent = publish_all(g.domain_id)
-        wait_for(lambda: recover(out, fixed)["messages"] == sent, 10, "messages on disk")
+        wait_for(lambda: recover(part_path(out), fixed)["messages"] == sent, 10,
+                 "messages on disk")
         g.kill(rec)
     finally:
         g.close()
+    assert not out.exists()  # killed: only the .part, never a final name for a cut file
     with pytest.raises(Exception):  # noqa: B017  (no summary/footer: not a complete file)
-        read_mcap_messages(out)
-    info = recover(out, fixed)
+        read_mcap_messages(part_path(out))
+    info = recover(part_path(out), fixed)
     assert info["messages"] == sent and info["truncated"]
     msgs = read_mcap_messages(fixed)
     assert [m.lap_completed for t, m, _ in msgs if t == "/car_state"] == list(range(N))

@@ -27,8 +27,9 @@ def register(sub) -> None:
         "dp", formatter_class=FMT, help="clairvoyant DP optimum of one race",
         description="Solve eq. 3 by dynamic programming with the SC laps known in advance, "
                     "re-simulate the optimal controls through the plant, and write "
-                    "DIR/result.json, DIR/race.mcap and DIR/race.png. Exit code 1 when the "
-                    "scenario is infeasible (the reason names the constraint).")
+                    "DIR/result.json, DIR/race.png and DIR/race/ (a rosbag2 bag: "
+                    "race_0.mcap + metadata.yaml). Exit code 1 when the scenario is "
+                    "infeasible (the reason names the constraint).")
     add_track_arg(p)
     add_scenario_args(p)
     p.add_argument("--grid", default="paper",
@@ -93,11 +94,11 @@ def run_dp(args) -> int:
     try:
         from fe_strategy_ros.io.bag import write_race_mcap
     except ImportError as exc:  # recorder module not installed
-        print(f"note: race.mcap not written ({exc})", file=sys.stderr)
+        print(f"note: race bag not written ({exc})", file=sys.stderr)
     else:
-        write_race_mcap(out / "race.mcap", track, race, strategist="dp")
+        write_race_mcap(out / "race", track, race, strategist="dp")  # rosbag2 bag directory
     print(f"wrote {out}/result.json, race.png" +
-          (", race.mcap" if (out / "race.mcap").exists() else ""))
+          (", race/ (rosbag2 bag)" if (out / "race" / "metadata.yaml").exists() else ""))
     return 0
 
 

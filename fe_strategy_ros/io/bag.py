@@ -1,21 +1,28 @@
-"""rosbag2-style MCAP files of a race: writing (live recorder and offline), reading, recovery.
+"""rosbag2 bags of a race: writing (live recorder and offline), reading, recovery.
 
-The layout follows rosbag2_storage_mcap: profile ``ros2``; one schema per type named
-``pkg/msg/Type``, encoding ``ros2msg``, data = the .msg text then each dependency once,
-depth-first, each after a line of 80 '=' and ``MSG: pkg/Type``; one channel per fully qualified
-topic, message encoding ``cdr``, metadata ``offered_qos_profiles`` (YAML); log_time = receive
-time, publish_time = send time; a ``rosbag2`` metadata record at close.
+:class:`BagWriter` decides from the path: ``x.mcap`` is one MCAP file; any other path is a
+rosbag2 bag directory ``DIR/<name>_0.mcap`` + ``DIR/metadata.yaml`` (``<name>`` = the folder's
+name), what ``ros2 bag record -s mcap -o DIR`` writes. Both carry what rosbag2_storage_mcap
+writes (:mod:`fe_strategy_ros.io.bag_format`): profile ``ros2``; one schema per type named
+``pkg/msg/Type``, encoding ``ros2msg``, data = the .msg text then each dependency once; one
+channel per fully qualified topic, message encoding ``cdr``, metadata ``offered_qos_profiles``
+and ``topic_type_hash`` (RIHS01); log_time = receive time, publish_time = send time; a
+``rosbag2`` metadata record at close.
 
-Crash safety: the writer uses small chunks (``chunk_size`` bytes, default 1 = one chunk per
-message) and flushes after every message, so a SIGKILLed recorder leaves a file whose complete
-chunks hold every message it had received. Such a file has no summary or footer;
-:func:`recover` (``python -m fe_strategy_ros.mcap_io recover IN OUT``) streams its records up to
-the cut and rewrites them as a complete file, like ``mcap recover``.
+Crash safety and atomicity: until :meth:`BagWriter.close` the MCAP is written as
+``<file>.mcap.part``, one chunk per message (``chunk_size`` bytes, default 1) and flushed after
+every message, so a SIGKILLed recorder leaves a ``.part`` whose complete chunks hold every
+message it had received. ``close`` finishes the file (summary, footer), renames it onto its
+final name and then writes ``metadata.yaml`` (atomically), so a complete name is only ever a
+complete file. An older recording under the same name is removed when a writer opens (nobody
+mistakes it for the new one). :func:`recover` (``python -m fe_strategy_ros.io.bag recover
+PATH``) streams a ``.part`` up to the cut and rewrites it as a complete file (and bag), like
+``mcap recover`` followed by ``ros2 bag reindex``.
 """
 
 from __future__ import annotations
 
-import re
+import os
 import sys
 import time
 from pathlib import Path
@@ -26,108 +33,100 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io import messages
+from fe_strategy_ros.io.bag_format import (
+    SEPARATOR,
+    bag_metadata,
+    dump_yaml,
+    metadata_record,
+    metadata_yaml,
+    parse_metadata_yaml,
+    qos_yaml,
+    schema_text,
+    type_hash,
+    type_name_of,
+)
+from fe_strategy_ros.io.files import write_text
 
-PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-              "int32", "uint32", "int64", "uint64", "string", "wstring"}
-SEPARATOR = "=" * 80
-RECORDER_LIBRARY = "fe_strategy_ros mcap_io"
+__all__ = ["SEPARATOR", "BagWriter", "bag_files", "part_path", "qos_yaml", "race_from_mcap",
+           "read_mcap_messages", "recover", "schema_text", "type_hash", "type_name_of",
+           "write_race_mcap"]
 
-
-# -- schemas --------------------------------------------------------------------------------
-def msg_file(pkg: str, name: str) -> Path:
-    """The installed ``share/<pkg>/msg/<name>.msg`` (ament index, else the venv's share/)."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory(pkg)) / "msg" / f"{name}.msg")
-    except Exception:  # no AMENT_PREFIX_PATH or package not indexed
-        pass
-    candidates.append(Path(sys.prefix) / "share" / pkg / "msg" / f"{name}.msg")
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise FileNotFoundError(f"no .msg file for {pkg}/{name} (looked in "
-                            f"{', '.join(str(p) for p in candidates)})")
+RECORDER_LIBRARY = "fe_strategy_ros io.bag"
+METADATA_FILE = "metadata.yaml"
+PART_SUFFIX = ".part"
 
 
-def _dependencies(text: str, pkg: str) -> list[tuple[str, str]]:
-    """(pkg, Type) of every non-primitive field type of a .msg text, in field order."""
-    out = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        ftype = line.split()[0]
-        if "=" in line.split(None, 1)[-1] and ftype in PRIMITIVES | {"string"}:
-            continue  # constant
-        base = re.sub(r"\[.*\]$", "", ftype)
-        base = re.sub(r"<=\d+$", "", base)
-        if base in PRIMITIVES:
-            continue
-        parts = base.split("/")
-        dep = (parts[0], parts[-1]) if len(parts) > 1 else (pkg, parts[0])
-        if dep not in out:
-            out.append(dep)
-    return out
+# -- paths ----------------------------------------------------------------------------------
+def is_bag_dir(path: str | Path) -> bool:
+    """A recording path names a bag directory unless it ends in ``.mcap`` (or ``.mcap.part``)."""
+    name = Path(path).name
+    return not (name.endswith(".mcap") or name.endswith(".mcap" + PART_SUFFIX))
 
 
-def schema_text(type_name: str) -> str:
-    """rosbag2's ``ros2msg`` schema data for ``pkg/msg/Type`` (or ``pkg/Type``)."""
-    parts = type_name.split("/")
-    pkg, name = parts[0], parts[-1]
-    root = msg_file(pkg, name).read_text()
-    seen: set[tuple[str, str]] = {(pkg, name)}
-    chunks = [root]
-
-    def visit(text: str, p: str) -> None:
-        for dep in _dependencies(text, p):
-            if dep in seen:
-                continue
-            seen.add(dep)
-            dep_text = msg_file(*dep).read_text()
-            chunks.append(f"{SEPARATOR}\nMSG: {dep[0]}/{dep[1]}\n{dep_text}")
-            visit(dep_text, dep[0])
-
-    visit(root, pkg)
-    return "\n".join(c.rstrip("\n") for c in chunks) + "\n"
+def storage_path(path: str | Path) -> Path:
+    """The finished MCAP file of a recording path (``DIR/<name>_0.mcap`` for a bag)."""
+    p = Path(path)
+    return p / f"{p.name}_0.mcap" if is_bag_dir(p) else p
 
 
-def type_name_of(msg_type) -> str:
-    """``pkg/msg/Type`` of a generated rclpy message class."""
-    mod = msg_type.__module__.split(".")
-    return f"{mod[0]}/msg/{msg_type.__name__}"
+def part_path(path: str | Path) -> Path:
+    """The file a :class:`BagWriter` for ``path`` writes until it closes."""
+    s = storage_path(path)
+    return s.with_name(s.name + PART_SUFFIX)
 
 
-def _duration(ns: int) -> dict:
-    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+def check_bag_target(path: str | Path) -> Path:
+    """Refuse a bag directory path that is a file, or a folder holding anything but a bag of
+    the same name (``ConfigError``); returns the path."""
+    d = Path(path)
+    if not is_bag_dir(d):
+        return d
+    if d.exists() and not d.is_dir():
+        raise ConfigError(f"bag directory = {str(d)!r}: exists and is not a folder (a name "
+                          f"ending in .mcap records one MCAP file)")
+    if d.is_dir():
+        ours = {storage_path(d).name, part_path(d).name, METADATA_FILE}
+        other = sorted(p.name for p in d.iterdir()
+                       if p.name not in ours and not p.name.startswith("."))
+        if other:
+            raise ConfigError(f"bag directory = {str(d)!r}: holds other files "
+                              f"({', '.join(other[:3])}); give a new or empty folder, or a "
+                              f"bag written here before")
+    return d
 
 
-def qos_yaml(profiles) -> str:
-    """``offered_qos_profiles`` as rosbag2 (bag format 9) writes it, for rclpy QoSProfiles."""
-    out = []
-    for q in profiles:
-        out.append({
-            "history": q.history.name.lower(), "depth": int(q.depth),
-            "reliability": q.reliability.name.lower(), "durability": q.durability.name.lower(),
-            "deadline": _duration(q.deadline.nanoseconds),
-            "lifespan": _duration(q.lifespan.nanoseconds),
-            "liveliness": q.liveliness.name.lower(),
-            "liveliness_lease_duration": _duration(q.liveliness_lease_duration.nanoseconds),
-            "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions),
-        })
-    return yaml.safe_dump(out, sort_keys=False)
+def bag_files(path: str | Path) -> list[Path]:
+    """The MCAP files of a recording: the file itself, or a bag directory's files in order
+    (``metadata.yaml``'s ``relative_file_paths``, else every ``*.mcap`` in it)."""
+    p = Path(path)
+    if not p.is_dir():
+        return [p]
+    meta = p / METADATA_FILE
+    if meta.is_file():
+        return [p / f for f in parse_metadata_yaml(meta.read_text())["relative_file_paths"]]
+    files = sorted(p.glob("*.mcap"))
+    if not files:
+        raise FileNotFoundError(f"{p}: no {METADATA_FILE} and no .mcap file (a recording cut "
+                                f"by a crash leaves *.mcap.part: python -m "
+                                f"fe_strategy_ros.io.bag recover {p})")
+    return files
 
 
 # -- writing --------------------------------------------------------------------------------
 class BagWriter:
-    """A rosbag2-style MCAP file written from serialized (CDR) messages."""
+    """A rosbag2 MCAP file (``*.mcap``) or bag directory written from serialized messages."""
 
     def __init__(self, path: str | Path, chunk_size: int = 1):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self.path = check_bag_target(path)
+        self.bag_dir = self.path if is_bag_dir(self.path) else None
+        self.storage_path, self.part_path = storage_path(self.path), part_path(self.path)
+        self.part_path.parent.mkdir(parents=True, exist_ok=True)
+        for stale in (self.storage_path, self.path / METADATA_FILE if self.bag_dir else None):
+            if stale is not None:
+                stale.unlink(missing_ok=True)
+        self._file: IO[bytes] = open(self.part_path, "wb")  # noqa: SIM115 (closed in close())
         self._writer = Writer(self._file, chunk_size=max(int(chunk_size), 1),
                               compression=CompressionType.NONE)
         self._writer.start(profile="ros2", library=RECORDER_LIBRARY)
@@ -140,23 +139,32 @@ class BagWriter:
         self.last_ns = 0
         self.closed = False
 
-    def add_topic(self, topic: str, type_name: str, offered_qos: str) -> None:
+    def add_topic(self, topic: str, type_name: str, offered_qos, *, topic_type_hash=None,
+                  schema: tuple[str, bytes] | None = None) -> None:
+        """A channel for ``topic``. ``offered_qos``: the ``offered_qos_profiles`` YAML string
+        (:func:`qos_yaml`) or its list of dicts. The type hash and schema come from the
+        installed interface files unless given (recovery keeps the file's own)."""
         if topic in self.channels:
             return
+        if isinstance(offered_qos, str):
+            offered_qos = yaml.safe_load(offered_qos) or []
         if type_name not in self._schemas:
-            self._schemas[type_name] = self._writer.register_schema(
-                type_name, "ros2msg", schema_text(type_name).encode())
+            encoding, data = schema or ("ros2msg", schema_text(type_name).encode())
+            self._schemas[type_name] = self._writer.register_schema(type_name, encoding, data)
+        digest = type_hash(type_name) if topic_type_hash is None else str(topic_type_hash)
         self.channels[topic] = self._writer.register_channel(
             topic, "cdr", self._schemas[type_name],
-            {"offered_qos_profiles": offered_qos, "topic_type_hash": ""})
-        self.topics[topic] = {"type": type_name, "qos": offered_qos, "count": 0}
+            {"offered_qos_profiles": dump_yaml(offered_qos), "topic_type_hash": digest})
+        self.topics[topic] = {"name": topic, "type": type_name, "type_hash": digest,
+                              "offered_qos_profiles": offered_qos, "message_count": 0}
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        info = self.topics[topic]
         self._writer.add_message(self.channels[topic], log_time=int(log_time_ns), data=data,
                                  publish_time=int(publish_time_ns),
-                                 sequence=self.topics[topic]["count"])
+                                 sequence=info["message_count"])
         self._file.flush()
-        self.topics[topic]["count"] += 1
+        info["message_count"] += 1
         self.count += 1
         self.first_ns = log_time_ns if self.first_ns is None else min(self.first_ns,
                                                                        log_time_ns)
@@ -164,32 +172,24 @@ class BagWriter:
 
     def metadata(self) -> dict:
         """rosbag2 BagMetadata (format version 9) for the messages written so far."""
-        start = self.first_ns or 0
-        dur = max(self.last_ns - start, 0)
-        topics = [{"topic_metadata": {"name": t, "type": v["type"],
-                                      "serialization_format": "cdr",
-                                      "offered_qos_profiles": v["qos"],
-                                      "type_description_hash": ""},
-                   "message_count": v["count"]} for t, v in self.topics.items()]
-        return {"version": 9, "storage_identifier": "mcap",
-                "duration": {"nanoseconds": dur},
-                "starting_time": {"nanoseconds_since_epoch": start},
-                "message_count": self.count, "topics_with_message_count": topics,
-                "compression_format": "", "compression_mode": "",
-                "relative_file_paths": [self.path.name],
-                "files": [{"path": self.path.name,
-                           "starting_time": {"nanoseconds_since_epoch": start},
-                           "duration": {"nanoseconds": dur}, "message_count": self.count}],
-                "custom_data": {}, "ros_distro": "jazzy"}
+        return bag_metadata(list(self.topics.values()), [
+            {"path": self.storage_path.name, "first_ns": self.first_ns,
+             "last_ns": self.last_ns, "message_count": self.count}])
 
     def close(self) -> None:
+        """Finish the file, rename it to its final name, then write ``metadata.yaml``."""
         if self.closed:
             return
         self.closed = True
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(
-            {"rosbag2_bagfile_information": self.metadata()}, sort_keys=False)})
+        meta = self.metadata()
+        self._writer.add_metadata("rosbag2", metadata_record(meta))
         self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
         self._file.close()
+        os.replace(self.part_path, self.storage_path)
+        if self.bag_dir is not None:
+            write_text(self.bag_dir / METADATA_FILE, metadata_yaml(meta))
 
 
 def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
@@ -218,17 +218,18 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
 
 # -- reading and recovery -------------------------------------------------------------------
 def read_mcap_messages(path: str | Path) -> list[tuple[str, object, int]]:
-    """Every message of a complete file as ``(topic, decoded message, log_time_ns)``.
-
-    Messages are decoded by mcap-ros2-support from the file's own schemas (no ROS needed).
-    """
+    """Every message of a complete file or bag directory as ``(topic, decoded message,
+    log_time_ns)``, decoded by mcap-ros2-support from the file's own schemas (no ROS needed)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [(ch.topic, msg, m.log_time)
-                for _s, ch, m, msg in reader.iter_decoded_messages(log_time_order=False)]
+    out = []
+    for file in bag_files(path):
+        with open(file, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            out += [(ch.topic, msg, m.log_time)
+                    for _s, ch, m, msg in reader.iter_decoded_messages(log_time_order=False)]
+    return out
 
 
 def race_from_mcap(path: str | Path) -> dict:
@@ -236,19 +237,15 @@ def race_from_mcap(path: str | Path) -> dict:
     return messages.race_from_messages(read_mcap_messages(path))
 
 
-def recover(path_in: str | Path, path_out: str | Path) -> dict:
-    """Rewrite a truncated (SIGKILL-cut) or complete MCAP as a complete file.
-
-    Streams records up to the first incomplete one; keeps every schema, channel and message of
-    the complete chunks, and any ``rosbag2`` metadata. Returns ``{"messages": n, "truncated":
-    bool, "error": str}``.
-    """
+def _read_records(path: Path) -> tuple[dict, dict, list, list, str]:
+    """Schemas, channels, messages and non-rosbag2 metadata of a file, up to its first
+    incomplete record; and the error that stopped the stream ("" if none)."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    messages: list[Message] = []
+    msgs: list[Message] = []
     metadata = []
     error = ""
-    with open(path_in, "rb") as f:
+    with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, Schema):
@@ -256,37 +253,70 @@ def recover(path_in: str | Path, path_out: str | Path) -> dict:
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec
                 elif isinstance(rec, Message):
-                    messages.append(rec)
-                elif type(rec).__name__ == "Metadata":
+                    msgs.append(rec)
+                elif type(rec).__name__ == "Metadata" and rec.name != "rosbag2":
                     metadata.append(rec)
         except Exception as exc:  # the cut: an incomplete record or chunk
             error = f"{type(exc).__name__}: {exc}"
-    with open(path_out, "wb") as out:
-        w = Writer(out, compression=CompressionType.NONE)
-        w.start(profile="ros2", library=RECORDER_LIBRARY + " (recovered)")
-        sid = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in schemas.items()}
-        cid = {i: w.register_channel(ch.topic, ch.message_encoding, sid.get(ch.schema_id, 0),
-                                     dict(ch.metadata)) for i, ch in channels.items()}
-        kept = 0
-        for m in messages:
-            if m.channel_id in cid:
-                w.add_message(cid[m.channel_id], log_time=m.log_time, data=m.data,
-                              publish_time=m.publish_time, sequence=m.sequence)
-                kept += 1
-        for md in metadata:
-            w.add_metadata(md.name, dict(md.metadata))
-        w.finish()
-    return {"messages": kept, "truncated": bool(error), "error": error}
+    return schemas, channels, msgs, metadata, error
+
+
+def _recover_paths(path_in: Path, path_out) -> tuple[Path, Path]:
+    if is_bag_dir(path_in):  # a bag directory: its .part, else its finished file
+        src = part_path(path_in) if part_path(path_in).exists() else storage_path(path_in)
+        return src, Path(path_out) if path_out is not None else path_in
+    if path_out is None:
+        if not path_in.name.endswith(PART_SUFFIX):
+            raise ConfigError(f"recover {path_in}: give the output file (only a .part file "
+                              f"is recovered onto its own name)")
+        path_out = path_in.with_name(path_in.name.removesuffix(PART_SUFFIX))
+    return path_in, Path(path_out)
+
+
+def recover(path_in: str | Path, path_out: str | Path | None = None) -> dict:
+    """Rewrite a cut (SIGKILLed: ``*.part``) or complete recording as a complete one.
+
+    ``path_in``: an MCAP file (``path_out`` defaults to a ``.part`` file's own final name) or a
+    bag directory (recovered in place unless ``path_out`` is given). Streams the records up
+    to the first incomplete one; keeps every schema, channel (QoS, type hash) and message of
+    the complete chunks and writes fresh rosbag2 metadata for them. Returns ``{"messages": n,
+    "truncated": bool, "error": str, "path": output path}``.
+    """
+    src, out = _recover_paths(Path(path_in), path_out)
+    schemas, channels, msgs, metadata, error = _read_records(src)
+    bag = BagWriter(out, chunk_size=1 << 20)
+    names = {}
+    for cid, ch in channels.items():
+        s = schemas.get(ch.schema_id)
+        if s is None:
+            continue
+        bag.add_topic(ch.topic, s.name, ch.metadata.get("offered_qos_profiles", ""),
+                      topic_type_hash=ch.metadata.get("topic_type_hash", ""),
+                      schema=(s.encoding, s.data))
+        names[cid] = ch.topic
+    kept = 0
+    for m in msgs:
+        if m.channel_id in names:
+            bag.write(names[m.channel_id], m.data, m.log_time, m.publish_time)
+            kept += 1
+    for md in metadata:
+        bag._writer.add_metadata(md.name, dict(md.metadata))
+    bag.close()  # in place, the writer's .part is src itself: read above, replaced here
+    return {"messages": kept, "truncated": bool(error), "error": error, "path": str(out)}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 3 or argv[0] != "recover":
-        print("usage: python -m fe_strategy_ros.mcap_io recover IN.mcap OUT.mcap",
-              file=sys.stderr)
+    if len(argv) not in (2, 3) or argv[0] != "recover":
+        print("usage: python -m fe_strategy_ros.io.bag recover BAG_DIR | IN.mcap[.part] "
+              "[OUT]", file=sys.stderr)
         return 2
-    info = recover(argv[1], argv[2])
-    print(f"recovered {info['messages']} messages into {argv[2]}"
+    try:
+        info = recover(argv[1], argv[2] if len(argv) == 3 else None)
+    except (ConfigError, OSError) as exc:
+        print(f"recover: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"recovered {info['messages']} messages into {info['path']}"
           + (f" (input cut: {info['error']})" if info["truncated"] else ""))
     return 0
 

@@ -1,16 +1,17 @@
-"""``mcap_recorder``: records the race graph's topics to a rosbag2-style MCAP file.
+"""``mcap_recorder``: records the race graph's topics to a rosbag2 bag (or one MCAP file).
 
 Raw subscriptions (CDR bytes, no deserialisation) to ``topics`` (+ ``/clock`` with
-``record_clock``), written by :class:`fe_strategy_ros.mcap_io.BagWriter`: log_time = receive
+``record_clock``), written by :class:`fe_strategy_ros.io.bag.BagWriter` (``output`` ending in
+``.mcap``: one file; otherwise a bag directory DIR/DIR_0.mcap + metadata.yaml): log_time = receive
 time, publish_time = the publisher's source timestamp (send time). A byte-identical repeat of the
 previous message on a stamped topic (the plant republishing its grid state, or a latched sample
 delivered again) is written once.
 
 SIGINT / SIGTERM: stop, take what DDS has already delivered, write the summary and the
 ``rosbag2`` metadata record, exit 0. SIGKILL: every message received so far is in a complete
-chunk (``chunk_size_bytes: 1``); ``python -m fe_strategy_ros.mcap_io recover`` restores the
-file. With ``stop_on_race_result`` it closes and exits by itself after the race result and the
-final CarState are recorded.
+chunk (``chunk_size_bytes: 1``) of the ``*.mcap.part`` file; ``python -m fe_strategy_ros.io.bag
+recover`` restores the file. With ``stop_on_race_result`` it closes and exits by itself after
+the race result and the final CarState are recorded.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ class McapRecorder(Node):
     def __init__(self, **kwargs):
         super().__init__("mcap_recorder", **kwargs)
         d = c.declare
-        out = d(self, "output", "out/race.mcap", "MCAP file to write (overwritten)",
+        out = d(self, "output", "out/race.mcap", "PATH.mcap (one MCAP file) or a rosbag2 bag "
+                "directory (DIR/DIR_0.mcap + metadata.yaml); overwritten",
                 read_only=True)
         topics = d(self, "topics", DEFAULT_TOPICS, "graph topics to record (relative names)",
                    read_only=True)
