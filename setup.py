@@ -37,6 +37,8 @@ setup(
         "matplotlib>=3.7",
         "tqdm>=4.65",
     ],
+    # colcon test runs pytest for an ament_python package whose test dependencies name it
+    extras_require={"test": ["pytest>=8", "rosbags>=0.11"]},
     zip_safe=True,
     maintainer="FE Strategy Team",
     maintainer_email="team@fe-strategy.dev",

@@ -24,7 +24,8 @@ def test_explicit_arg_beats_env_and_base_is_copied():
     env = ros_env(42, base=base)
     assert env["ROS_DOMAIN_ID"] == "42"
     assert env["ROS_LOG_DIR"] == "/x"
-    assert env["AMENT_PREFIX_PATH"] == f"{sys.prefix}:/a"
+    assert env["AMENT_PREFIX_PATH"] == f"/a:{sys.prefix}"  # a sourced overlay stays first
+    assert ros_env(base={"AMENT_PREFIX_PATH": "/ws"})["AMENT_PREFIX_PATH"] == f"/ws:{sys.prefix}"
     assert base["ROS_DOMAIN_ID"] == "7"
     assert ros_env(base=base)["ROS_DOMAIN_ID"] == "7"
 

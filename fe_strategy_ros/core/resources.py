@@ -1,5 +1,5 @@
 """Where the package's data lives: the one function that finds ``config/`` (tracks, shipped
-A-ECMS tables, node params, Foxglove layout).
+A-ECMS tables, node params, Foxglove layout), and the one that finds its node executables.
 
 Installed (colcon, pip, a wheel), the data is in the package's share directory,
 ``<prefix>/share/fe_strategy_ros/config``, found through the ament index
@@ -11,6 +11,7 @@ tree. Nothing else in the package looks next to a source file.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from pathlib import Path
 
@@ -52,3 +53,24 @@ def default_aecms_params() -> Path:
 def race_params() -> Path:
     """Node params of the race graph (``config/race_params.yaml``)."""
     return config_path("race_params.yaml")
+
+
+def executable(script: str) -> Path | None:
+    """An installed console script of this package, e.g. ``executable("plant_simulator")``.
+
+    A colcon install puts them in ``<prefix>/lib/fe_strategy_ros/`` (setup.cfg; what ``ros2 run``
+    and launch look up), the prefix found through the ament index; pip (the venv) in
+    ``<sys.prefix>/bin``. None if neither holds it.
+    """
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        candidates.append(Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / script)
+    except Exception:  # no AMENT_PREFIX_PATH, or the package is not in the index
+        pass
+    candidates.append(Path(sys.prefix) / "bin" / script)
+    for path in candidates:
+        if path.is_file() and os.access(path, os.X_OK):
+            return path
+    return None

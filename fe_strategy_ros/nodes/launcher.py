@@ -139,8 +139,8 @@ def build_params(cfg: RaceConfig, track_file: str) -> dict:
 
 # -- processes ------------------------------------------------------------------------------
 def node_command(script: str, module: str) -> list[str]:
-    exe = Path(sys.prefix) / "bin" / script
-    return [str(exe)] if exe.is_file() else [sys.executable, "-m", module]
+    exe = resources.executable(script)  # lib/fe_strategy_ros/ (colcon) or the venv's bin/
+    return [str(exe)] if exe is not None else [sys.executable, "-m", module]
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = 3.0) -> int:

@@ -55,9 +55,10 @@ def _default_log_dir() -> str:
 
 
 def _prefix_path(existing: str | None, prefix: str) -> str:
-    """Put ``prefix`` first in an ``os.pathsep`` list, without duplicating it."""
-    parts = [p for p in (existing or "").split(os.pathsep) if p and p != prefix]
-    return os.pathsep.join([prefix, *parts])
+    """Add ``prefix`` at the end of an ``os.pathsep`` list unless it is in it: a sourced
+    workspace (``install/setup.bash``) stays the overlay, as it is for the launcher itself."""
+    parts = [p for p in (existing or "").split(os.pathsep) if p]
+    return os.pathsep.join(parts if prefix in parts else [*parts, prefix])
 
 
 def ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) -> dict[str, str]:
@@ -70,8 +71,9 @@ def ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) ->
       :func:`pid_domain_id` (so every call in one process agrees and its nodes see each other);
     - ``ROS_LOG_DIR``: kept if set in ``base``, else a temp folder made once per process and
       removed when it exits (set ``ROS_LOG_DIR`` yourself to keep the logs);
-    - ``AMENT_PREFIX_PATH``: the running interpreter's prefix (the venv) put first, so
-      ``ament_index_python`` finds the packages installed there;
+    - ``AMENT_PREFIX_PATH``: the running interpreter's prefix (the venv) added at the end if
+      missing, so ``ament_index_python`` finds the packages installed there and a sourced
+      colcon workspace still comes first;
     - ``PYTHONUNBUFFERED=1`` so child output arrives line by line.
 
     Raises ``ValueError`` for a domain id outside ``0..232``.
