@@ -36,7 +36,7 @@ inputs_hash() {
     files="$(cd "$REPO" && {
         find tools -maxdepth 1 -type f -name 'requirements*.txt'
         find msg_defs -type f
-        printf '%s\n' setup.py package.xml tools/dev.sh tools/link_data_files.py
+        printf '%s\n' setup.py setup.cfg package.xml tools/dev.sh tools/link_data_files.py
     } | LC_ALL=C sort)"
     # config/ names only (they are linked into .venv/share; contents are read in place).
     (cd "$REPO" && {

@@ -16,6 +16,7 @@ from fe_strategy_ros.cli.args import (
     per_lap_table,
     summary_line,
 )
+from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import write_json
 from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
@@ -54,8 +55,9 @@ def register(sub) -> None:
                    help="plant: wait this long for a command, then fallback")
     p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
                    help="plant's fallback policy when no command came in time")
-    p.add_argument("--record", default="out/race.mcap", metavar="PATH.mcap",
-                   help="MCAP recording of the race")
+    p.add_argument("--record", default="out/race.mcap", metavar="PATH",
+                   help="recording of the race: PATH.mcap = one MCAP file; any other PATH = a "
+                        "rosbag2 bag directory (PATH/<name>_0.mcap + metadata.yaml)")
     p.add_argument("--json", default="out/race.json", metavar="PATH",
                    help="race summary JSON (the simulate --json keys + fallback_laps, "
                         "decision_time_s)")
@@ -78,6 +80,7 @@ def config_from_args(args) -> RaceConfig:
 
 
 def run(args) -> int:
+    check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     out = run_race(cfg)
     for err in out.errors:
