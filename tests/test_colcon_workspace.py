@@ -1,6 +1,13 @@
-"""The repo as a ROS 2 workspace: colcon builds both packages (no --symlink-install), and a race
-runs from ``install/`` alone, from a folder outside the checkout, with the installed
-executables (``lib/fe_strategy_ros/``) and the installed config (``share/fe_strategy_ros/``).
+"""The repo as a ROS 2 workspace: colcon finds both packages and builds them (no
+--symlink-install), and a race runs from ``install/`` alone, from a folder outside the checkout,
+with the installed executables (``lib/fe_strategy_ros/``) and the installed config
+(``share/fe_strategy_ros/``).
+
+Building ``fe_strategy_msgs`` (rosidl generation and C compiles) takes 20-110 s on the shared
+2-core machine, so by default the workspace builds ``fe_strategy_ros`` only, against the
+``fe_strategy_msgs`` that ``tools/dev.sh setup`` installed into the venv;
+``FE_STRATEGY_COLCON_ALL=1`` builds both packages into the workspace (then the probe also finds
+the messages in ``install/``).
 """
 
 import json
@@ -12,15 +19,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.rosbag2 import Reader
 
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.bag_format import type_hash
 from fe_strategy_ros.nodes.rosenv import fresh_domain_id
 from fe_strategy_ros.strategies import registry
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[1]
+BUILD_ALL = os.environ.get("FE_STRATEGY_COLCON_ALL") == "1"
+BASE_PATHS = ["src", "src/fe_strategy_ros/msg_defs"]
 #: what a clone holds that the packages' builds read (tests/ + pytest.ini: for colcon test)
 PACKAGE_FILES = ("package.xml", "setup.py", "setup.cfg", "resource", "config",
                  "fe_strategy_ros", "msg_defs", "tests", "pytest.ini")
@@ -65,11 +76,11 @@ def workspace(tmp_path_factory) -> Path:
         else:
             shutil.copy2(item, src / name)
     env = _env()
-    listed = _run(["colcon", "list", "--base-paths", "src", "src/fe_strategy_ros/msg_defs"],
-                  ws, env).stdout
+    listed = _run(["colcon", "list", "--base-paths", *BASE_PATHS], ws, env).stdout
     assert sorted(line.split()[0] for line in listed.splitlines()) == \
         ["fe_strategy_msgs", "fe_strategy_ros"]
-    _run(["colcon", "build", "--base-paths", "src", "src/fe_strategy_ros/msg_defs",
+    # without msg_defs in the base paths, fe_strategy_msgs comes from the venv (AMENT_PREFIX_PATH)
+    _run(["colcon", "build", "--base-paths", *(BASE_PATHS if BUILD_ALL else ["src"]),
           "--cmake-args", "-DBUILD_TESTING=OFF"], ws, env)
     return ws
 
@@ -89,7 +100,7 @@ def test_race_runs_from_install_alone(workspace, tmp_path):
               f"--logs logs --quiet")
     proc = _run(["bash", "-c", script], elsewhere, env)
     probe = json.loads(proc.stdout.splitlines()[0])
-    for key in ("code", "msgs", "config"):
+    for key in ("code", "msgs", "config") if BUILD_ALL else ("code", "config"):
         assert Path(probe[key]).is_relative_to(install), (key, probe[key])
     assert probe["exes"] == [str(lib / n) for n in NODES]
     params = (elsewhere / "logs" / "race_params.yaml").read_text()
@@ -105,8 +116,14 @@ def test_race_runs_from_install_alone(workspace, tmp_path):
     assert abs(race["race_time_s"] - offline["race_time_s"]) <= 1e-9
     np.testing.assert_allclose(race["soc"], offline["soc"], rtol=0, atol=1e-12)
     assert race["fallback_laps"] == [] and race["attack_mode"] == offline["attack_mode"]
-    assert sorted(p.name for p in (elsewhere / "bags" / "race").iterdir()) == \
-        ["metadata.yaml", "race_0.mcap"]
+    bag = elsewhere / "bags" / "race"
+    assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml", "race_0.mcap"]
+    with Reader(bag) as reader:  # the live recording, QoS as the publishers offered it
+        assert reader.message_count == 2 * (track.laps + 1) + track.laps + 1
+        assert {c.topic: c.digest for c in reader.connections} == {
+            c.topic: type_hash(c.msgtype) for c in reader.connections}
+        for conn in reader.connections:
+            assert conn.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
 
 
 def test_colcon_test_runs_pytest(workspace):
