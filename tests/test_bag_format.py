@@ -210,3 +210,11 @@ def test_a_cut_bag_directory_is_recovered_in_place(tmp_path, bag):
         assert reader.message_count == info["messages"]
         assert {c.digest for c in reader.connections} == \
             {type_hash(c.msgtype) for c in reader.connections}
+
+
+def test_race_refuses_a_bad_bag_folder_before_starting_nodes(tmp_path, capsys):
+    from fe_strategy_ros.cli.main import main
+
+    (tmp_path / "notes.txt").write_text("x")
+    assert main(["race", "--record", str(tmp_path), "--json", "", "--quiet"]) == 2
+    assert "holds other files" in capsys.readouterr().err
