@@ -170,6 +170,10 @@ class BagWriter:
                                                                        log_time_ns)
         self.last_ns = max(self.last_ns, log_time_ns)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record besides the ``rosbag2`` one written at close."""
+        self._writer.add_metadata(name, dict(data))
+
     def metadata(self) -> dict:
         """rosbag2 BagMetadata (format version 9) for the messages written so far."""
         return bag_metadata(list(self.topics.values()), [
@@ -300,7 +304,7 @@ def recover(path_in: str | Path, path_out: str | Path | None = None) -> dict:
             bag.write(names[m.channel_id], m.data, m.log_time, m.publish_time)
             kept += 1
     for md in metadata:
-        bag._writer.add_metadata(md.name, dict(md.metadata))
+        bag.add_metadata(md.name, md.metadata)
     bag.close()  # in place, the writer's .part is src itself: read above, replaced here
     return {"messages": kept, "truncated": bool(error), "error": error, "path": str(out)}
 
