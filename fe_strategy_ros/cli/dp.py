@@ -28,7 +28,9 @@ from fe_strategy_ros.io.files import check_writable, output_set, save_track, wri
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, solve
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
-DP_OUTPUTS = ["result.json", "race.png", "race.mcap"]
+#: one run's output set; race.mcap is the single-file recording of older versions (removed)
+DP_OUTPUTS = ["result.json", "race.png", "race", "race.mcap"]
+DP_FOLDERS = ("race",)
 SWEEP_OUTPUTS = ["sweep.csv", "sweep.png"]
 
 
@@ -37,7 +39,8 @@ def register(sub) -> None:
         "dp", formatter_class=FMT, help="clairvoyant DP optimum of one race",
         description="Solve eq. 3 by dynamic programming with the SC laps known in advance, "
                     "re-simulate the optimal controls through the plant, and write "
-                    "DIR/result.json, DIR/race.mcap and DIR/race.png together. Exit code 1 when "
+                    "DIR/result.json, DIR/race.png and DIR/race/ (a rosbag2 bag: race_0.mcap + "
+                    "metadata.yaml) together. Exit code 1 when "
                     "the scenario is infeasible (the reason names the constraint; nothing is "
                     "written, earlier outputs stay). The memory and time are estimated first; "
                     "past 4 GiB or 10 min the run is refused unless --force.")
@@ -96,7 +99,8 @@ def _dp_progress(est, enabled: bool, laps: int, desc: str = "DP backward"):
 def run_dp(args) -> int:
     track, scen = track_and_scenario(args)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out, "--out", folder=True, members=DP_OUTPUTS)
+    out = check_writable(args.out, "--out", folder=True,
+                         members=[n for n in DP_OUTPUTS if n not in DP_FOLDERS])
     est = dp_cost_guard(track, [scen], grid, args.force, value=args.grid)
     bar, progress = _dp_progress(est, not args.quiet, track.laps)
     print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})")
@@ -123,7 +127,7 @@ def run_dp(args) -> int:
 
 
 def _write_dp_set(out: Path, track, scen, race: dict, result: dict) -> list[str]:
-    """result.json, race.png and race.mcap of one run, renamed into place together."""
+    """result.json, race.png and the race/ bag of one run, renamed into place together."""
     from fe_strategy_ros.io.plots import plot_races
 
     with output_set(out, DP_OUTPUTS) as paths:
@@ -132,9 +136,9 @@ def _write_dp_set(out: Path, track, scen, race: dict, result: dict) -> list[str]
         try:
             from fe_strategy_ros.io.bag import write_race_mcap
 
-            write_race_mcap(paths["race.mcap"], track, race, strategist="dp")
+            write_race_mcap(paths["race"], track, race, strategist="dp")  # rosbag2 bag dir
         except ImportError as exc:  # no ROS message support in this environment
-            print(f"note: race.mcap not written ({exc}); an older one is removed",
+            print(f"note: race bag not written ({exc}); an older one is removed",
                   file=sys.stderr)
         return [n for n in DP_OUTPUTS if paths[n].exists()]
 
