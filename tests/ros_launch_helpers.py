@@ -89,7 +89,7 @@ def recorded_laps(folder: Path, record_name: str) -> int:
     """CarStates on disk so far in the run's temporary recording (0 while there is none)."""
     from fe_strategy_ros.io.bag import read_mcap_messages, recover
 
-    peek = folder / "peek.mcap.peek"
+    peek = folder / "peek.mcap"
     for part in folder.glob(f".{record_name}.*.part/{record_name}*"):
         if part.name.endswith(".recovered.mcap"):
             continue

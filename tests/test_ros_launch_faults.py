@@ -27,9 +27,10 @@ pytestmark = pytest.mark.ros
 T0 = "25"
 
 
-def timed_race(tmp_path, *extra):
-    rec, js = tmp_path / "r.mcap", tmp_path / "r.json"
-    rec.write_bytes(b"previous recording")
+def timed_race(tmp_path, *extra, record="r.mcap"):
+    rec, js = tmp_path / record, tmp_path / "r.json"
+    if rec.suffix == ".mcap":
+        rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
                       "--time-scale", "600", "--command-timeout", "0.3", "--quiet",
@@ -37,9 +38,9 @@ def timed_race(tmp_path, *extra):
     return proc, rec, js
 
 
-def mid_race(tmp_path, proc, laps: int = 5) -> dict[int, str]:
+def mid_race(tmp_path, proc, laps: int = 5, record: str = "r.mcap") -> dict[int, str]:
     """Wait until the recording holds a few laps; return the launcher's children."""
-    wait_until(lambda: recorded_laps(tmp_path, "r.mcap") >= laps or
+    wait_until(lambda: recorded_laps(tmp_path, record) >= laps or
                proc.poll() is not None, 90, "a few recorded laps")
     assert proc.poll() is None, proc.communicate()
     return children(proc.pid)
@@ -54,13 +55,17 @@ def finish(proc, kids, timeout: float = 120.0):
     return so, se
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])
-def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_path, sig):
-    proc, rec, js = timed_race(tmp_path)
+@pytest.mark.parametrize(("sig", "record"), [(signal.SIGKILL, "r.mcap"),
+                                             (signal.SIGSTOP, "r.mcap"),
+                                             (signal.SIGKILL, "bag")],
+                         ids=["kill", "stop", "kill_bag_dir"])
+def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_path, sig,
+                                                                         record):
+    proc, rec, js = timed_race(tmp_path, record=record)
     kids = {}
     try:
         pid = node_pid(proc, "mcap_recorder")
-        kids = mid_race(tmp_path, proc)
+        kids = mid_race(tmp_path, proc, record=record)
         os.kill(pid, sig)
         so, se = finish(proc, kids)
     finally:

@@ -16,6 +16,7 @@ import sys
 
 from fe_strategy_ros.cli.args import DEFAULT_TRACK, parse_sc, per_lap_table, summary_line
 from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
@@ -95,8 +96,10 @@ def register(sub) -> None:
     p.add_argument("--root", default=None, metavar="NS",
                    help="root namespace of the run (default /fe_<race id>, unique per run so "
                         "runs sharing a domain never cross-talk; '/' = none)")
-    p.add_argument("--record", default="out/race.mcap", metavar="PATH.mcap",
-                   help="MCAP recording of the race (topics relative to the root namespace)")
+    p.add_argument("--record", default="out/race.mcap", metavar="PATH",
+                   help="recording of the race: PATH.mcap = one MCAP file; any other PATH = a "
+                        "rosbag2 bag directory (PATH/<name>_0.mcap + metadata.yaml); topics "
+                        "relative to the root namespace")
     p.add_argument("--json", default="out/race.json", metavar="PATH",
                    help="race summary JSON (the simulate --json keys + fallback_laps, "
                         "decision_time_s; with several cars: {'cars': {name: race}})")
@@ -139,6 +142,7 @@ def config_from_args(args) -> RaceConfig:
 
 
 def run(args) -> int:
+    check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     if args.json:
         check_writable(args.json, "json")

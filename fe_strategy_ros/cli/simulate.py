@@ -6,15 +6,18 @@ import argparse
 import sys
 
 from fe_strategy_ros.cli.args import (
+    add_force_arg,
     add_scenario_args,
     add_track_arg,
     per_lap_table,
+    policy_cost_guard,
     summary_line,
     track_and_scenario,
 )
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
-from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.strategies import registry
 
 
@@ -37,7 +40,16 @@ def register(sub) -> None:
                         "printed and written to the JSON)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    add_force_arg(p)
     p.set_defaults(func=run)
+
+
+def check_strategy_name(name: str, field: str = "--strategy") -> str:
+    names = registry.names()
+    if name not in names:
+        raise ConfigError(f"{field} = {name!r}: unknown strategy, expected one of "
+                          f"{', '.join(names)}")
+    return name
 
 
 def run(args) -> int:
@@ -47,6 +59,11 @@ def run(args) -> int:
         opts["safety_layer"] = False
     if args.allow_track_mismatch:
         opts["allow_track_mismatch"] = True
+    check_strategy_name(args.strategy)
+    registry.builder(args.strategy).validate(opts)
+    policy_cost_guard(args.strategy, opts, track, args.force)
+    if args.json:
+        check_writable(args.json, "--json")
     strategy = registry.make_strategy(args.strategy, track, **opts)
     log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
     race = log.race(0)

@@ -22,6 +22,7 @@ from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
+from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable
 from fe_strategy_ros.nodes.rosenv import parse_domain_id
 
@@ -148,6 +149,7 @@ def validate(cfg: RaceConfig) -> tuple:
         _check_name(cfg.root, "root")
     _check_name(f"fe_{cfg.race_id}", "race_id")
     check_writable(cfg.record, "record", folder=Path(cfg.record).suffix != ".mcap")
+    check_bag_target(cfg.record)
     if cfg.logs_dir is not None:
         check_writable(cfg.logs_dir, "logs", folder=True)
     base = _read_mapping(cfg.race_params or resources.race_params(), "race params file")

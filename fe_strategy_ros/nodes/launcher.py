@@ -79,8 +79,8 @@ class _NoAliases(yaml.SafeDumper):
 
 # -- processes ------------------------------------------------------------------------------
 def node_command(script: str, module: str) -> list[str]:
-    exe = Path(sys.prefix) / "bin" / script
-    return [str(exe)] if exe.is_file() else [sys.executable, "-m", module]
+    exe = resources.executable(script)  # lib/fe_strategy_ros/ (colcon) or the venv's bin/
+    return [str(exe)] if exe is not None else [sys.executable, "-m", module]
 
 
 def spawn(cmd: list[str], env: dict, log_path: Path, **kwargs) -> subprocess.Popen:

@@ -48,16 +48,12 @@ def _read(path: Path) -> tuple[list, Path, dict | None]:
     try:
         return read_mcap_messages(path), path, None
     except Exception:  # cut by a SIGKILL / frozen recorder: recover what it had
-        src = _mcap_file(path)
-        fixed = src.with_name(src.name + ".recovered.mcap")
-        info = recover(src, fixed)
-        messages = read_mcap_messages(fixed)
-        if path.is_dir():  # a bag directory: the recovered file takes the cut one's place
-            os.replace(fixed, src.with_name(src.name.removesuffix(".part")))
-            if src.name.endswith(".part"):
-                src.unlink(missing_ok=True)
-            return messages, path, info
-        return messages, fixed, info
+        if path.is_dir():  # a bag directory is recovered in place (io.bag.recover)
+            info = recover(path)
+            return read_mcap_messages(path), path, info
+        fixed = path.with_name(path.name.removesuffix(".part") + ".recovered.mcap")
+        info = recover(path, fixed)
+        return read_mcap_messages(fixed), fixed, info
 
 
 def car_messages(messages: list, prefix: str) -> list:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from fe_strategy_ros.core.track import Track, track_fingerprint
-from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, vector
+from fe_strategy_ros.core.validation import ConfigError, check_keys, number, read_yaml, vector
 from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
@@ -39,6 +39,11 @@ NODE_NAME = "aecms_strategist"
 NODE_KEY = "/**/" + NODE_NAME
 TABLE_KEYS = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints")
 S_RANGE = "[0, 1)"
+#: Keys a parameter file's ``ros__parameters`` may hold (``use_sim_time``: any ROS 2 node's;
+#: ``track_file``: written by older versions, ignored).
+PARAM_KEYS = (*TABLE_KEYS, "safety_layer", "candidate_be_points", "candidate_tm_points",
+              "safety_sc_reserve_laps", "calibrated_track", "calibrated_track_fingerprint",
+              "use_sim_time", "track_file")
 
 
 def _s_table(value: Any, field: str, shape: tuple[int, int, int]) -> np.ndarray:
@@ -115,6 +120,10 @@ def read_params_mapping(path: str | Path, node_name: str = NODE_NAME) -> dict[st
     for key in ("/**/" + node_name, node_name, "/" + node_name, "/**"):
         node = data.get(key)
         if isinstance(node, Mapping) and isinstance(node.get("ros__parameters"), Mapping):
+            try:
+                check_keys(node["ros__parameters"], PARAM_KEYS, "ros__parameters")
+            except ConfigError as exc:
+                raise ConfigError(f"parameter file {p}: {exc}") from None
             return dict(node["ros__parameters"])
     raise ConfigError(f"parameter file {p}: {NODE_KEY}.ros__parameters: missing "
                       f"(required mapping)")
@@ -126,7 +135,8 @@ def load_params(path: str | Path, node_name: str = NODE_NAME):
     try:
         return tables_from_parameters(params), options_from_parameters(params)
     except ConfigError as exc:
-        raise ConfigError(f"parameter file {path}: ros__parameters.{exc}") from None
+        msg = str(exc).removeprefix("ros__parameters.")
+        raise ConfigError(f"parameter file {path}: ros__parameters.{msg}") from None
 
 
 def _floats(values) -> str:
