@@ -32,6 +32,7 @@ from pathlib import Path
 
 import yaml
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import recording
 from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
