@@ -119,10 +119,11 @@ def test_race_runs_from_install_alone(workspace, tmp_path):
     bag = elsewhere / "bags" / "race"
     assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml", "race_0.mcap"]
     with Reader(bag) as reader:  # the live recording, QoS as the publishers offered it
-        assert reader.message_count == 2 * (track.laps + 1) + track.laps + 1
+        race_topics = [c for c in reader.connections if c.topic != "/diagnostics"]
+        assert sum(c.msgcount for c in race_topics) == 2 * (track.laps + 1) + track.laps + 1
         assert {c.topic: c.digest for c in reader.connections} == {
             c.topic: type_hash(c.msgtype) for c in reader.connections}
-        for conn in reader.connections:
+        for conn in race_topics:  # /diagnostics: volatile, by ROS convention
             assert conn.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
 
 

@@ -13,7 +13,7 @@ from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 
 
 @pytest.mark.parametrize(("over", "field"), [
-    ({"track": "no_such_track"}, "track file"),
+    ({"track": "no_such_track"}, "track"),
     ({"pacing": "warp"}, "pacing"),
     ({"time_scale": 0.0}, "time_scale"),
     ({"time_scale": float("nan")}, "time_scale"),

@@ -33,7 +33,7 @@ def timed_race(tmp_path, *extra, record="r.mcap"):
         rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
-                      "--time-scale", "600", "--command-timeout", "0.3", "--quiet",
+                      "--time-scale", "600", "--command-timeout", "0.15", "--quiet",
                       "--record", str(rec), "--json", str(js), *extra)
     return proc, rec, js
 
@@ -148,7 +148,7 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
 
 
 def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
-    proc, rec, js = timed_race(tmp_path, "--timeout", "15")
+    proc, rec, js = timed_race(tmp_path, "--timeout", "10")
     kids = {}
     try:
         pid = node_pid(proc, "plant_simulator")
@@ -157,7 +157,7 @@ def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
         so, se = finish(proc, kids, 60)
     finally:
         reap(kids)
-    assert proc.returncode == 1 and "did not finish within 15 s" in se, se
+    assert proc.returncode == 1 and "did not finish within 10 s" in se, se
     assert "Traceback" not in se
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
 
