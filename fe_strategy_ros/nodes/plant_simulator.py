@@ -349,8 +349,9 @@ class PlantSimulator(Node):
         self.publish_diagnostics()
         if self.param("result_file"):
             write_json(self.param("result_file"), self.race_dict())
-        for pub in (self.pub_state, self.pub_sc, self.pub_result):
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+        for pub in (self.pub_state, self.pub_sc, self.pub_result):  # a dead reader: not long
+            dead = self._ack_skip.get(pub.topic_name) == pub.get_subscription_count()
+            pub.wait_for_all_acked(Duration(seconds=0.2 if dead else 2.0))
         self.finished.set_result(msg)
 
     def race_dict(self) -> dict:
