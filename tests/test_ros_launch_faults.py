@@ -97,12 +97,13 @@ def test_launcher_sigkill_leaves_no_node_running(tmp_path, when):
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
 
 
-def test_launcher_sigterm_mid_race_stops_every_node_and_keeps_outputs(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["term", "hup"])
+def test_launcher_sigterm_mid_race_stops_every_node_and_keeps_outputs(tmp_path, sig):
     proc, rec, js = timed_race(tmp_path)
     kids = {}
     try:
         kids = mid_race(tmp_path, proc)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         so, se = finish(proc, kids, 30)
     finally:
         reap(kids)

@@ -157,7 +157,7 @@ def run(args) -> int:
             print(f"--- last lines of {name} ({log}):", file=sys.stderr)
             print("\n".join(tail), file=sys.stderr)
     if out.race is None:
-        return 1
+        return 2 if out.rejected else 1
     print(f"race {out.race_id} on ROS domain {out.domain_id}, root namespace {out.root}")
     for name, race in out.races.items():
         race.update(sc_periods=sc_periods_of(race["safety_car"]), mcap=str(args.record),

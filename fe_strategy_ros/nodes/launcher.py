@@ -65,6 +65,7 @@ class RaceOutcome:
     root: str = ""
     domain_id: int | None = None
     recorder_trouble: str = ""  # the recorder died or froze during the race
+    rejected: bool = False  # a node refused its parameters (exit 2): a user error
 
     @property
     def ok(self) -> bool:
@@ -233,18 +234,18 @@ def _signals_raise():
 
 def _wait(procs: dict, timeout: float, out: RaceOutcome) -> None:
     """Until every plant and the recorder are done. A strategist that dies mid-race is covered
-    by its plant's fallback; one rejecting its configuration (exit 2) stops the run at once; a
+    by its plant's fallback; a node rejecting its configuration (exit 2) stops the run at once; a
     dead or frozen recorder does not stop the race (its file is recovered afterwards)."""
     plants = {n: p for n, p in procs.items() if n.endswith("plant_simulator")}
-    strategists = {n: p for n, p in procs.items() if n not in plants and n != "mcap_recorder"}
     rec = procs["mcap_recorder"]
     deadline = time.monotonic() + timeout
     done_at, rec_note = None, ""
     while time.monotonic() < deadline:
         time.sleep(0.02)
-        for name, proc in strategists.items():
+        for name, proc in procs.items():
             if proc.poll() == 2:
                 out.errors.append(f"{name} rejected its configuration (exit 2)")
+                out.rejected = True
                 return
         bad = [n for n, p in plants.items() if p.poll() not in (None, 0)]
         if bad:
