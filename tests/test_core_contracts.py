@@ -220,11 +220,12 @@ def test_capped_minimum_is_the_brute_force_minimum_over_the_allowed_candidates(c
     grid = CandidateGrid.build(track, 17, 13)
     assert grid.separable == (cross_s == 0.0)
     rng = np.random.default_rng(9)
-    n = 300
+    n = 4200  # more than one block of races on both paths (512 full grid, 4096 separable)
     lam, mu = rng.uniform(80.0, 400.0, n), rng.uniform(0.0, 8.0, n)
     cap_s = rng.uniform(grid.dsoc.min() - 0.002, grid.dsoc.max(), (n, 2))
     cap_t = rng.uniform(grid.dtemp_c.min() - 0.05, grid.dtemp_c.max(), (n, 2))
     idx, val = grid.minimise(lam, mu, cap_dsoc=cap_s, cap_dtemp_c=cap_t)
+    assert idx.shape == val.shape == (n, 2)
     for m in (0, 1):
         score = (grid.f_s[m][None] + lam[:, None] * grid.dsoc[m][None]
                  + mu[:, None] * grid.dtemp_c[m][None])
@@ -251,3 +252,102 @@ def test_candidate_grid_needs_two_points_per_axis():
     for n_be, n_tm in ((1, 5), (5, 1)):
         with pytest.raises(ValueError, match="at least 2"):
             CandidateGrid.build(TRACK, n_be, n_tm)
+
+
+@pytest.mark.parametrize("which", ["dsoc", "dtemp"])
+def test_one_cap_alone_is_applied_and_a_cap_equal_to_a_candidate_allows_it(which):
+    from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
+
+    grid = CandidateGrid.build(TRACK, 9, 7)
+    n = 5
+    lam, mu = np.full(n, 60.0), np.full(n, 0.5)  # cheap energy: the unconstrained pick is BE max
+    free_idx, _ = grid.minimise(lam, mu)
+    axis = grid.be_axis_dsoc if which == "dsoc" else grid.tm_axis_dtemp_c
+    values = np.sort(np.unique(axis[0]))
+    cap = np.full((n, 2), values[len(values) // 2])  # exactly a candidate's value
+    kw = {"cap_dsoc": cap} if which == "dsoc" else {"cap_dtemp_c": cap}
+    idx, val = grid.minimise(lam, mu, **kw)
+    used = grid.dsoc if which == "dsoc" else grid.dtemp_c
+    assert np.all(used[0][idx[:, 0]] <= cap[:, 0])
+    assert np.all(np.isfinite(val[:, 0]))
+    if which == "dsoc":
+        assert np.all(used[0][idx[:, 0]] == cap[:, 0])  # the equal candidate is allowed, and best
+        assert np.all(idx[:, 0] != free_idx[:, 0])
+
+
+def test_forced_laps_and_allowed_am_when_two_attack_laps_are_compulsory():
+    from dataclasses import replace
+
+    track = TRACK.with_changes(attack=replace(RULES, min_laps=2))
+    phase = np.array([0, 1, 2])
+    assert safety.forced_attack_laps(track, 10, phase, 1).tolist() == [2, 2, 2]
+    # from the activated phase an attack lap leaves one more compulsory; after it, none
+    assert safety.forced_attack_laps(track, 10, phase, 2).tolist() == [1, 1, 0]
+    ok = attack.allowed_am(track.attack, 10, phase, np.array([0, 1, 1]), np.zeros(3, bool))
+    assert ok[:, 0].tolist() == [True, False, False]  # one attack lap done of 2: go on
+    assert ok[:, 2].tolist() == [False, True, True]
+
+
+def test_sc_reserve_kwh_exact():
+    extra = TRACK.safety_car.energy_kwh_per_lap - TRACK.be_lap_min_kwh
+    got = plant.sc_reserve_kwh(TRACK, np.array([0, 2, 10]), 3)
+    np.testing.assert_allclose(got, np.array([0, 2, 3]) * extra, rtol=1e-12)
+    assert np.all(plant.sc_reserve_kwh(TRACK, np.array([5]), -2) == 0)
+
+
+def test_initial_state_and_command_defaults():
+    st = plant.initial_state(TRACK, [21.0, 27.0])
+    for name in ("race_time_s", "weighted_cost_s", "energy_used_kwh"):
+        assert getattr(st, name).tolist() == [0.0, 0.0]
+    for name in ("am_phase", "am_used", "am_last"):
+        assert getattr(st, name).dtype == np.int64 and getattr(st, name).tolist() == [0, 0]
+    assert st.soc.tolist() == [1.0, 1.0] and st.battery_temp_start_c.tolist() == [21.0, 27.0]
+    assert plant.Command.constant(2, 1.5, 1.0).attack_mode.tolist() == [0, 0]
+
+
+def test_caps_on_an_sc_lap_that_the_rest_could_pay_for_but_not_the_sc_lap():
+    lap = 20
+    need_kwh = (N - lap) * TRACK.be_lap_min_kwh
+    soc = np.array([(need_kwh + 1.0) / TRACK.battery_kwh])  # 1 kWh spare < the SC lap's 2.11
+    cap_s, _ = safety.caps(TRACK, lap, soc, np.array([40.0]), np.zeros(1, int), np.array([True]))
+    assert np.all(cap_s == -np.inf)
+
+
+def test_scenario_validation_flag_and_types():
+    with pytest.raises(ConfigError, match="past the flag"):
+        Scenario(25.0, ((N, 2),)).validate(N)
+    with pytest.raises(ConfigError, match="past the flag"):
+        Scenario(25.0, ((30, 10),)).validate(N)
+    for bad in ("x", True):
+        with pytest.raises(ConfigError, match="t0_c = "):
+            Scenario(bad).validate(N)
+
+
+def test_batch_repeat_and_paper_names():
+    from fe_strategy_ros.core.scenarios import ScenarioBatch, paper_scenarios
+
+    scen = paper_scenarios()
+    assert [s.name for s in scen[:2]] == ["T0=22C noSC", "T0=22C SC7-9"]
+    batch = ScenarioBatch.from_scenarios(scen[:3], N)
+    rep = batch.repeat(2)
+    assert rep.scenarios == tuple(scen[:3]) * 2 and rep.sc.shape == (6, N)
+
+
+def test_sc_generator_options_and_rare_values():
+    """Lengths are cut at max_duration_laps; probabilities need not be normalised; T0 keeps two
+    decimals; starts on lap 2 and lap N - 1 and 2-lap gaps do occur."""
+    dist = ScenarioDistribution(max_duration_laps=3, n_periods_p=(1.0, 1.0, 1.0, 0.0),
+                                start_bins_p=(2.0, 2.0, 2.0, 2.0, 2.0), p_start_lap1=1.0)
+    scen = dist.sample(np.random.default_rng(4), 3000, N)
+    lengths = [n for s in scen for _, n in s.sc_periods]
+    assert max(lengths) == 3
+    n_p = np.bincount([len(s.sc_periods) for s in scen], minlength=4) / len(scen)
+    np.testing.assert_allclose(n_p, [1 / 3, 1 / 3, 1 / 3, 0], atol=0.04)
+    t0 = np.array([s.t0_c for s in scen])
+    assert np.mean(t0 != np.round(t0)) > 0.9
+    starts = [a for s in scen for a, _ in s.sc_periods]
+    assert 2 in starts and N - 1 in starts
+    gaps = [b[0] - (a[0] + a[1] - 1) for s in scen for a, b in zip(s.sc_periods,
+                                                                    s.sc_periods[1:],
+                                                                    strict=False)]
+    assert min(gaps) == 2
