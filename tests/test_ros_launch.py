@@ -149,3 +149,36 @@ def test_nodes_started_by_hand_bind_the_shipped_params_under_a_namespace_with_re
     race = json.loads(result.read_text())
     assert_equals_offline(race, offline("baseline", 27.0))
     assert strat.returncode == 0 and "Traceback" not in (tmp_path / "s.log").read_text()
+
+
+def test_unset_ros_environment_gets_a_free_domain_and_loopback_and_says_so(tmp_path):
+    """Only here is the environment left unset: the launcher must pick both defaults."""
+    import os
+    import subprocess
+    import time
+
+    from ros_helpers import GENERIC
+
+    from fe_strategy_ros.nodes.launcher import node_command, spawn, stop_process
+    from fe_strategy_ros.nodes.rosenv import _ports_free, ros_env
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    proc = subprocess.run(race_cmd("--strategist", "baseline", "--quiet", "--record",
+                                   str(tmp_path / "r.mcap"), "--json", str(tmp_path / "r.json")),
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "ROS_DOMAIN_ID unset: using free domain" in proc.stderr
+    assert "ROS_AUTOMATIC_DISCOVERY_RANGE unset: using LOCALHOST" in proc.stderr
+    domain = int(proc.stderr.split("using free domain ")[1].split()[0])
+    assert f"on ROS domain {domain}," in proc.stdout
+
+    # a domain with a live participant on this machine is not "free"
+    node = spawn([*node_command(*GENERIC), "--ros-args"], ros_env(domain), tmp_path / "n.log")
+    try:
+        wait = time.monotonic() + 30
+        while _ports_free(domain) and time.monotonic() < wait:
+            time.sleep(0.1)
+        assert not _ports_free(domain)
+    finally:
+        assert stop_process(node) == 0
