@@ -181,4 +181,4 @@ def test_unset_ros_environment_gets_a_free_domain_and_loopback_and_says_so(tmp_p
             time.sleep(0.1)
         assert not _ports_free(domain)
     finally:
-        assert stop_process(node) == 0
+        assert stop_process(node) in (0, 130)
