@@ -198,10 +198,12 @@ class PlantSimulator(Node):
         # Depth-1 latched topics: make sure every matched reader has the previous sample
         # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
         # does not ack in time is taken as dead (DDS drops it only after its lease, ~20 s):
-        # no more waiting on that topic until its subscriber count changes.
+        # until its subscriber count changes, the plant waits only a tenth as long on that
+        # topic (enough for the live readers on one machine, e.g. the recorder).
         for pub in (self.pub_sc, self.pub_state):
             n = pub.get_subscription_count()
             if self._ack_skip.get(pub.topic_name) == n:
+                pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s") / 10))
                 continue
             if pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s"))):
                 self._ack_skip.pop(pub.topic_name, None)
@@ -209,7 +211,7 @@ class PlantSimulator(Node):
                 self._ack_skip[pub.topic_name] = n
                 self.counts["ack_timeouts"] += 1
                 self.get_logger().warning(f"{pub.topic_name}: a subscriber did not acknowledge "
-                                          f"lap {k - 1} in time; not waiting for it again")
+                                          f"lap {k - 1} in time; taken as dead")
         self.pub_sc.publish(Bool(data=sc_next))
         self.pub_state.publish(msg)
         self.published[k] = msg
