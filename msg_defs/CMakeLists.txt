@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CarState.msg"
   "msg/StrategyCommand.msg"
   "msg/RaceResult.msg"
+  "msg/StrategyReason.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -58,6 +58,15 @@ def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:
     return "\n".join(lines)
 
 
+def reasons_table(race: dict) -> str:
+    """Per lap, the strategist's reason for its command (``race["reasons"]``, issue 11)."""
+    lines = ["lap  reason (what the strategist was trading)"]
+    for k, why in enumerate(race.get("reasons") or [], start=1):
+        lines.append(f"{k:>3}  " + (why["note"] if why and why.get("note") else
+                                     "(no reason recorded)"))
+    return "\n".join(lines)
+
+
 def summary_line(race: dict) -> str:
     status = "feasible" if race["feasible"] else f"INFEASIBLE ({race['infeasible_reason']})"
     return (f"race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "

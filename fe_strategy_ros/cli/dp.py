@@ -18,6 +18,7 @@ from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track, track_metadata
 from fe_strategy_ros.io.files import save_track, write_json
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, DPGrid, solve
+from fe_strategy_ros.strategies.dp_policy import clairvoyant_race
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
 
@@ -69,7 +70,7 @@ def register(sub) -> None:
 def run_dp(args) -> int:
     track, scen = track_and_scenario(args)
     grid = DPGrid.parse(args.grid)
-    res = solve(track, scen, grid)
+    res = solve(track, scen, grid, keep_tables=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = {"track": track.name, "t0_c": scen.t0_c,
@@ -80,6 +81,7 @@ def run_dp(args) -> int:
         print(f"infeasible: {res.reason}", file=sys.stderr)
         return 1
     race = res.log.race(0)
+    race["reasons"] = clairvoyant_race(track, scen, res.tables).race(0)["reasons"]
     result.update({k: v for k, v in race.items() if k not in result})
     write_json(out / "result.json", result)
     if not args.quiet:

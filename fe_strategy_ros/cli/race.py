@@ -14,6 +14,7 @@ from fe_strategy_ros.cli.args import (
     DEFAULT_TRACK,
     parse_sc,
     per_lap_table,
+    reasons_table,
     summary_line,
 )
 from fe_strategy_ros.io.files import write_json
@@ -63,6 +64,10 @@ def register(sub) -> None:
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
+    p.add_argument("--explain", action="store_true",
+                   help="print, per lap, what the strategist was trading (the reason it "
+                        "published with the command: margins, SC reserve, equivalence "
+                        "factors or cost-to-go, runner-up)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     p.set_defaults(func=run)
 
@@ -98,6 +103,8 @@ def run(args) -> int:
         print(f"{race['strategy'] or args.strategist} through the ROS graph "
               f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
         print(per_lap_table(race, {"flags": flags, "dec ms": dec}))
+        if args.explain:
+            print(reasons_table(race))
         if race["fallback_laps"]:
             print(f"fallback laps: {race['fallback_laps']}")
     print(summary_line(race))

@@ -62,6 +62,8 @@ class RaceLog:
     feasible: np.ndarray
     reasons: list[str]
     strategy: str = ""
+    #: per lap, the strategy's ``explain`` dict (``simulate(..., explain=True)``), else None
+    explanations: list[dict] | None = None
 
     @property
     def batch(self) -> int:
@@ -83,11 +85,25 @@ class RaceLog:
             "battery_temp_c": self.battery_temp_c[i].tolist(),
             "safety_car": [bool(x) for x in self.safety_car[i]],
             "command_flags": [int(x) for x in self.flags[i]],
+            **({"reasons": [_one(e, i) for e in self.explanations]}
+               if self.explanations is not None else {}),
         }
 
 
-def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy) -> RaceLog:
-    """Run every scenario of the batch to the flag under ``strategy`` (closed loop)."""
+def _one(explained: dict, i: int) -> dict:
+    """Race ``i`` of a batched ``explain`` dict, as plain Python values."""
+    return {k: (v[i] if isinstance(v, list) else np.asarray(v).reshape(-1)[i].item())
+            for k, v in explained.items()}
+
+
+def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
+             explain: bool = False) -> RaceLog:
+    """Run every scenario of the batch to the flag under ``strategy`` (closed loop).
+
+    ``explain``: also keep, per lap, what the strategy was trading (its ``explain(track, obs,
+    cmd)``, issue 11) in ``RaceLog.explanations``.
+    """
+    why = [] if explain and hasattr(strategy, "explain") else None
     n, b = track.laps, scenarios.batch
     if scenarios.sc.shape != (b, n):
         raise ValueError(f"scenario SC mask has shape {scenarios.sc.shape}, expected {(b, n)}")
@@ -102,6 +118,8 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy) -> Race
     for k in range(n):
         obs = Observation(lap=k + 1, total_laps=n, state=state, sc_now=scenarios.sc[:, k])
         cmd = strategy.decide(track, obs)
+        if why is not None:
+            why.append(strategy.explain(track, obs, cmd))
         res = lap_step(track, state, cmd, scenarios.sc[:, k], weights[:, k])
         state = res.state
         log["be"][:, k], log["tm"][:, k] = res.applied.be_lap_kwh, res.applied.thermal_mode
@@ -110,7 +128,7 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy) -> Race
     feasible, reasons = end_of_race_check(track, state.soc, state.battery_temp_c)
     return RaceLog(log["be"], log["tm"], am, log["lt"], soc, temp, scenarios.sc.copy(), flags,
                    state.race_time_s, state.weighted_cost_s, feasible, reasons,
-                   getattr(strategy, "name", type(strategy).__name__))
+                   getattr(strategy, "name", type(strategy).__name__), why)
 
 
 class OpenLoopStrategy:

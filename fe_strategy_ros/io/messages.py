@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand, StrategyReason
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
@@ -117,8 +117,36 @@ def msg_to_observation(track: Track, msg: CarState) -> Observation:
                        state=state, sc_now=f([bool(msg.safety_car_next_lap)]))
 
 
+#: StrategyReason fields (the keys of a strategy's ``explain`` dict, strategies.reasons)
+REASON_FIELDS = tuple(StrategyReason.get_fields_and_field_types())
+
+
+def reason_to_msg(reason: dict | None, i: int = 0) -> StrategyReason:
+    """StrategyReason of race ``i`` of an ``explain`` dict (None: every number NaN)."""
+    msg = StrategyReason()
+    for name, ftype in StrategyReason.get_fields_and_field_types().items():
+        value = None if reason is None else reason.get(name)
+        if value is not None and not isinstance(value, (str, int, float)):
+            value = np.asarray(value, dtype=object).reshape(-1)[i]  # batched explain output
+        if ftype == "string":
+            setattr(msg, name, "" if value is None else str(value))
+        elif ftype == "uint8":
+            v = float(value) if value is not None else float(StrategyReason.NO_RUNNER_UP)
+            setattr(msg, name, int(v) if math.isfinite(v) and 0 <= v <= 255 else 255)
+        else:
+            setattr(msg, name, float("nan") if value is None else float(value))
+    return msg
+
+
+def reason_from_msg(msg) -> dict:
+    """Plain dict of a StrategyReason (rclpy or mcap-ros2 decoded)."""
+    return {name: (str if ftype == "string" else int if ftype == "uint8" else float)(
+        getattr(msg, name)) for name, ftype in StrategyReason.get_fields_and_field_types().items()}
+
+
 def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: float,
-                   stamp_ns: int) -> StrategyCommand:
+                   stamp_ns: int, reason: dict | None = None) -> StrategyCommand:
+    """StrategyCommand for lap ``lap``; ``reason`` = the strategy's ``explain`` dict."""
     msg = StrategyCommand()
     msg.header.stamp = stamp_from_ns(stamp_ns)
     msg.header.frame_id = "race"
@@ -129,6 +157,7 @@ def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: flo
     msg.attack_mode = int(am) if math.isfinite(am) and 0 <= am <= 255 else 255
     msg.strategist = strategist
     msg.decision_time_s = float(decision_time_s)
+    msg.reason = reason_to_msg(reason)
     return msg
 
 
@@ -190,8 +219,9 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
             applied = plant.Command(np.array([race["be_lap_kwh"][k - 1]]),
                                     np.array([race["thermal_mode"][k - 1]]), am[k - 1:k])
             cmd_stamp = t0_ns + int(round(times[k - 1] * 1e9))
+            why = race["reasons"][k - 1] if race.get("reasons") else None
             out.append((STRATEGY_COMMAND, command_to_msg(
-                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp), cmd_stamp))
+                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp, why), cmd_stamp))
         sc_next = bool(sc[k]) if k < n else False
         out.append((SAFETY_CAR, Bool(data=sc_next), stamp))
         out.append((CAR_STATE, state_to_msg(
@@ -249,6 +279,8 @@ def race_from_messages(messages) -> dict:
         "decision_time_s": [None if k in fallback or k not in commands
                             else float(commands[k].decision_time_s) for k in range(1, n + 1)],
         "command_note": [str(s.command_note) for s in laps],
+        "reasons": [reason_from_msg(commands[k].reason) if k in commands
+                    and hasattr(commands[k], "reason") else None for k in range(1, n + 1)],
         "t0_c": float(states[0].battery_temp_c),
     }
 

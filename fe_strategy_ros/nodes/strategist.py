@@ -125,7 +125,10 @@ class StrategistNode(Node):
         cmd = self.strategy.decide(self.track, obs)
         dt = time.perf_counter() - t_start
         self.decision_times.append(dt)
-        out = c.command_to_msg(cmd, obs.lap, self.label, dt, self.get_clock().now().nanoseconds)
+        explain = getattr(self.strategy, "explain", None)  # reasons (issue 11), after timing
+        reason = explain(self.track, obs, cmd) if explain else None
+        out = c.command_to_msg(cmd, obs.lap, self.label, dt, self.get_clock().now().nanoseconds,
+                               reason)
         self._pending = out
         self._flush_pending()
 

@@ -7,6 +7,7 @@ import numpy as np
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies import reasons
 
 
 class EvenSpreadStrategy:
@@ -33,3 +34,11 @@ class EvenSpreadStrategy:
         tm = np.clip(np.nan_to_num(tm, nan=track.thermal_mode_max), track.thermal_mode_min,
                      track.thermal_mode_max)
         return Command(be, tm, np.zeros(st.batch, dtype=np.int64))
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict:
+        """Reasons (``strategies.reasons``): margins and the reserve; a heuristic scores no
+        alternatives, so costs and runner-up are empty."""
+        cmd = self.decide(track, obs) if cmd is None else cmd
+        out = reasons.with_margins(track, obs, cmd, reasons.empty(obs.state.batch))
+        out["sc_reserve_kwh"] = np.full(obs.state.batch, float(self.reserve_kwh))
+        return reasons.finish(out, obs, cmd, ["even spread of the energy left"] * obs.state.batch)

@@ -12,13 +12,14 @@ from __future__ import annotations
 import numpy as np
 
 from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
-from fe_strategy_ros.core.race import Observation
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution
+from fe_strategy_ros.core.race import Observation, simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.forward import best_command
+from fe_strategy_ros.solvers.dp.forward import best_command, rank_commands
 from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
+from fe_strategy_ros.strategies import reasons
 from fe_strategy_ros.strategies.registry import register
 
 #: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
@@ -37,6 +38,26 @@ class TablePolicyStrategy:
 
     def decide(self, track: Track, obs: Observation) -> Command:
         return best_command(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict:
+        """Reasons (``strategies.reasons``): the (expected) weighted race time to the flag of
+        the chosen command and of the runner-up, the margins and the SC reserve kept."""
+        rank = rank_commands(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
+        cmd = rank.command if cmd is None else cmd
+        b = obs.state.batch
+        out = reasons.with_margins(track, obs, cmd, reasons.empty(b, "s"))
+        out["sc_reserve_kwh"] = np.full(b, float(self.tables.soc_reserve[obs.lap])
+                                        * track.battery_kwh)
+        cost = np.where(np.isfinite(rank.value_s), rank.value_s, np.nan)
+        out["cost_to_go_s"] = out["cost"] = cost
+        ok = rank.runner_up_ok
+        out["runner_up_be_lap_kwh"] = np.where(ok, rank.runner_up.be_lap_kwh, np.nan)
+        out["runner_up_thermal_mode"] = np.where(ok, rank.runner_up.thermal_mode, np.nan)
+        out["runner_up_attack_mode"] = np.where(ok, rank.runner_up.attack_mode,
+                                                reasons.NO_RUNNER_UP)
+        out["runner_up_cost"] = np.where(ok, rank.runner_up_value_s, np.nan)
+        head = [f"{self.name}: {c:.2f} weighted s to the flag" for c in cost]
+        return reasons.finish(out, obs, cmd, head)
 
 
 def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
@@ -70,3 +91,11 @@ def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 
 
 register("dp_policy", dp_policy)
 register("sdp", sdp_policy)
+
+
+def clairvoyant_race(track: Track, scenario: Scenario, tables: ValueTables, refine: int = 4):
+    """The clairvoyant DP's race (``solvers.dp.solve`` with ``keep_tables``) re-run as the
+    one-lap lookahead on its own tables, with its reasons per lap: the same controls as the
+    DP's forward pass (the same ``best_command`` on the same states)."""
+    batch = ScenarioBatch.from_scenarios([scenario], track.laps)
+    return simulate(track, batch, TablePolicyStrategy(tables, refine, "dp"), explain=True)

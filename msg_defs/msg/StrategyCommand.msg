@@ -11,3 +11,4 @@ float64 thermal_mode          # cooling/thermal mode, 0..3 (dimensionless, conti
 uint8 attack_mode             # one of the AM_ constants
 string strategist             # name of the strategist that produced the command
 float64 decision_time_s       # wall time the strategist took to decide, s
+StrategyReason reason         # what the strategist was trading (margins, equivalence factors or cost-to-go, runner-up)

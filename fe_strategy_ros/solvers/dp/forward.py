@@ -54,42 +54,84 @@ def refined_controls(tables: ValueTables, refine: int) -> tuple[np.ndarray, np.n
             np.linspace(tm[0], tm[-1], (tm.size - 1) * refine + 1))
 
 
-def best_command(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
-                 refine: int = 1) -> Command:
-    """One-lap lookahead on the value tables: the DP's optimal command for lap k+1.
+@dataclass(frozen=True)
+class Ranking:
+    """The lookahead's choice and its runner-up, per race: costs are weighted seconds to the
+    flag (lap cost + value of the next state); ``runner_up_ok`` False where none was scored."""
 
-    Vectorised over the batch of ``state``; on an SC lap the command is irrelevant (AM 0).
-    ``refine > 1`` searches a finer control set than the backward pass (same value function).
-    """
+    command: Command
+    value_s: np.ndarray
+    runner_up: Command
+    runner_up_value_s: np.ndarray
+    runner_up_ok: np.ndarray
+
+
+def _totals(tables: ValueTables, k: int, state: PlantState, be, tm) -> np.ndarray:
+    """Cost to the flag ``[batch, 3 (AM), n_be, n_tm]`` of every control (inf = unsafe)."""
     track = tables.track
-    rules = track.attack
     b = state.batch
-    be, tm = refined_controls(tables, refine)
-    ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
-    best = np.full(b, np.inf)
-    choice = np.zeros((b, 3))
-    choice[:, 0], choice[:, 1] = be[0], tm[-1]
+    out = np.empty((b, 3, be.size, tm.size))
+    floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
     for am in (0, 1, 2):
         d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2)
-        ph, us = attack.transition(rules, state.am_phase, state.am_used, np.full(b, am),
+        ph, us = attack.transition(track.attack, state.am_phase, state.am_used, np.full(b, am),
                                    np.zeros(b, bool))
         d_next = tables.d_index(ph, us)
         soc1 = state.soc[:, None, None] + d_soc[None]
         t1 = state.battery_temp_c[:, None, None] + d_temp[None]
         v = tables.lookup(k + 1, d_next[:, None, None], soc1, t1)
         # hard safety: never leave the set from which a race without further SC can finish
-        floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
-        safe = (soc1 >= floor - 1e-12) & \
-            (t1 <= tables.boxes.temp_allow[k + 1] + 1e-9)
-        total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
-        flat = total.reshape(b, -1)
-        idx = np.argmin(flat, axis=1)
-        val = flat[np.arange(b), idx]
-        better = ok[:, am] & (val < best - 1e-12)
-        best = np.where(better, val, best)
-        ib, it = np.unravel_index(idx, t_lap.shape)
-        choice[better] = np.stack([be[ib], tm[it], np.full(b, am)], axis=1)[better]
-    return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
+        safe = (soc1 >= floor - 1e-12) & (t1 <= tables.boxes.temp_allow[k + 1] + 1e-9)
+        out[:, am] = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
+    return out
+
+
+def rank_commands(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
+                  refine: int = 1) -> Ranking:
+    """One-lap lookahead on the value tables: the DP's optimal command for lap k+1, and the
+    runner-up (the best other allowed AM, else the best control at another BE_lap).
+
+    Vectorised over the batch of ``state``; on an SC lap the command is irrelevant (AM 0).
+    ``refine > 1`` searches a finer control set than the backward pass (same value function).
+    """
+    b = state.batch
+    be, tm = refined_controls(tables, refine)
+    ok = attack.allowed_am(tables.track.attack, k + 1, state.am_phase, state.am_used, sc_now)
+    totals = _totals(tables, k, state, be, tm)
+    flat = totals.reshape(b, 3, -1)
+    idx = np.argmin(flat, axis=2)
+    val = np.take_along_axis(flat, idx[:, :, None], axis=2)[:, :, 0]
+    best = np.full(b, np.inf)
+    am_best = np.full(b, -1)
+    for am in (0, 1, 2):  # ties go to the lower AM
+        better = ok[:, am] & (val[:, am] < best - 1e-12)
+        best = np.where(better, val[:, am], best)
+        am_best = np.where(better, am, am_best)
+    rows = np.arange(b)
+    found = am_best >= 0
+    ib, it = np.unravel_index(idx[rows, np.maximum(am_best, 0)], (be.size, tm.size))
+    cmd = Command(np.where(found, be[ib], be[0]), np.where(found, tm[it], tm[-1]),
+                  np.maximum(am_best, 0).astype(np.int64))
+    # runner-up: another allowed AM first; else the chosen AM at another BE_lap
+    other = np.where(ok & (np.arange(3)[None] != am_best[:, None]), val, np.inf)
+    am_r = np.argmin(other, axis=1)
+    v_r = other[rows, am_r]
+    same = np.take_along_axis(totals, np.maximum(am_best, 0)[:, None, None, None], 1)[:, 0]
+    same = np.where(np.arange(be.size)[None, :, None] == ib[:, None, None], np.inf, same)
+    i_same = np.argmin(same.reshape(b, -1), axis=1)
+    use_same = ~np.isfinite(v_r) & found
+    v_r = np.where(use_same, same.reshape(b, -1)[rows, i_same], v_r)
+    i_r = np.where(use_same, i_same, idx[rows, am_r])
+    am_r = np.where(use_same, am_best, am_r)
+    jb, jt = np.unravel_index(i_r, (be.size, tm.size))
+    runner = Command(be[jb], tm[jt], am_r.astype(np.int64))
+    return Ranking(cmd, best, runner, v_r, found & np.isfinite(v_r))
+
+
+def best_command(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
+                 refine: int = 1) -> Command:
+    """The optimal command of :func:`rank_commands` (the DP's forward step)."""
+    return rank_commands(tables, k, state, sc_now, refine).command
 
 
 def forward(tables: ValueTables, refine: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.aecms import safety
 from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
+from fe_strategy_ros.strategies.aecms.explain import explain
 from fe_strategy_ros.strategies.aecms.tables import S_MAX, EquivalenceTables, interpolate
 
 _GRID_CACHE: dict[tuple, CandidateGrid] = {}
@@ -69,6 +70,11 @@ class AecmsStrategy:
         return np.arange(batch) // (batch // p)
 
     def decide(self, track: Track, obs: Observation) -> Command:
+        return self._choose(track, obs, self._score(track, obs))
+
+    def _score(self, track: Track, obs: Observation) -> dict:
+        """Equivalence factors at the state and the eq.-6 optimum of each mode (safety caps
+        applied): idx/val ``[N, 2]`` (val = J / A, +inf where no candidate is left)."""
         st = obs.state
         n, lap = st.batch, obs.lap
         grid = self.grid
@@ -83,6 +89,7 @@ class AecmsStrategy:
         idx, val = grid.minimise(lam, mu)
         phase = np.asarray(st.am_phase)
         allowed = attack.allowed_am(track.attack, lap, phase, st.am_used, sc_now)
+        mode_caps_s = mode_caps_t = None
         if self.safety_layer:
             cap_s, cap_t = safety.caps(track, lap, st.soc, st.battery_temp_c, phase, sc_now,
                                        self.sc_reserve_laps)
@@ -102,8 +109,17 @@ class AecmsStrategy:
                       & (grid.dtemp_c[0, idx[:, 0]] <= cap_t[:, 1]) & np.isfinite(val[:, 0]))
         else:
             act_ok = np.ones(n, dtype=bool)
+        return {"s_soc": s_soc, "s_t": s_t, "a": a, "lam": lam, "mu": mu, "idx": idx,
+                "val": val, "allowed": allowed, "act_ok": act_ok, "phase": phase,
+                "sc_now": sc_now, "caps": (mode_caps_s, mode_caps_t)}
+
+    def _choose(self, track: Track, obs: Observation, sc: dict) -> Command:
+        """The attack-mode state machine on the scored optima (module docstring)."""
+        n, grid = obs.state.batch, self.grid
+        idx, val, allowed, phase, sc_now = (sc[k] for k in ("idx", "val", "allowed", "phase",
+                                                            "sc_now"))
         attack_better = val[:, 1] < val[:, 0]
-        activate = allowed[:, 1] & attack_better & act_ok & (lap < obs.total_laps)
+        activate = allowed[:, 1] & attack_better & sc["act_ok"] & (obs.lap < obs.total_laps)
         keep_attack = allowed[:, 2] & (attack_better | ~allowed[:, 0])
         am = np.where(phase == attack.PHASE_ACTIVATED, 2,
                       np.where(phase >= 2, np.where(keep_attack, 2, 0),
@@ -119,6 +135,12 @@ class AecmsStrategy:
         be = np.where(ok, grid.be_lap_kwh[bi], be_safe)
         tm = np.where(ok, grid.thermal_mode[tj], tm_safe)
         return Command(be, tm, am)
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict:
+        """Reasons (:mod:`..reasons`): s_SOC, s_T, the eq.-6 cost (in s_eq) of the choice and of the
+        runner-up (the other attack-mode decision if the rules allow it, else the best
+        candidate at another BE_lap), the margins and the SC reserve of the safety layer."""
+        return explain(self, track, obs, self._score(track, obs), cmd)
 
 
 
