@@ -19,6 +19,7 @@ CAR_STATE_FIELDS = [
 ]  # fmt: skip
 STRATEGY_COMMAND_FIELDS = [
     "header", "lap", "be_lap_kwh", "thermal_mode", "attack_mode", "strategist", "decision_time_s",
+    "reason",
 ]  # fmt: skip
 RACE_RESULT_FIELDS = [
     "header", "total_laps", "race_time_s", "weighted_cost_s", "feasible", "infeasible_reason",

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
+from fe_strategy_ros.core.plant import Command, lap_step, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
@@ -48,7 +48,7 @@ class TablePolicyStrategy:
         out = reasons.with_margins(track, obs, cmd, reasons.empty(b, "s"))
         out["sc_reserve_kwh"] = np.full(b, float(self.tables.soc_reserve[obs.lap])
                                         * track.battery_kwh)
-        cost = np.where(np.isfinite(rank.value_s), rank.value_s, np.nan)
+        cost = self._sc_lap_value(track, obs, cmd, rank.value_s)
         out["cost_to_go_s"] = out["cost"] = cost
         ok = rank.runner_up_ok
         out["runner_up_be_lap_kwh"] = np.where(ok, rank.runner_up.be_lap_kwh, np.nan)
@@ -58,6 +58,18 @@ class TablePolicyStrategy:
         out["runner_up_cost"] = np.where(ok, rank.runner_up_value_s, np.nan)
         head = [f"{self.name}: {c:.2f} weighted s to the flag" for c in cost]
         return reasons.finish(out, obs, cmd, head)
+
+    def _sc_lap_value(self, track: Track, obs: Observation, cmd: Command, value_s) -> np.ndarray:
+        """Cost to the flag; on an SC lap the SC lap's own (weighted) time plus the tables'
+        value of the state it leaves (the lookahead scores racing laps only). NaN if unsafe."""
+        sc = np.broadcast_to(np.asarray(obs.sc_now, dtype=bool), value_s.shape)
+        if sc.any():
+            k, t = obs.lap - 1, self.tables
+            nxt = lap_step(track, obs.state, cmd, sc).state
+            v = t.lookup(k + 1, t.d_index(nxt.am_phase, nxt.am_used), nxt.soc,
+                         nxt.battery_temp_c)
+            value_s = np.where(sc, t.weights[k] * track.safety_car.lap_time_s + v, value_s)
+        return np.where(np.isfinite(value_s), value_s, np.nan)
 
 
 def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
