@@ -8,6 +8,7 @@ from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies import reasons
+from fe_strategy_ros.strategies.options import Builder, Option
 
 
 class EvenSpreadStrategy:
@@ -42,3 +43,9 @@ class EvenSpreadStrategy:
         out = reasons.with_margins(track, obs, cmd, reasons.empty(obs.state.batch))
         out["sc_reserve_kwh"] = np.full(obs.state.batch, float(self.reserve_kwh))
         return reasons.finish(out, obs, cmd, ["even spread of the energy left"] * obs.state.batch)
+
+
+BUILDER = Builder("baseline", (
+    Option("reserve_kwh", "float", 0.0, "energy held back to the flag [kWh]", 0.0, 1000.0),
+), lambda track, reserve_kwh: EvenSpreadStrategy(reserve_kwh),
+    "even energy spread, TM just enough for T_max, no attack mode")
