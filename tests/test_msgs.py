@@ -6,7 +6,7 @@ import sys
 
 import pytest
 from builtin_interfaces.msg import Time
-from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand, StrategyReason
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
@@ -64,6 +64,10 @@ def strategy_command() -> StrategyCommand:
         attack_mode=StrategyCommand.AM_ATTACK,
         strategist="aecms",
         decision_time_s=0.0125,
+        reason=StrategyReason(energy_margin_kwh=3.5, thermal_margin_c=4.25, sc_reserve_kwh=0.5,
+                              s_soc=0.99, s_t=0.3, cost_to_go_s=1234.5, cost_unit="s",
+                              cost=1234.5, runner_up_be_lap_kwh=1.5, runner_up_thermal_mode=2.0,
+                              runner_up_attack_mode=1, runner_up_cost=1235.0, note="why"),
     )
 
 
