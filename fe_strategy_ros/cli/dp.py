@@ -15,7 +15,7 @@ from fe_strategy_ros.cli.args import (
     track_and_scenario,
 )
 from fe_strategy_ros.core.scenarios import Scenario
-from fe_strategy_ros.core.track import load_track, track_metadata
+from fe_strategy_ros.core.track import load_track, resolve_track_path, track_metadata
 from fe_strategy_ros.io.files import save_track, write_json
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, DPGrid, solve
 from fe_strategy_ros.strategies.dp_policy import clairvoyant_race
@@ -97,7 +97,8 @@ def run_dp(args) -> int:
     except ImportError as exc:  # recorder module not installed
         print(f"note: race.mcap not written ({exc})", file=sys.stderr)
     else:
-        write_race_mcap(out / "race.mcap", track, race, strategist="dp")
+        write_race_mcap(out / "race.mcap", track, race, strategist="dp",
+                        track_file=resolve_track_path(args.track))
     print(f"wrote {out}/result.json, race.png" +
           (", race.mcap" if (out / "race.mcap").exists() else ""))
     return 0

@@ -32,6 +32,8 @@ PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "in
               "int32", "uint32", "int64", "uint64", "string", "wstring"}
 SEPARATOR = "=" * 80
 RECORDER_LIBRARY = "fe_strategy_ros mcap_io"
+#: MCAP metadata record naming the race's conditions a replay needs (the track, as YAML text)
+RACE_METADATA = "fe_strategy_race"
 
 
 # -- schemas --------------------------------------------------------------------------------
@@ -136,6 +138,7 @@ class BagWriter:
         self.channels: dict[str, int] = {}
         self.topics: dict[str, dict] = {}
         self.count = 0
+        self.race_metadata: dict[str, str] = {}  # written at close as RACE_METADATA
         self.first_ns: int | None = None
         self.last_ns = 0
         self.closed = False
@@ -186,26 +189,62 @@ class BagWriter:
         if self.closed:
             return
         self.closed = True
+        if self.race_metadata:
+            self._writer.add_metadata(RACE_METADATA, dict(self.race_metadata))
         self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(
             {"rosbag2_bagfile_information": self.metadata()}, sort_keys=False)})
         self._writer.finish()
         self._file.close()
 
 
+def track_metadata(track_file: str | Path) -> dict[str, str]:
+    """The RACE_METADATA record of a track file: its name and its YAML text, verbatim."""
+    from fe_strategy_ros.core.track import load_track, resolve_track_path
+
+    path = resolve_track_path(track_file)
+    return {"track_name": load_track(path).name, "track_yaml": Path(path).read_text()}
+
+
+def read_race_metadata(path: str | Path) -> dict[str, str]:
+    """The RACE_METADATA record of a complete file (empty when the bag has none)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        for rec in make_reader(f).iter_metadata():
+            if rec.name == RACE_METADATA:
+                return dict(rec.metadata)
+    return {}
+
+
+def track_from_bag(path: str | Path):
+    """The track recorded in the bag (RACE_METADATA), or None."""
+    from fe_strategy_ros.core.track import track_from_dict
+
+    text = read_race_metadata(path).get("track_yaml")
+    return track_from_dict(yaml.safe_load(text)) if text else None
+
+
 def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
-                    start_time_ns: int | None = None) -> int:
+                    start_time_ns: int | None = None, track_file: str | Path | None = None) -> int:
     """Write a race (the per-lap dict of ``RaceLog.race(i)``) as the live graph records it.
 
     Same topics, types and QoS metadata as ``fe-strategy race``: ``car_state`` (the grid state,
     then one per lap), ``safety_car`` (one per CarState), ``strategy_command`` (one per lap) and
-    ``race_result``. Times are ``start_time_ns`` (default: now) + race time. Returns the number
-    of messages written.
+    ``race_result``. Times are ``start_time_ns`` (default: now) + race time. The track is
+    recorded (RACE_METADATA: ``track_file``'s text, else the track written out as YAML). Returns
+    the number of messages written.
     """
     from rclpy.serialization import serialize_message
 
     c = messages
 
     bag = BagWriter(path)
+    if track_file is not None:
+        bag.race_metadata = track_metadata(track_file)
+    else:
+        from fe_strategy_ros.core.track import track_yaml
+
+        bag.race_metadata = {"track_name": track.name, "track_yaml": track_yaml(track)}
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
     for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():
         if topic != c.CLOCK:

@@ -240,9 +240,12 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     return out
 
 
-def race_from_messages(messages) -> dict:
-    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note)
-    from ``read_mcap_messages`` output. Raises ValueError if the recording is incomplete."""
+def race_from_messages(messages, require_result: bool = True) -> dict:
+    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note,
+    reasons) from ``read_mcap_messages`` output. Raises ValueError if the recording is
+    incomplete. ``require_result=False`` also takes a recording of car_state alone (e.g.
+    telemetry from elsewhere): race time from the last state, ``feasible`` None (unknown here),
+    no commands."""
     states, commands, result = {}, {}, None
     for topic, msg, _t in messages:
         name = topic.rsplit("/", 1)[-1]
@@ -252,21 +255,28 @@ def race_from_messages(messages) -> dict:
             commands[int(msg.lap)] = msg  # the last one for a lap is the one that counted
         elif name == "race_result":
             result = msg
-    if result is None:
-        raise ValueError("no race_result recorded")
-    n = int(result.total_laps)
+    if result is None and (require_result or not states):
+        raise ValueError("no race_result recorded" if states or require_result
+                         else "no car_state recorded")
+    n = int(result.total_laps) if result is not None else int(next(iter(states.values()))
+                                                                   .total_laps)
     missing = [k for k in range(n + 1) if k not in states]
     if missing:
         raise ValueError(f"car_state missing for laps {missing}")
     laps = [states[k] for k in range(1, n + 1)]
-    fallback = [int(x) for x in result.fallback_laps]
+    fallback = [int(x) for x in result.fallback_laps] if result is not None else []
     names = [str(cmd.strategist) for cmd in commands.values()]
+    if result is None:
+        total = {"race_time_s": float(states[n].race_time_s), "weighted_cost_s": float("nan"),
+                 "feasible": None, "infeasible_reason": ""}
+    else:
+        total = {"race_time_s": float(result.race_time_s),
+                 "weighted_cost_s": float(result.weighted_cost_s),
+                 "feasible": bool(result.feasible),
+                 "infeasible_reason": str(result.infeasible_reason)}
     return {
         "strategy": max(set(names), key=names.count) if names else "",
-        "race_time_s": float(result.race_time_s),
-        "weighted_cost_s": float(result.weighted_cost_s),
-        "feasible": bool(result.feasible),
-        "infeasible_reason": str(result.infeasible_reason),
+        **total,
         "be_lap_kwh": [float(s.last_be_lap_kwh) for s in laps],
         "thermal_mode": [float(s.last_thermal_mode) for s in laps],
         "attack_mode": [int(s.am_state) for s in laps],

@@ -130,7 +130,7 @@ def build_params(cfg: RaceConfig, track_file: str) -> dict:
     timed = cfg.pacing == "timed"
     strat_p.update(track_file=track_file, min_command_subscribers=2, use_sim_time=timed)
     rec_p.update(output=str(Path(cfg.record).resolve()), record_clock=timed,
-                 stop_on_race_result=True)
+                 stop_on_race_result=True, track_file=track_file)
     doc = {"plant_simulator": plant_p, s_node: strat_p, "mcap_recorder": rec_p}
     for node, values in cfg.extra.items():
         doc.setdefault(node, {}).update(values)

@@ -27,7 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of
+from fe_strategy_ros.io.bag import BagWriter, qos_yaml, track_metadata, type_name_of
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.rosenv import force_loopback
 
@@ -54,12 +54,16 @@ class McapRecorder(Node):
           "the final car_state are recorded")
         d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
           "stragglers [s]", 0.0, 10.0)
+        track_file = d(self, "track_file", "", "track YAML of the race, recorded in the bag "
+                       "(metadata fe_strategy_race) for replays; empty: none", read_only=True)
         topics = list(topics) + ([c.CLOCK] if clock and c.CLOCK not in topics else [])
         for t in topics:
             if t not in c.GRAPH_TOPICS:
                 raise ConfigError(f"topics: {t!r} is not a topic of the race graph "
                                   f"({', '.join(c.GRAPH_TOPICS)})")
         self.bag = BagWriter(out, chunk_size=chunk)
+        if track_file:
+            self.bag.race_metadata = track_metadata(track_file)
         self.finished = Future()
         self.duplicates = 0
         self._last: dict[str, bytes] = {}

@@ -1,0 +1,192 @@
+"""``fe-strategy replay BAG``: what another strategist would have done with a recorded race.
+
+Reads the race's conditions from the MCAP (track, T0, the SC laps as they happened), re-runs it
+with ``--strategist`` offline (and with ``--graph`` through the ROS 2 graph too), and writes
+DIR/replay.json (per-lap table, time won or lost, the clairvoyant DP bound), DIR/replay.md and
+DIR/replay.png. Works on bags of ``fe-strategy race``, ``fe-strategy dp``, and on a recording of
+``car_state`` alone (telemetry from elsewhere: pass ``--track`` if the bag names none).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+
+from fe_strategy_ros.cli.args import reasons_table
+from fe_strategy_ros.core.track import load_track, resolve_track_path
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata, track_from_bag
+from fe_strategy_ros.io.files import check_writable, write_json, write_text
+from fe_strategy_ros.io.messages import race_from_messages
+from fe_strategy_ros.studies import replay as study
+from fe_strategy_ros.strategies import registry
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "replay", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="re-run a recorded race's conditions with another strategist, side by side",
+        description=__doc__.split("\n\n", 1)[1])
+    p.add_argument("bag", metavar="BAG", help="MCAP recording of the race")
+    p.add_argument("--strategist", default="sdp",
+                   help=f"strategist of the replay ({', '.join(registry.names())})")
+    p.add_argument("--params", default=None, metavar="YAML",
+                   help="strategist parameter file (A-ECMS tables)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="strategist option, repeatable, e.g. penalty_s=300")
+    p.add_argument("--track", default=None,
+                   help="track YAML or name (default: the one recorded in the bag)")
+    p.add_argument("--graph", action="store_true",
+                   help="also run the replay through the ROS 2 graph (plant, strategist, "
+                        "recorder processes) and compare it with the offline replay")
+    p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP bound")
+    p.add_argument("--out", default="out/replay", metavar="DIR", help="output folder")
+    p.add_argument("--explain", action="store_true",
+                   help="print the replay strategist's reason per lap")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+    p.set_defaults(func=run)
+
+
+def options_of(args) -> dict:
+    opts = {"params": args.params} if args.params else {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        opts[key.strip()] = yaml.safe_load(value)
+    return opts
+
+
+def load_recording(path: str, track_arg: str | None):
+    """(track, track file or None, recorded race dict); ConfigError naming what is missing."""
+    if not Path(path).is_file():
+        raise ConfigError(f"bag = {path}: no such file")
+    try:
+        race = race_from_messages(read_mcap_messages(path), require_result=False)
+    except ValueError as exc:
+        raise ConfigError(f"bag = {path}: {exc}") from None
+    if track_arg is not None:
+        return load_track(track_arg), resolve_track_path(track_arg), race
+    track = track_from_bag(path)
+    if track is None:
+        raise ConfigError(f"bag = {path}: records no track (metadata "
+                          f"{'fe_strategy_race'!r}); pass --track")
+    return track, None, race
+
+
+def run(args) -> int:
+    out = check_writable(args.out, "--out", folder=True)
+    opts = options_of(args)
+    track, track_file, recorded = load_recording(args.bag, args.track)
+    scen = study.conditions(track, recorded)
+    registry.builder(args.strategist).validate(opts)  # bad options: exit 2 before any work
+    replayed = study.replay_offline(track, scen, args.strategist, opts)
+    dp = study.bound(track, scen, args.grid)
+    out.mkdir(parents=True, exist_ok=True)
+    report = study.compare(track, scen, recorded, replayed, dp)
+    report["bag"] = str(args.bag)
+    if args.graph:
+        report["graph"] = graph_replay(args, track, track_file, scen, opts, out, replayed)
+    write_outputs(out, report, recorded, replayed, dp, track, scen)
+    if not args.quiet:
+        print(lap_table(report))
+        if args.explain:
+            print(reasons_table(replayed))
+    print_summary(report)
+    print(f"wrote {out}/replay.json, replay.md, replay.png")
+    return 0
+
+
+def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict) -> dict:
+    """The replay through the ROS graph; compared with the offline replay lap by lap."""
+    from fe_strategy_ros.nodes.launcher import RaceConfig, run_race, strategist_node
+
+    if track_file is None:  # the bag's own track: hand the nodes a file of it
+        track_file = out / "track.yaml"
+        write_text(track_file, read_race_metadata(args.bag)["track_yaml"])
+    node = strategist_node(args.strategist)[0]
+    typed = registry.builder(args.strategist).validate(opts)  # ROS parameters are typed
+    given = {k: typed[k] for k in opts if k != "params"}
+    extra = {node: given} if given else {}
+    res = run_race(RaceConfig(track=str(track_file), strategist=args.strategist,
+                              t0_c=scen.t0_c, sc_periods=list(scen.sc_periods) or None,
+                              strategist_params=opts.get("params"),
+                              record=out / "replay_graph.mcap", extra=extra,
+                              logs_dir=out / "graph_logs"))
+    if res.race is None:
+        for err in res.errors:
+            print(f"fe-strategy replay: error: {err}", file=sys.stderr)
+        return {"ok": False, "errors": res.errors}
+    diff = max(abs(a - b) for a, b in zip(res.race["lap_time_s"], offline["lap_time_s"],
+                                          strict=True))
+    return {"ok": res.ok, "errors": res.errors, "race_time_s": res.race["race_time_s"],
+            "feasible": res.race["feasible"], "mcap": str(out / "replay_graph.mcap"),
+            "max_lap_time_diff_vs_offline_s": diff}
+
+
+def write_outputs(out: Path, report, recorded, replayed, dp, track, scen) -> None:
+    from fe_strategy_ros.io.plots import plot_races
+
+    write_json(out / "replay.json", report)
+    write_text(out / "replay.md", markdown(report))
+    races = {f"recorded ({recorded.get('strategy') or 'bag'})": recorded,
+             f"replay ({replayed['strategy']})": replayed}
+    if dp["feasible"]:
+        races["clairvoyant DP bound"] = dp
+    plot_races(races, out / "replay.png", f"What-if replay, {track.name}, {scen.label()}")
+
+
+def lap_table(report: dict) -> str:
+    head = (f"{'lap':>3} {'SC':>2} | {'BE':>6} {'TM':>5} {'AM':>2} {'lap s':>8} {'SOC':>6} | "
+            f"{'BE':>6} {'TM':>5} {'AM':>2} {'lap s':>8} {'SOC':>6} | {'gain s':>8}")
+    lines = [f"{'':7}| {'recorded: ' + report['recorded']['strategy']:<33}| "
+             f"{'replay: ' + report['replay']['strategy']:<33}|", head]
+    for r in report["laps"]:
+        cells = [f"{r['lap']:>3} {'SC' if r['safety_car'] else '':>2}"]
+        for t in ("recorded", "replay"):
+            cells.append(f"{r[t + '_be_lap_kwh']:6.3f} {r[t + '_thermal_mode']:5.2f} "
+                         f"{r[t + '_attack_mode']:>2d} {r[t + '_lap_time_s']:8.3f} "
+                         f"{r[t + '_soc']:6.3f}")
+        cells.append(f"{r['replay_gain_s']:8.3f}")
+        lines.append(" | ".join(cells))
+    return "\n".join(lines)
+
+
+def markdown(report: dict) -> str:
+    lines = [f"# What-if replay: {report['track']}, T0 = {report['t0_c']:g} C, SC "
+             f"{report['sc_periods'] or 'none'}", "", report["verdict"], "",
+             f"Bound: {report['bound']}.", "",
+             "| race | strategist | race time s | finished | gap to bound s | gap % |",
+             "|---|---|---|---|---|---|"]
+    for tag in ("recorded", "replay"):
+        r = report[tag]
+        lines.append(f"| {tag} | {r['strategy']} | {r['race_time_s']:.3f} | {r['feasible']} | "
+                     f"{r.get('gap_to_bound_s', float('nan')):.3f} | "
+                     f"{r.get('gap_to_bound_pct', float('nan')):.3f} |")
+    dp = report["dp"]
+    lines.append(f"| bound | {dp['strategy']} | {dp['race_time_s']:.3f} | {dp['feasible']} | "
+                 f"0 | 0 |")
+    lines += ["", "```", lap_table(report), "```", ""]
+    return "\n".join(lines)
+
+
+def print_summary(report: dict) -> None:
+    for tag in ("recorded", "replay"):
+        r = report[tag]
+        gap = (f", {r['gap_to_bound_s']:+.3f} s ({r['gap_to_bound_pct']:+.3f} %) vs bound"
+               if "gap_to_bound_s" in r else "")
+        status = "finished" if r["feasible"] else f"DID NOT FINISH ({r['infeasible_reason']})"
+        print(f"{tag:>8}: {r['strategy'] or '?'}: {r['race_time_s']:.3f} s, {status}{gap}")
+    dp = report["dp"]
+    print(f"   bound: clairvoyant DP (mu_SC = 1): "
+          + (f"{dp['race_time_s']:.3f} s" if dp["feasible"] else dp["infeasible_reason"]))
+    print(report["verdict"])
+    if "graph" in report:
+        g = report["graph"]
+        print("graph replay: " + (f"{g['race_time_s']:.3f} s, max lap-time difference vs "
+                                  f"offline {g['max_lap_time_diff_vs_offline_s']:.2e} s"
+                                  if g.get("race_time_s") is not None else
+                                  f"failed: {g['errors']}"))
