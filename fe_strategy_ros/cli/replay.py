@@ -21,8 +21,8 @@ from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata, track_from_bag
 from fe_strategy_ros.io.files import check_writable, write_json, write_text
 from fe_strategy_ros.io.messages import race_from_messages
-from fe_strategy_ros.studies import replay as study
 from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.studies import replay as study
 
 
 def register(sub) -> None:
@@ -181,7 +181,7 @@ def print_summary(report: dict) -> None:
         status = "finished" if r["feasible"] else f"DID NOT FINISH ({r['infeasible_reason']})"
         print(f"{tag:>8}: {r['strategy'] or '?'}: {r['race_time_s']:.3f} s, {status}{gap}")
     dp = report["dp"]
-    print(f"   bound: clairvoyant DP (mu_SC = 1): "
+    print("   bound: clairvoyant DP (mu_SC = 1): "
           + (f"{dp['race_time_s']:.3f} s" if dp["feasible"] else dp["infeasible_reason"]))
     print(report["verdict"])
     if "graph" in report:
