@@ -1,0 +1,145 @@
+"""What-if replay (issue 11): a recorded race's conditions re-run with another strategist."""
+
+import json
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+
+from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track, track_fingerprint
+from fe_strategy_ros.io import messages
+from fe_strategy_ros.io.bag import (
+    BagWriter,
+    qos_yaml,
+    read_race_metadata,
+    track_from_bag,
+    type_name_of,
+    write_race_mcap,
+)
+from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.studies import replay as study
+
+TRACK = load_track("marrakesh")
+SCEN = Scenario(27.0, ((9, 2), (24, 2)))
+KEYS = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc", "battery_temp_c",
+        "safety_car")
+
+
+@pytest.fixture(scope="module")
+def aecms_bag(tmp_path_factory):
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK)).race(0)
+    path = tmp_path_factory.mktemp("bag") / "aecms.mcap"
+    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh")
+    return path, race
+
+
+def _report(tmp_path, *argv):
+    assert main(["replay", *map(str, argv), "--out", str(tmp_path), "--quiet"]) == 0
+    return json.loads((tmp_path / "replay.json").read_text())
+
+
+def test_the_bag_records_the_track_and_the_conditions(aecms_bag):
+    path, race = aecms_bag
+    assert read_race_metadata(path)["track_name"] == "marrakesh"
+    assert track_fingerprint(track_from_bag(path)) == track_fingerprint(TRACK)
+    assert study.conditions(TRACK, race) == SCEN
+
+
+def test_same_strategist_reproduces_the_recorded_race_exactly(aecms_bag, tmp_path):
+    path, recorded = aecms_bag
+    rep = _report(tmp_path, path, "--strategist", "aecms")
+    assert rep["time_won_s"] == 0.0
+    assert rep["recorded"]["race_time_s"] == rep["replay"]["race_time_s"]
+    for row in rep["laps"]:
+        for k in ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc"):
+            assert row[f"recorded_{k}"] == row[f"replay_{k}"], (row["lap"], k)
+    assert rep["sc_periods"] == [[9, 2], [24, 2]] and rep["t0_c"] == 27.0
+    assert (tmp_path / "replay.png").stat().st_size > 10_000
+    assert "same race time" in (tmp_path / "replay.md").read_text()
+
+
+def test_another_strategist_shows_the_difference_and_the_bound(aecms_bag, tmp_path):
+    path, recorded = aecms_bag
+    rep = _report(tmp_path, path, "--strategist", "dp_policy")
+    offline = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                       registry.make_strategy("dp_policy", TRACK)).race(0)
+    assert rep["replay"]["race_time_s"] == offline["race_time_s"]
+    assert rep["time_won_s"] == pytest.approx(recorded["race_time_s"] - offline["race_time_s"])
+    assert abs(rep["time_won_s"]) > 0.1
+    assert rep["laps"][-1]["replay_gain_s"] == pytest.approx(rep["time_won_s"], abs=1e-6)
+    assert sum(r["recorded_be_lap_kwh"] != r["replay_be_lap_kwh"] for r in rep["laps"]) > 5
+    # the bound: nobody beats the clairvoyant DP (mu_SC = 1) of the same conditions
+    dp = rep["dp"]["race_time_s"]
+    assert dp <= rep["recorded"]["race_time_s"] and dp <= rep["replay"]["race_time_s"]
+    assert rep["replay"]["gap_to_bound_s"] == pytest.approx(offline["race_time_s"] - dp)
+
+
+def test_replay_of_a_dp_bag(tmp_path):
+    assert main(["dp", "--t0", "27", "--sc", "9:2", "--sc", "24:3", "--out",
+                 str(tmp_path / "dp"), "--quiet"]) == 0
+    rep = _report(tmp_path / "r", tmp_path / "dp" / "race.mcap", "--strategist", "baseline")
+    assert rep["recorded"]["strategy"] == "dp"
+    assert rep["sc_periods"] == [[9, 2], [24, 3]]
+    assert rep["time_won_s"] < 0  # the heuristic loses against the clairvoyant DP
+
+
+def _car_state_only_bag(path, race):
+    bag = BagWriter(path)
+    msg_type, qos = messages.GRAPH_TOPICS[messages.CAR_STATE]
+    bag.add_topic("/car_state", type_name_of(msg_type), qos_yaml([qos]))
+    for topic, msg, stamp in messages.race_to_messages(TRACK, race, "elsewhere", 10**18):
+        if topic == messages.CAR_STATE:
+            bag.write("/car_state", serialize_message(msg), stamp, stamp)
+    bag.close()
+
+
+def test_replay_of_telemetry_with_car_state_only(aecms_bag, tmp_path, capsys):
+    _path, race = aecms_bag
+    bag = tmp_path / "telemetry.mcap"
+    _car_state_only_bag(bag, race)
+    assert main(["replay", str(bag), "--out", str(tmp_path / "a")]) == 2
+    assert "--track" in capsys.readouterr().err
+    rep = _report(tmp_path / "b", bag, "--strategist", "aecms", "--track", "marrakesh")
+    assert rep["recorded"]["feasible"] is True  # recomputed from the final state
+    assert rep["recorded"]["race_time_s"] == pytest.approx(race["race_time_s"], abs=1e-9)
+    assert rep["time_won_s"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_bad_input_is_refused_before_work(aecms_bag, tmp_path, capsys):
+    path, _ = aecms_bag
+    assert main(["replay", str(path), "--strategist", "sdp", "--set", "penalty_s=-1",
+                 "--out", str(tmp_path)]) == 2
+    assert "penalty_s" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "nope.mcap"), "--out", str(tmp_path)]) == 2
+    other = load_track("marrakesh").with_changes(laps=30)
+    with pytest.raises(Exception, match="30 laps"):
+        study.conditions(other, {"lap_time_s": [80.0] * 35, "battery_temp_c": [30.0],
+                                 "safety_car": [False] * 35})
+
+
+def test_an_unfinished_race_is_reported_not_compared_on_time(tmp_path):
+    """The shipped A-ECMS tables run out of energy with a 3-lap SC late in this race."""
+    scen = Scenario(27.0, ((9, 2), (24, 3)))
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([scen], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK)).race(0)
+    assert not race["feasible"]
+    write_race_mcap(tmp_path / "dnf.mcap", TRACK, race, strategist="aecms")
+    rep = _report(tmp_path / "r", tmp_path / "dnf.mcap", "--strategist", "baseline")
+    assert rep["time_won_s"] is None and rep["replay"]["feasible"]
+    assert "aecms did not finish" in rep["verdict"]
+    assert "gap_to_bound_s" not in rep["recorded"] and "gap_to_bound_s" in rep["replay"]
+
+
+@pytest.mark.ros
+def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
+    path, _ = aecms_bag
+    rep = _report(tmp_path, path, "--strategist", "dp_policy", "--graph")
+    g = rep["graph"]
+    assert g["ok"], g
+    assert g["max_lap_time_diff_vs_offline_s"] <= 1e-9
+    assert g["race_time_s"] == pytest.approx(rep["replay"]["race_time_s"], abs=1e-9)
+    assert np.isfinite(rep["time_won_s"])
