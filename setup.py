@@ -36,6 +36,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "matplotlib>=3.7",
         "tqdm>=4.65",
+        "foxglove-sdk>=0.30",
     ],
     zip_safe=True,
     maintainer="FE Strategy Team",
@@ -52,6 +53,7 @@ setup(
             "dp_policy_strategist = fe_strategy_ros.nodes.dp_strategist:main",
             "mcap_recorder = fe_strategy_ros.nodes.mcap_recorder:main",
             "strategist = fe_strategy_ros.nodes.strategist:main",
+            "foxglove_bridge = fe_strategy_ros.nodes.foxglove_bridge:main",
         ],
     },
 )

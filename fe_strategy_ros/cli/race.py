@@ -64,6 +64,15 @@ def register(sub) -> None:
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
+    p.add_argument("--live", action="store_true",
+                   help="also start foxglove_bridge: the graph's topics live on a Foxglove "
+                        "WebSocket server (open the URL in Foxglove with "
+                        "config/foxglove_race_layout.json); best with --pacing timed")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address the live server binds to (loopback unless told otherwise)")
+    p.add_argument("--live-port", type=int, default=8765, help="port of the live server")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="hold the race until a Foxglove client subscribes (at most S seconds)")
     p.add_argument("--explain", action="store_true",
                    help="print, per lap, what the strategist was trading (the reason it "
                         "published with the command: margins, SC reserve, equivalence "
@@ -79,11 +88,16 @@ def config_from_args(args) -> RaceConfig:
         pacing=args.pacing, time_scale=args.time_scale,
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
         race_params=args.race_params, strategist_params=args.params, record=args.record,
-        timeout_s=args.timeout, logs_dir=args.logs)
+        timeout_s=args.timeout, logs_dir=args.logs,
+        live={"host": args.live_host, "port": args.live_port,
+              "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
 def run(args) -> int:
     cfg = config_from_args(args)
+    if cfg.live is not None:
+        print(f"live: open ws://{args.live_host}:{args.live_port} in Foxglove (layout "
+              f"config/foxglove_race_layout.json)", flush=True)
     out = run_race(cfg)
     for err in out.errors:
         print(f"fe-strategy race: error: {err}", file=sys.stderr)

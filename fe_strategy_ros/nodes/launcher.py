@@ -59,6 +59,8 @@ class RaceConfig:
     logs_dir: str | Path | None = None
     domain_id: int | None = None
     extra: dict = field(default_factory=dict)  # node name -> {param: value}
+    #: also start foxglove_bridge with these parameters (host, port, wait_for_client_s, ...)
+    live: dict | None = None
 
 
 @dataclass
@@ -132,6 +134,13 @@ def build_params(cfg: RaceConfig, track_file: str) -> dict:
     rec_p.update(output=str(Path(cfg.record).resolve()), record_clock=timed,
                  stop_on_race_result=True, track_file=track_file)
     doc = {"plant_simulator": plant_p, s_node: strat_p, "mcap_recorder": rec_p}
+    if cfg.live is not None:  # the bridge is one more subscriber the plant waits for
+        plant_p["min_subscribers"] += 1
+        plant_p["min_safety_car_subscribers"] += 1
+        wait = float(cfg.live.get("wait_for_client_s", 0.0))
+        plant_p["startup_timeout_s"] = max(float(plant_p.get("startup_timeout_s", 30.0)),
+                                           wait + 30.0)
+        doc["foxglove_bridge"] = dict(cfg.live)
     for node, values in cfg.extra.items():
         doc.setdefault(node, {}).update(values)
     return {node: {"ros__parameters": p} for node, p in doc.items()}
@@ -190,6 +199,9 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
     specs = {"mcap_recorder": ("mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder"),
              s_node: (s_script, s_module),
              "plant_simulator": ("plant_simulator", "fe_strategy_ros.nodes.plant_simulator")}
+    if cfg.live is not None:
+        specs = {"foxglove_bridge": ("foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge"),
+                 **specs}
     procs, logs, errors, codes = {}, {}, [], {}
     t_start, start_ns = time.monotonic(), time.time_ns()
     old_term = _on_sigterm_raise()

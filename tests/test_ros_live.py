@@ -1,0 +1,117 @@
+"""Live view (issue 11): a timed race with the Foxglove bridge, watched by a WebSocket client.
+
+The client speaks the Foxglove WebSocket protocol as the foxglove-sdk server does (subprotocol
+``foxglove.sdk.v1``): serverInfo, advertise (channels with their schemas), subscribe, then binary
+message frames (opcode 1, uint32 subscription id, uint64 log time, CDR payload). Loopback only.
+"""
+
+import asyncio
+import json
+import socket
+import struct
+import threading
+
+import pytest
+from fe_strategy_msgs.msg import CarState
+from mcap.reader import make_reader
+from rclpy.serialization import deserialize_message
+
+from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
+from fe_strategy_ros.io.messages import GRAPH_TOPICS
+from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
+from fe_strategy_ros.nodes.rosenv import fresh_domain_id
+
+pytestmark = pytest.mark.ros
+websockets = pytest.importorskip("websockets")
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+CAR_STATE_FIELDS = [f for f in CarState.get_fields_and_field_types() if f != "header"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def watch(port: int, timeout_s: float) -> dict:
+    """Connect (retrying until the server is up), subscribe to every channel advertised, and
+    collect ``{topic: [payload, ...]}`` until the race result arrives."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+            break
+        except OSError:
+            if loop.time() > end:
+                raise
+            await asyncio.sleep(0.1)
+    got = {"subprotocol": ws.subprotocol, "channels": {}, "data": {}}
+    subs: dict[int, str] = {}
+    async with ws:
+        while loop.time() < end:
+            frame = await asyncio.wait_for(ws.recv(), end - loop.time())
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    new = []
+                    for ch in msg["channels"]:
+                        got["channels"][ch["topic"]] = ch
+                        subs[len(subs) + 1] = ch["topic"]
+                        new.append({"id": len(subs), "channelId": ch["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                continue
+            assert frame[0] == 1  # message data
+            sub_id, _log_ns = struct.unpack_from("<IQ", frame, 1)
+            got["data"].setdefault(subs[sub_id], []).append(bytes(frame[13:]))
+            if subs[sub_id] == "/race_result":
+                return got
+    raise TimeoutError(f"no race_result within {timeout_s} s; got {list(got['data'])}")
+
+
+def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path):
+    port = free_port()
+    rec = tmp_path / "race.mcap"
+    cfg = RaceConfig(strategist="baseline", t0_c=26.0, sc_periods=[(15, 3)], pacing="timed",
+                     time_scale=400.0, record=rec, logs_dir=tmp_path / "logs",
+                     domain_id=fresh_domain_id(),
+                     live={"host": "127.0.0.1", "port": port, "wait_for_client_s": 60.0})
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(out=run_race(cfg)))
+    thread.start()
+    try:
+        got = asyncio.run(watch(port, 90.0))
+    finally:
+        thread.join(120)
+    out = result["out"]
+    assert out.ok, (out.errors, out.exit_codes)
+    assert out.exit_codes["foxglove_bridge"] == 0, out.logs["foxglove_bridge"]
+    assert got["subprotocol"] in SUBPROTOCOLS
+
+    # every graph topic advertised with the bag's own schema, CDR-encoded
+    with open(rec, "rb") as f:
+        summary = make_reader(f).get_summary()
+    bag_schema = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
+    for topic in GRAPH_TOPICS:
+        name = topic if topic.startswith("/") else "/" + topic
+        ch = got["channels"][name]
+        assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
+        assert ch["schemaName"] == bag_schema[name].name
+        assert ch["schema"] == bag_schema[name].data.decode()
+
+    # one CarState per lap (the grid state included), decoding to the bag's values
+    bag = {m.lap_completed: m for t, m, _ in read_mcap_messages(rec) if t == "/car_state"}
+    live = [deserialize_message(p, CarState) for p in got["data"]["/car_state"]]
+    assert sorted({m.lap_completed for m in live}) == list(range(36)) == sorted(bag)
+    assert len(live) == 36
+    for m in live:
+        want = bag[m.lap_completed]
+        for field in CAR_STATE_FIELDS:
+            assert getattr(m, field) == getattr(want, field), (m.lap_completed, field)
+    assert len(got["data"]["/strategy_command"]) == 35
+
+    # the bag of a live race is a full recording: the track for replays, reasons per command
+    assert read_race_metadata(rec)["track_name"] == "marrakesh"
+    commands = [m for t, m, _ in read_mcap_messages(rec) if t == "/strategy_command"]
+    assert len(commands) == 35 and all(c.reason.note for c in commands)
