@@ -135,10 +135,8 @@ class FoxgloveBridge(Node):
                 self.channels[topic].log(last[0], log_time=last[1])
 
     def destroy_node(self):
-        try:
-            self.server.stop()
-        finally:
-            return super().destroy_node()
+        self.server.stop()
+        return super().destroy_node()
 
 
 class _Listener:
