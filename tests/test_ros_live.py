@@ -115,3 +115,74 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path):
     assert read_race_metadata(rec)["track_name"] == "marrakesh"
     commands = [m for t, m, _ in read_mcap_messages(rec) if t == "/strategy_command"]
     assert len(commands) == 35 and all(c.reason.note for c in commands)
+
+
+async def first_message_on(port: int, topic: str, timeout_s: float):
+    """(advertised channel, first payload) of ``topic``, subscribing once it is advertised."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+            break
+        except OSError:
+            if loop.time() > end:
+                raise
+            await asyncio.sleep(0.1)
+    async with ws:
+        channel = None
+        while True:
+            frame = await asyncio.wait_for(ws.recv(), end - loop.time())
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                for ch in msg.get("channels", []) if msg["op"] == "advertise" else []:
+                    if ch["topic"] == topic:
+                        channel = ch
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": 1, "channelId": ch["id"]}]}))
+            elif frame[0] == 1 and struct.unpack_from("<I", frame, 1)[0] == 1:
+                return channel, bytes(frame[13:])
+
+
+def test_bridge_discovers_another_cars_namespace(tmp_path):
+    """A car in namespace /car7 appears on the live connection as /car7/car_state."""
+    from rclpy.executors import SingleThreadedExecutor
+    from ros_helpers import Graph, private_rclpy
+
+    from fe_strategy_ros.io.messages import LATCHED_QOS
+
+    g = Graph(tmp_path)
+    port = free_port()
+    params = g.params("bridge.yaml", {"foxglove_bridge": {
+        "port": port, "topics": ["race_result"], "discovery_period_s": 0.1}})
+    done = threading.Event()
+    try:
+        g.start(("foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge"), params)
+        with private_rclpy(g.domain_id) as ctx:
+            import rclpy
+
+            node = rclpy.create_node("fake_car", namespace="car7", context=ctx)
+            pub = node.create_publisher(CarState, "car_state", LATCHED_QOS)
+            sent = CarState(lap_completed=7, total_laps=35, soc=0.625, battery_temp_c=41.5)
+            pub.publish(sent)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+
+            def spin_until_done():
+                while not done.is_set():
+                    executor.spin_once(timeout_sec=0.05)
+
+            spin = threading.Thread(target=spin_until_done)
+            spin.start()
+            try:
+                channel, payload = asyncio.run(first_message_on(port, "/car7/car_state", 30.0))
+            finally:
+                done.set()
+                spin.join()
+                executor.shutdown()
+                node.destroy_node()
+    finally:
+        g.close()
+    assert channel["schemaName"] == "fe_strategy_msgs/msg/CarState"
+    got = deserialize_message(payload, CarState)
+    assert (got.lap_completed, got.soc, got.battery_temp_c) == (7, 0.625, 41.5)
