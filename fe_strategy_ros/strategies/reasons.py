@@ -56,7 +56,7 @@ def margins(track: Track, obs: Observation, cmd: Command) -> tuple[np.ndarray, n
     forced = forced_attack_laps(track, nxt.am_phase, laps_after)
     rules = track.attack
     e_min = track.be_lap_min_kwh
-    h_min = track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max
+    h_min = track.min_heating_c_per_lap
     need_e = laps_after * e_min + forced * (rules.soc_mult - 1.0) * e_min
     need_h = laps_after * h_min + forced * (rules.temp_mult - 1.0) * h_min
     return (nxt.soc * track.battery_kwh - need_e,
