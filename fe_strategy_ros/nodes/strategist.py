@@ -143,12 +143,20 @@ class StrategistNode(Node):
         cmd = self.strategy.decide(self.track, obs)
         dt = time.perf_counter() - t_start
         self.decision_times.append(dt)
-        explain = getattr(self.strategy, "explain", None)  # reasons (issue 11), after timing
-        reason = explain(self.track, obs, cmd) if explain else None
+        reason = self._reason(obs, cmd)  # after the timing: not part of the decision
         out = c.command_to_msg(cmd, obs.lap, self.label, dt, self.get_clock().now().nanoseconds,
                                reason)
         self._pending = out
         self._flush_pending()
+
+    def _reason(self, obs, cmd) -> dict | None:
+        """The strategy's ``explain`` (issue 11); a failing explanation never holds a command."""
+        explain = getattr(self.strategy, "explain", None)
+        try:
+            return explain(self.track, obs, cmd) if explain else None
+        except Exception as exc:  # noqa: BLE001 (the command matters more than its reason)
+            self.get_logger().warning(f"no reason for lap {obs.lap}: {exc}")
+            return None
 
     def _flush_pending(self) -> None:
         if self._pending is None:
