@@ -12,17 +12,16 @@ import struct
 import threading
 
 import pytest
+import websockets
 from fe_strategy_msgs.msg import CarState
 from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 
+from fe_strategy_ros.cli.main import main
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
 from fe_strategy_ros.io.messages import GRAPH_TOPICS
-from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
-from fe_strategy_ros.nodes.rosenv import fresh_domain_id
 
 pytestmark = pytest.mark.ros
-websockets = pytest.importorskip("websockets")
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 CAR_STATE_FIELDS = [f for f in CarState.get_fields_and_field_types() if f != "header"]
@@ -70,24 +69,27 @@ async def watch(port: int, timeout_s: float) -> dict:
     raise TimeoutError(f"no race_result within {timeout_s} s; got {list(got['data'])}")
 
 
-def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path):
+def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
+    """``fe-strategy race --live --pacing timed --explain``, watched from the start."""
     port = free_port()
-    rec = tmp_path / "race.mcap"
-    cfg = RaceConfig(strategist="baseline", t0_c=26.0, sc_periods=[(15, 3)], pacing="timed",
-                     time_scale=400.0, record=rec, logs_dir=tmp_path / "logs",
-                     domain_id=fresh_domain_id(),
-                     live={"host": "127.0.0.1", "port": port, "wait_for_client_s": 60.0})
+    rec, js = tmp_path / "race.mcap", tmp_path / "race.json"
+    argv = ["race", "--strategist", "baseline", "--t0", "26", "--sc", "15:3", "--pacing",
+            "timed", "--time-scale", "400", "--live", "--live-port", str(port), "--live-wait",
+            "60", "--explain", "--record", str(rec), "--json", str(js), "--logs",
+            str(tmp_path / "logs")]
     result = {}
-    thread = threading.Thread(target=lambda: result.update(out=run_race(cfg)))
+    thread = threading.Thread(target=lambda: result.update(rc=main(argv)))
     thread.start()
     try:
         got = asyncio.run(watch(port, 90.0))
     finally:
         thread.join(120)
-    out = result["out"]
-    assert out.ok, (out.errors, out.exit_codes)
-    assert out.exit_codes["foxglove_bridge"] == 0, out.logs["foxglove_bridge"]
+    printed = capsys.readouterr().out
+    assert result["rc"] == 0, printed
+    assert f"ws://127.0.0.1:{port}" in printed
+    assert json.loads(js.read_text())["exit_codes"]["foxglove_bridge"] == 0
     assert got["subprotocol"] in SUBPROTOCOLS
+    assert "even spread of the energy left; margin" in printed  # --explain: a reason per lap
 
     # every graph topic advertised with the bag's own schema, CDR-encoded
     with open(rec, "rb") as f:

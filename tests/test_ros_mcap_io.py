@@ -64,7 +64,7 @@ def test_write_race_mcap_round_trips_the_race(tmp_path):
     with open(path, "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
-        assert {m.name for m in reader.iter_metadata()} == {"rosbag2"}
+        assert {m.name for m in reader.iter_metadata()} == {"rosbag2", "fe_strategy_race"}
 
 
 @pytest.mark.parametrize("chunk_size", [1, 600])

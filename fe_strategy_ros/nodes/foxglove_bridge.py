@@ -63,6 +63,7 @@ class FoxgloveBridge(Node):
         self._client_seen = threading.Event()
         self.channels: dict[str, object] = {}
         self._last: dict[str, tuple[bytes, int]] = {}
+        self._resend: set[str] = set()
         self._subs: dict[str, object] = {}
         self._wanted: dict[str, tuple[str, type]] = {}
         self.server = foxglove.start_server(name="fe_strategy_ros", host=host, port=port,
@@ -106,6 +107,7 @@ class FoxgloveBridge(Node):
         self._subs[name] = self.create_subscription(msg_type, name, on_message, qos, raw=True)
 
     def _tick(self) -> None:
+        self._resend_latched()
         if self.discover:
             for name, types in self.get_topic_names_and_types():
                 key = name if name == c.CLOCK else name.rsplit("/", 1)[-1]
@@ -127,12 +129,20 @@ class FoxgloveBridge(Node):
             self.channels[name].log(bytes(data), log_time=recv_ns)
 
     def on_client_subscribe(self, topic: str) -> None:
-        """(SDK thread) A client subscribed to ``topic``: count it, send the latched state."""
-        self._client_seen.set()
+        """(SDK thread) A client subscribed to ``topic``: count it; the next tick sends it the
+        latched state (once the server has the subscription in place)."""
         with self._lock:
-            last = self._last.get(topic)
-            if last is not None:  # a late viewer gets the latched state, as DDS would
-                self.channels[topic].log(last[0], log_time=last[1])
+            self._resend.add(topic)
+        self._client_seen.set()
+
+    def _resend_latched(self) -> None:
+        """A late viewer gets the last message of each latched topic, as DDS would."""
+        with self._lock:
+            topics, self._resend = self._resend, set()
+            for topic in topics:
+                last = self._last.get(topic)
+                if last is not None:
+                    self.channels[topic].log(last[0], log_time=last[1])
 
     def destroy_node(self):
         self.server.stop()
