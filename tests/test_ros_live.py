@@ -117,6 +117,11 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
     assert read_race_metadata(rec)["track_name"] == "marrakesh"
     commands = [m for t, m, _ in read_mcap_messages(rec) if t == "/strategy_command"]
     assert len(commands) == 35 and all(c.reason.note for c in commands)
+    # ... and replaying it with its own strategist drives the same race
+    assert main(["replay", str(rec), "--strategist", "baseline", "--out",
+                 str(tmp_path / "replay"), "--quiet"]) == 0
+    report = json.loads((tmp_path / "replay" / "replay.json").read_text())
+    assert abs(report["time_won_s"]) <= 1e-9 and report["sc_periods"] == [[15, 3]]
 
 
 async def first_message_on(port: int, topic: str, timeout_s: float):
