@@ -38,6 +38,8 @@ setup(
         "tqdm>=4.65",
         "foxglove-sdk>=0.30",
     ],
+    # colcon test runs pytest for an ament_python package whose test dependencies name it
+    extras_require={"test": ["pytest>=8", "rosbags>=0.11", "websockets>=12"]},
     zip_safe=True,
     maintainer="FE Strategy Team",
     maintainer_email="team@fe-strategy.dev",

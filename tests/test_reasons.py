@@ -121,7 +121,7 @@ def test_cli_dp_bag_carries_the_clairvoyant_reasons(tmp_path):
     from fe_strategy_ros.io.bag import race_from_mcap
 
     assert main(["dp", "--t0", "26", "--sc", "10:2", "--out", str(tmp_path), "--quiet"]) == 0
-    race = race_from_mcap(tmp_path / "race.mcap")
+    race = race_from_mcap(tmp_path / "race")  # the dp bag directory
     assert all(w and w["cost_unit"] == "s" and np.isfinite(w["cost_to_go_s"])
                for w in race["reasons"])
     assert race["reasons"][0]["note"].startswith("dp:")

@@ -81,7 +81,7 @@ def test_another_strategist_shows_the_difference_and_the_bound(aecms_bag, tmp_pa
 def test_replay_of_a_dp_bag(tmp_path):
     assert main(["dp", "--t0", "27", "--sc", "9:2", "--sc", "24:3", "--out",
                  str(tmp_path / "dp"), "--quiet"]) == 0
-    rep = _report(tmp_path / "r", tmp_path / "dp" / "race.mcap", "--strategist", "baseline")
+    rep = _report(tmp_path / "r", tmp_path / "dp" / "race", "--strategist", "baseline")
     assert rep["recorded"]["strategy"] == "dp"
     assert rep["sc_periods"] == [[9, 2], [24, 3]]
     assert rep["time_won_s"] < 0  # the heuristic loses against the clairvoyant DP

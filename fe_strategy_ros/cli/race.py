@@ -17,6 +17,7 @@ from fe_strategy_ros.cli.args import (
     reasons_table,
     summary_line,
 )
+from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import write_json
 from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
@@ -55,8 +56,9 @@ def register(sub) -> None:
                    help="plant: wait this long for a command, then fallback")
     p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
                    help="plant's fallback policy when no command came in time")
-    p.add_argument("--record", default="out/race.mcap", metavar="PATH.mcap",
-                   help="MCAP recording of the race")
+    p.add_argument("--record", default="out/race.mcap", metavar="PATH",
+                   help="recording of the race: PATH.mcap = one MCAP file; any other PATH = a "
+                        "rosbag2 bag directory (PATH/<name>_0.mcap + metadata.yaml)")
     p.add_argument("--json", default="out/race.json", metavar="PATH",
                    help="race summary JSON (the simulate --json keys + fallback_laps, "
                         "decision_time_s)")
@@ -94,6 +96,7 @@ def config_from_args(args) -> RaceConfig:
 
 
 def run(args) -> int:
+    check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     if cfg.live is not None:
         print(f"live: open ws://{args.live_host}:{args.live_port} in Foxglove (layout "

@@ -30,7 +30,8 @@ def register(sub) -> None:
         "replay", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         help="re-run a recorded race's conditions with another strategist, side by side",
         description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("bag", metavar="BAG", help="MCAP recording of the race")
+    p.add_argument("bag", metavar="BAG", help="recording of the race: an MCAP file or a rosbag2 "
+                                              "bag directory")
     p.add_argument("--strategist", default="sdp",
                    help=f"strategist of the replay ({', '.join(registry.names())})")
     p.add_argument("--params", default=None, metavar="YAML",
@@ -62,8 +63,8 @@ def options_of(args) -> dict:
 
 def load_recording(path: str, track_arg: str | None):
     """(track, track file or None, recorded race dict); ConfigError naming what is missing."""
-    if not Path(path).is_file():
-        raise ConfigError(f"bag = {path}: no such file")
+    if not Path(path).exists():
+        raise ConfigError(f"bag = {path}: no such file or bag directory")
     try:
         race = race_from_messages(read_mcap_messages(path), require_result=False)
     except ValueError as exc:
