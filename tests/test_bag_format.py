@@ -123,8 +123,9 @@ def test_mcap_carries_rosbag2_storage_mcap_forms(bag):
     with open(bag / "race_0.mcap", "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        (record,) = list(reader.iter_metadata())
-    assert record.name == "rosbag2"
+        records = {r.name: r for r in reader.iter_metadata()}
+    assert sorted(records) == ["fe_strategy_race", "rosbag2"]  # + the track, for replays
+    record = records["rosbag2"]
     embedded = yaml.safe_load(record.metadata["serialized_metadata"])
     assert embedded == info  # the same BagMetadata, unwrapped: version at the top level
     for ch in summary.channels.values():
@@ -169,7 +170,7 @@ def test_single_file_recording_has_the_same_forms(tmp_path, bag):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.mcap"]
     assert race_from_mcap(path) == race_from_mcap(bag)
     with open(path, "rb") as f:
-        (record,) = list(make_reader(f).iter_metadata())
+        record = {r.name: r for r in make_reader(f).iter_metadata()}["rosbag2"]
     embedded = yaml.safe_load(record.metadata["serialized_metadata"])
     assert embedded["relative_file_paths"] == ["one.mcap"] and embedded["version"] == 9
 

@@ -36,7 +36,7 @@ BASE_PATHS = ["src", "src/fe_strategy_ros/msg_defs"]
 PACKAGE_FILES = ("package.xml", "setup.py", "setup.cfg", "resource", "config",
                  "fe_strategy_ros", "msg_defs", "tests", "pytest.ini")
 NODES = ("plant_simulator", "aecms_strategist", "dp_policy_strategist", "strategist",
-         "mcap_recorder", "fe-strategy")
+         "mcap_recorder", "foxglove_bridge", "fe-strategy")
 PROBE = f"""
 import json, fe_strategy_ros, fe_strategy_msgs
 from fe_strategy_ros.core import resources

@@ -1,6 +1,5 @@
 """What each strategist was trading per lap (issue 11): the explain() dicts, no ROS graph."""
 
-import numpy as np
 import pytest
 
 from fe_strategy_ros.core.race import simulate
@@ -52,7 +51,7 @@ def test_every_lap_has_its_reason_and_margins_match_the_race(logs, name):
 
 def test_baseline_scores_no_alternatives(logs):
     why = logs["baseline"].race(0)["reasons"][3]
-    assert np.isnan(why["cost"]) and why["runner_up_attack_mode"] == reasons.NO_RUNNER_UP
+    assert why["cost"] is None and why["runner_up_attack_mode"] == reasons.NO_RUNNER_UP
 
 
 @pytest.mark.parametrize("name,unit", [("aecms", "s_eq"), ("dp_policy", "s"), ("sdp", "s")])
@@ -70,9 +69,9 @@ def test_runner_up_never_beats_the_choice(logs, name, unit):
 
 def test_aecms_reports_its_equivalence_factors_and_dp_its_cost_to_go(logs):
     a = logs["aecms"].race(0)["reasons"][5]
-    assert 0 < a["s_soc"] < 1 and 0 <= a["s_t"] < 1 and np.isnan(a["cost_to_go_s"])
+    assert 0 < a["s_soc"] < 1 and 0 <= a["s_t"] < 1 and a["cost_to_go_s"] is None
     d = [w["cost_to_go_s"] for w in logs["dp_policy"].race(0)["reasons"]]
-    assert np.isnan(logs["dp_policy"].race(0)["reasons"][0]["s_soc"])
+    assert logs["dp_policy"].race(0)["reasons"][0]["s_soc"] is None
     assert all(x > y for x, y in zip(d, d[1:], strict=False))  # time to the flag shrinks
     # an attack decision shows up as an AM alternative at least once in a race
     notes = " ".join(w["note"] for w in logs["aecms"].race(0)["reasons"])
@@ -109,11 +108,7 @@ def test_reasons_survive_the_bag(logs, tmp_path):
         back = race_from_mcap(tmp_path / f"{name}.mcap")["reasons"]
         assert len(back) == TRACK.laps
         for a, b in zip(race["reasons"], back, strict=True):
-            for k in reasons.KEYS:
-                if isinstance(a[k], float) and np.isnan(a[k]):
-                    assert np.isnan(b[k]), k
-                else:
-                    assert b[k] == a[k], k
+            assert b == a  # "does not apply" (NaN in the message) is None on both sides
 
 
 def test_cli_dp_bag_carries_the_clairvoyant_reasons(tmp_path):
@@ -122,7 +117,7 @@ def test_cli_dp_bag_carries_the_clairvoyant_reasons(tmp_path):
 
     assert main(["dp", "--t0", "26", "--sc", "10:2", "--out", str(tmp_path), "--quiet"]) == 0
     race = race_from_mcap(tmp_path / "race")  # the dp bag directory
-    assert all(w and w["cost_unit"] == "s" and np.isfinite(w["cost_to_go_s"])
+    assert all(w and w["cost_unit"] == "s" and w["cost_to_go_s"] is not None
                for w in race["reasons"])
     assert race["reasons"][0]["note"].startswith("dp:")
 

@@ -91,9 +91,13 @@ class RaceLog:
 
 
 def _one(explained: dict, i: int) -> dict:
-    """Race ``i`` of a batched ``explain`` dict, as plain Python values."""
-    return {k: (v[i] if isinstance(v, list) else np.asarray(v).reshape(-1)[i].item())
-            for k, v in explained.items()}
+    """Race ``i`` of a batched ``explain`` dict, as plain Python values (NaN = "does not
+    apply" becomes None: JSON-clean, and equal to itself)."""
+    out = {}
+    for k, v in explained.items():
+        x = v[i] if isinstance(v, list) else np.asarray(v).reshape(-1)[i].item()
+        out[k] = None if isinstance(x, float) and not np.isfinite(x) else x
+    return out
 
 
 def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,

@@ -139,9 +139,18 @@ def reason_to_msg(reason: dict | None, i: int = 0) -> StrategyReason:
 
 
 def reason_from_msg(msg) -> dict:
-    """Plain dict of a StrategyReason (rclpy or mcap-ros2 decoded)."""
-    return {name: (str if ftype == "string" else int if ftype == "uint8" else float)(
-        getattr(msg, name)) for name, ftype in StrategyReason.get_fields_and_field_types().items()}
+    """Plain dict of a StrategyReason (rclpy or mcap-ros2 decoded); NaN ("does not apply")
+    becomes None, as in ``RaceLog.race``."""
+    out = {}
+    for name, ftype in StrategyReason.get_fields_and_field_types().items():
+        value = getattr(msg, name)
+        if ftype == "string":
+            out[name] = str(value)
+        elif ftype == "uint8":
+            out[name] = int(value)
+        else:
+            out[name] = float(value) if math.isfinite(value) else None
+    return out
 
 
 def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: float,

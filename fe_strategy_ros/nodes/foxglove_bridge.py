@@ -63,7 +63,7 @@ class FoxgloveBridge(Node):
         self._client_seen = threading.Event()
         self.channels: dict[str, object] = {}
         self._last: dict[str, tuple[bytes, int]] = {}
-        self._resend: set[str] = set()
+        self._resend: dict[str, tuple[bytes, int]] = {}
         self._subs: dict[str, object] = {}
         self._wanted: dict[str, tuple[str, type]] = {}
         self.server = foxglove.start_server(name="fe_strategy_ros", host=host, port=port,
@@ -129,20 +129,19 @@ class FoxgloveBridge(Node):
             self.channels[name].log(bytes(data), log_time=recv_ns)
 
     def on_client_subscribe(self, topic: str) -> None:
-        """(SDK thread) A client subscribed to ``topic``: count it; the next tick sends it the
-        latched state (once the server has the subscription in place)."""
-        with self._lock:
-            self._resend.add(topic)
+        """(SDK thread) A client subscribed to ``topic``: count it; the next tick re-sends the
+        latched message logged before this moment (later ones reach the client anyway)."""
+        with self._lock:  # what was logged before now may have missed this client
+            if topic in self._last:
+                self._resend[topic] = self._last[topic]
         self._client_seen.set()
 
     def _resend_latched(self) -> None:
         """A late viewer gets the last message of each latched topic, as DDS would."""
         with self._lock:
-            topics, self._resend = self._resend, set()
-            for topic in topics:
-                last = self._last.get(topic)
-                if last is not None:
-                    self.channels[topic].log(last[0], log_time=last[1])
+            todo, self._resend = self._resend, {}
+            for topic, (data, log_ns) in todo.items():
+                self.channels[topic].log(data, log_time=log_ns)
 
     def destroy_node(self):
         self.server.stop()
