@@ -33,9 +33,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+async def resubscribe_unknown(ws, msg: dict, pending: dict[int, dict]) -> None:
+    """The SDK server may answer a subscription sent right after an advertisement with
+    "unknown channel" (seen under load): ask again, as a viewer reconnecting would."""
+    text = str(msg.get("message", ""))
+    if msg.get("op") == "status" and "unknown channel" in text.lower():
+        cid = int(text.rsplit(":", 1)[-1])
+        if cid in pending:
+            await asyncio.sleep(0.2)
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [pending[cid]]}))
+
+
 async def watch(port: int, timeout_s: float) -> dict:
     """Connect (retrying until the server is up), subscribe to every channel advertised, and
-    collect ``{topic: [payload, ...]}`` until the race result arrives."""
+    collect ``{topic: [payload, ...]}`` until the race result and the final state arrived."""
     loop = asyncio.get_running_loop()
     end = loop.time() + timeout_s
     while True:
@@ -48,6 +59,7 @@ async def watch(port: int, timeout_s: float) -> dict:
             await asyncio.sleep(0.1)
     got = {"subprotocol": ws.subprotocol, "channels": {}, "data": {}}
     subs: dict[int, str] = {}
+    pending: dict[int, dict] = {}
     async with ws:
         while loop.time() < end:
             frame = await asyncio.wait_for(ws.recv(), end - loop.time())
@@ -59,13 +71,17 @@ async def watch(port: int, timeout_s: float) -> dict:
                         got["channels"][ch["topic"]] = ch
                         subs[len(subs) + 1] = ch["topic"]
                         new.append({"id": len(subs), "channelId": ch["id"]})
+                        pending[ch["id"]] = new[-1]
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                await resubscribe_unknown(ws, msg, pending)
                 continue
             assert frame[0] == 1  # message data
             sub_id, _log_ns = struct.unpack_from("<IQ", frame, 1)
             got["data"].setdefault(subs[sub_id], []).append(bytes(frame[13:]))
-            if subs[sub_id] == "/race_result":
-                return got
+            states = got["data"].get("/car_state", [])
+            if "/race_result" in got["data"] and states and \
+                    deserialize_message(states[-1], CarState).race_finished:
+                return got  # the result and the final state (in either order)
     raise TimeoutError(f"no race_result within {timeout_s} s; got {list(got['data'])}")
 
 
@@ -125,7 +141,8 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
 
 
 async def first_message_on(port: int, topic: str, timeout_s: float):
-    """(advertised channel, first payload) of ``topic``, subscribing once it is advertised."""
+    """(advertised channel, first payload, every topic advertised so far) of ``topic``,
+    subscribing once it is advertised."""
     loop = asyncio.get_running_loop()
     end = loop.time() + timeout_s
     while True:
@@ -137,43 +154,59 @@ async def first_message_on(port: int, topic: str, timeout_s: float):
                 raise
             await asyncio.sleep(0.1)
     async with ws:
-        channel = None
+        channel, seen = None, set()
         while True:
             frame = await asyncio.wait_for(ws.recv(), end - loop.time())
             if isinstance(frame, str):
                 msg = json.loads(frame)
                 for ch in msg.get("channels", []) if msg["op"] == "advertise" else []:
+                    seen.add(ch["topic"])
                     if ch["topic"] == topic:
                         channel = ch
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": 1, "channelId": ch["id"]}]}))
+                        pending = {ch["id"]: {"id": 1, "channelId": ch["id"]}}
+                        await ws.send(json.dumps({"op": "subscribe",
+                                                  "subscriptions": [pending[ch["id"]]]}))
+                if channel is not None:
+                    await resubscribe_unknown(ws, msg, pending)
             elif frame[0] == 1 and struct.unpack_from("<I", frame, 1)[0] == 1:
-                return channel, bytes(frame[13:])
+                return channel, bytes(frame[13:]), seen
 
 
 def test_bridge_discovers_another_cars_namespace(tmp_path):
-    """A car in namespace /car7 appears on the live connection as /car7/car_state."""
+    """A bridge in a run's root namespace /fe_run: a car in /fe_run/car7 appears as
+    /car7/car_state (names relative to the root, as in the bag); another run's car does not."""
+    import subprocess
+
     from rclpy.executors import SingleThreadedExecutor
     from ros_helpers import Graph, private_rclpy
 
     from fe_strategy_ros.io.messages import LATCHED_QOS
+    from fe_strategy_ros.nodes.launcher import node_command
 
     g = Graph(tmp_path)
     port = free_port()
-    params = g.params("bridge.yaml", {"foxglove_bridge": {
+    params = g.params("bridge.yaml", {"/**": {
         "port": port, "topics": ["race_result"], "discovery_period_s": 0.1}})
     done = threading.Event()
     try:
-        g.start(("foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge"), params)
+        cmd = [*node_command("foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge"),
+               "--ros-args", "-r", "__ns:=/fe_run", "--params-file", str(params)]
+        log = open(tmp_path / "bridge.log", "wb")  # noqa: SIM115 (closed by the process end)
+        g.procs.append(("foxglove_bridge", subprocess.Popen(
+            cmd, env=g.env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)))
         with private_rclpy(g.domain_id) as ctx:
             import rclpy
 
-            node = rclpy.create_node("fake_car", namespace="car7", context=ctx)
+            node = rclpy.create_node("fake_car", namespace="fe_run/car7", context=ctx)
+            other = rclpy.create_node("other_run", namespace="fe_other", context=ctx)
             pub = node.create_publisher(CarState, "car_state", LATCHED_QOS)
+            stray = other.create_publisher(CarState, "car_state", LATCHED_QOS)
             sent = CarState(lap_completed=7, total_laps=35, soc=0.625, battery_temp_c=41.5)
+            stray.publish(CarState(lap_completed=1))
             pub.publish(sent)
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
+            executor.add_node(other)
 
             def spin_until_done():
                 while not done.is_set():
@@ -182,14 +215,17 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
             spin = threading.Thread(target=spin_until_done)
             spin.start()
             try:
-                channel, payload = asyncio.run(first_message_on(port, "/car7/car_state", 30.0))
+                channel, payload, seen = asyncio.run(
+                    first_message_on(port, "/car7/car_state", 30.0))
             finally:
                 done.set()
                 spin.join()
                 executor.shutdown()
                 node.destroy_node()
+                other.destroy_node()
     finally:
         g.close()
     assert channel["schemaName"] == "fe_strategy_msgs/msg/CarState"
+    assert "/race_result" in seen and not any("fe_other" in t or "fe_run" in t for t in seen)
     got = deserialize_message(payload, CarState)
     assert (got.lap_completed, got.soc, got.battery_temp_c) == (7, 0.625, 41.5)

@@ -9,10 +9,14 @@ rosbag2's schema text (:func:`fe_strategy_ros.io.bag.schema_text`). So the shipp
 on the live connection as on a bag. Clients speak the SDK's subprotocol (``foxglove.sdk.v1``).
 
 Topics: ``topics`` (relative names, resolved in this node's namespace) are advertised at start;
-with ``discover`` the graph is scanned every ``discovery_period_s`` for any topic whose last
-name is a graph topic (``/car7/car_state``: other cars' namespaces) with the graph's type, and
-each is added when it appears. A Foxglove client that subscribes late gets the last message of
-the latched topics (car_state, safety_car, race_result) at once, as a bag's reader would have.
+with ``discover`` the graph is scanned every ``discovery_period_s`` for any topic under this
+node's namespace whose last name is a graph topic (``/car7/car_state``: other cars'
+namespaces) with the graph's type, and each is added when it appears. With
+``strip_namespace`` (default) channel names are relative to the node's namespace, like the
+recorder's bag names under a launcher's per-run root, so the layout's ``/car_state`` fits.
+
+A Foxglove client that subscribes late gets the last message of the latched topics (car_state,
+safety_car, race_result) at once, as a bag's reader would have.
 
 ``wait_for_client_s`` > 0: the DDS subscriptions are made only once a client has subscribed to a
 channel (or that many seconds passed), so a plant that waits for its subscribers (launcher
@@ -55,13 +59,17 @@ class FoxgloveBridge(Node):
                           "appear", read_only=True)
         period = d(self, "discovery_period_s", 0.5, "how often the graph is scanned [s]", 0.05,
                    60.0, read_only=True)
+        self.strip = d(self, "strip_namespace", True, "channel names relative to this node's "
+                       "namespace (a launcher's per-run root), as the recorder's strip_namespace "
+                       "names the bag's topics, so the layout fits", read_only=True)
         self.wait_s = d(self, "wait_for_client_s", 0.0, "hold the DDS subscriptions until a "
                         "client subscribed, at most this long [s] (0: subscribe at once)", 0.0,
                         3600.0, read_only=True)
         self.fox_context = foxglove.Context()
         self._lock = threading.Lock()
         self._client_seen = threading.Event()
-        self.channels: dict[str, object] = {}
+        self.channels: dict[str, object] = {}  # DDS topic name -> channel
+        self._by_channel: dict[str, str] = {}  # channel topic -> DDS topic name
         self._last: dict[str, tuple[bytes, int]] = {}
         self._resend: dict[str, tuple[bytes, int]] = {}
         self._subs: dict[str, object] = {}
@@ -82,16 +90,28 @@ class FoxgloveBridge(Node):
         self.get_logger().info(f"Foxglove WebSocket server on {self.url}")
 
     # -- channels and subscriptions -------------------------------------------------------
+    def local_name(self, name: str) -> str | None:
+        """The channel name of DDS topic ``name``: relative to this node's namespace with
+        ``strip_namespace``; None for a topic outside it (another run's)."""
+        own = self.get_namespace().rstrip("/")
+        if not own:
+            return name
+        if not name.startswith(own + "/"):
+            return None
+        return name[len(own):] if self.strip else name
+
     def _add(self, name: str, key: str) -> None:
         """Advertise ``name`` (graph topic ``key``) now; subscribe once clients may watch."""
-        if name in self.channels:
+        local = self.local_name(name)
+        if name in self.channels or local is None:
             return
         msg_type = c.GRAPH_TOPICS[key][0]
         type_name = type_name_of(msg_type)
         schema = self._fox.Schema(name=type_name, encoding="ros2msg",
                                   data=schema_text(type_name).encode())
-        self.channels[name] = self._fox.Channel(name, schema=schema, message_encoding="cdr",
+        self.channels[name] = self._fox.Channel(local, schema=schema, message_encoding="cdr",
                                                 context=self.fox_context)
+        self._by_channel[local] = name
         self._wanted[name] = (key, msg_type)
 
     def _subscribe(self, name: str) -> None:
@@ -110,7 +130,8 @@ class FoxgloveBridge(Node):
         self._resend_latched()
         if self.discover:
             for name, types in self.get_topic_names_and_types():
-                key = name if name == c.CLOCK else name.rsplit("/", 1)[-1]
+                local = self.local_name(name)
+                key = local if local == c.CLOCK else name.rsplit("/", 1)[-1]
                 if key in c.GRAPH_TOPICS and type_name_of(c.GRAPH_TOPICS[key][0]) in types:
                     self._add(name, key)
         ready = self.wait_s <= 0 or self._client_seen.is_set() or \
@@ -131,9 +152,10 @@ class FoxgloveBridge(Node):
     def on_client_subscribe(self, topic: str) -> None:
         """(SDK thread) A client subscribed to ``topic``: count it; the next tick re-sends the
         latched message logged before this moment (later ones reach the client anyway)."""
+        name = self._by_channel.get(topic, topic)
         with self._lock:  # what was logged before now may have missed this client
-            if topic in self._last:
-                self._resend[topic] = self._last[topic]
+            if name in self._last:
+                self._resend[name] = self._last[name]
         self._client_seen.set()
 
     def _resend_latched(self) -> None:
