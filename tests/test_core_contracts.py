@@ -351,3 +351,9 @@ def test_sc_generator_options_and_rare_values():
                                                                     s.sc_periods[1:],
                                                                     strict=False)]
     assert min(gaps) == 2
+
+
+def test_lap_step_weight_defaults_to_one():
+    st = plant.initial_state(TRACK, [25.0])
+    r = plant.lap_step(TRACK, st, Command(np.array([1.5]), np.array([1.0]), np.array([0])), False)
+    assert r.state.weighted_cost_s.tolist() == r.state.race_time_s.tolist()
