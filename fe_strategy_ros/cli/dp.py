@@ -26,6 +26,7 @@ from fe_strategy_ros.core.track import load_track, resolve_track_path, track_met
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, output_set, save_track, write_json
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, solve
+from fe_strategy_ros.strategies.dp_policy import clairvoyant_race
 
 FMT = argparse.ArgumentDefaultsHelpFormatter
 #: one run's output set; race.mcap is the single-file recording of older versions (removed)
@@ -104,7 +105,7 @@ def run_dp(args) -> int:
     est = dp_cost_guard(track, [scen], grid, args.force, value=args.grid)
     bar, progress = _dp_progress(est, not args.quiet, track.laps)
     print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})")
-    res = solve(track, scen, grid, progress=progress)
+    res = solve(track, scen, grid, progress=progress, keep_tables=True)
     if bar is not None:
         bar.close()
     if not res.feasible:
@@ -115,18 +116,20 @@ def run_dp(args) -> int:
     result = {"track": track.name, "t0_c": scen.t0_c,
               "sc_periods": [list(p) for p in scen.sc_periods], **res.summary()}
     race = res.log.race(0)
+    race["reasons"] = clairvoyant_race(track, scen, res.tables).race(0)["reasons"]
     result.update({k: v for k, v in race.items() if k not in result})
     if not args.quiet:
         print(per_lap_table(race))
     print(summary_line(race))
     print(f"DP value {res.value_s:.3f} s vs re-simulated weighted cost {res.weighted_cost_s:.3f} s "
           f"(gap {res.resim_gap_pct:.4f} %), compute {res.compute_time_s:.3f} s")
-    written = _write_dp_set(out, track, scen, race, result)
+    written = _write_dp_set(out, track, scen, race, result, args.track)
     print(f"wrote {out}/" + ", ".join(written))
     return 0
 
 
-def _write_dp_set(out: Path, track, scen, race: dict, result: dict) -> list[str]:
+def _write_dp_set(out: Path, track, scen, race: dict, result: dict,
+                  track_file: str) -> list[str]:
     """result.json, race.png and the race/ bag of one run, renamed into place together."""
     from fe_strategy_ros.io.plots import plot_races
 
@@ -136,7 +139,8 @@ def _write_dp_set(out: Path, track, scen, race: dict, result: dict) -> list[str]
         try:
             from fe_strategy_ros.io.bag import write_race_mcap
 
-            write_race_mcap(paths["race"], track, race, strategist="dp")  # rosbag2 bag dir
+            write_race_mcap(paths["race"], track, race, strategist="dp",  # rosbag2 bag dir
+                            track_file=resolve_track_path(track_file))
         except ImportError as exc:  # no ROS message support in this environment
             print(f"note: race bag not written ({exc}); an older one is removed",
                   file=sys.stderr)

@@ -14,7 +14,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fe_strategy_ros.cli.args import DEFAULT_TRACK, parse_sc, per_lap_table, summary_line
+from fe_strategy_ros.cli.args import (
+    DEFAULT_TRACK,
+    parse_sc,
+    per_lap_table,
+    reasons_table,
+    summary_line,
+)
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable, write_json
@@ -107,6 +113,19 @@ def register(sub) -> None:
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
+    p.add_argument("--live", action="store_true",
+                   help="also start foxglove_bridge: the graph's topics live on a Foxglove "
+                        "WebSocket server (open the URL in Foxglove with "
+                        "config/foxglove_race_layout.json); best with --pacing timed")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address the live server binds to (loopback unless told otherwise)")
+    p.add_argument("--live-port", type=int, default=8765, help="port of the live server")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="hold the race until a Foxglove client subscribes (at most S seconds)")
+    p.add_argument("--explain", action="store_true",
+                   help="print, per lap, what the strategist was trading (the reason it "
+                        "published with the command: margins, SC reserve, equivalence "
+                        "factors or cost-to-go, runner-up)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     p.set_defaults(func=run)
 
@@ -138,7 +157,9 @@ def config_from_args(args) -> RaceConfig:
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
         race_params=args.race_params, strategist_params=args.params, record=args.record,
         timeout_s=args.timeout, logs_dir=args.logs, namespace=args.namespace,
-        cars=cars_from_args(args), root=args.root)
+        cars=cars_from_args(args), root=args.root,
+        live={"host": args.live_host, "port": args.live_port,
+              "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
 def run(args) -> int:
@@ -146,6 +167,9 @@ def run(args) -> int:
     cfg = config_from_args(args)
     if args.json:
         check_writable(args.json, "json")
+    if cfg.live is not None:
+        print(f"live: open ws://{args.live_host}:{args.live_port} in Foxglove (layout "
+              f"config/foxglove_race_layout.json)", flush=True)
     out = run_race(cfg)
     for note in out.notes:
         print(f"fe-strategy race: {note}", file=sys.stderr)
@@ -185,6 +209,8 @@ def _print_car(args, name: str, race: dict) -> None:
         print(f"{who}{race['strategy'] or args.strategist} through the ROS graph "
               f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
         print(per_lap_table(race, {"flags": flags, "dec ms": dec}))
+        if args.explain:
+            print(reasons_table(race))
         if race["fallback_laps"]:
             print(f"{who}fallback laps: {race['fallback_laps']}")
     print(f"{who}{summary_line(race)}")

@@ -54,6 +54,8 @@ __all__ = ["SEPARATOR", "BagWriter", "bag_files", "part_path", "qos_yaml", "race
            "write_race_mcap"]
 
 RECORDER_LIBRARY = "fe_strategy_ros io.bag"
+#: MCAP metadata record of the race's conditions a replay needs: the track, as YAML text
+RACE_METADATA = "fe_strategy_race"
 METADATA_FILE = "metadata.yaml"
 PART_SUFFIX = ".part"
 
@@ -196,20 +198,53 @@ class BagWriter:
             write_text(self.bag_dir / METADATA_FILE, metadata_yaml(meta))
 
 
+def track_metadata(track_file: str | Path) -> dict[str, str]:
+    """The RACE_METADATA record of a track file: its name and its YAML text, verbatim."""
+    from fe_strategy_ros.core.track import load_track, resolve_track_path
+
+    path = resolve_track_path(track_file)
+    return {"track_name": load_track(path).name, "track_yaml": Path(path).read_text()}
+
+
+def read_race_metadata(path: str | Path) -> dict[str, str]:
+    """The RACE_METADATA record of a complete recording (empty when it has none)."""
+    from mcap.reader import make_reader
+
+    for file in bag_files(path):
+        with open(file, "rb") as f:
+            for rec in make_reader(f).iter_metadata():
+                if rec.name == RACE_METADATA:
+                    return dict(rec.metadata)
+    return {}
+
+
+def track_from_bag(path: str | Path):
+    """The track recorded in the bag (RACE_METADATA), or None."""
+    from fe_strategy_ros.core.track import track_from_dict
+
+    text = read_race_metadata(path).get("track_yaml")
+    return track_from_dict(yaml.safe_load(text)) if text else None
+
+
 def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
-                    start_time_ns: int | None = None) -> int:
+                    start_time_ns: int | None = None, track_file: str | Path | None = None) -> int:
     """Write a race (the per-lap dict of ``RaceLog.race(i)``) as the live graph records it.
 
     Same topics, types and QoS metadata as ``fe-strategy race``: ``car_state`` (the grid state,
     then one per lap), ``safety_car`` (one per CarState), ``strategy_command`` (one per lap) and
-    ``race_result``. Times are ``start_time_ns`` (default: now) + race time. Returns the number
-    of messages written.
+    ``race_result``. Times are ``start_time_ns`` (default: now) + race time. The track is
+    recorded (RACE_METADATA: ``track_file``'s text, else the track written out as YAML). Returns
+    the number of messages written.
     """
     from rclpy.serialization import serialize_message
+
+    from fe_strategy_ros.core.track import track_yaml
 
     c = messages
 
     bag = BagWriter(path)
+    bag.add_metadata(RACE_METADATA, track_metadata(track_file) if track_file is not None else
+                     {"track_name": track.name, "track_yaml": track_yaml(track)})
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
     for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():
         if topic != c.CLOCK:

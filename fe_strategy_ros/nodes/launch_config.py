@@ -38,6 +38,7 @@ BY_NAME_NODES = ("strategist", "dp_policy_strategist")
 GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
 PLANT = ("plant_simulator", "plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
 RECORDER = ("mcap_recorder", "mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
+BRIDGE = ("foxglove_bridge", "foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge")
 PACINGS = ("lockstep", "timed")
 FALLBACKS = ("baseline", "safe")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -83,6 +84,8 @@ class RaceConfig:
     root: str | None = None  # None: /fe_<race id>; "" or "/": the global namespace
     race_id: str = field(default_factory=lambda: secrets.token_hex(4))
     extra: dict = field(default_factory=dict)  # node name -> {param: value} (every car)
+    #: also start foxglove_bridge (at the root) with these parameters (host, port, ...)
+    live: dict | None = None
 
     def car_list(self) -> list[CarConfig]:
         if self.cars:
@@ -282,11 +285,19 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
     rec_p = _section(base, "mcap_recorder")
     rel = [plan.ns[len(cfg.root_ns):].strip("/") for plan in plans]
     rec_p.update(output=str(record_tmp), record_clock=timed, stop_on_race_result=True,
-                 namespaces=rel, strip_namespace=True)
+                 namespaces=rel, strip_namespace=True, track_file=track_file)
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
+    if cfg.live is not None:
+        doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live)
     for plan in plans:
         plant = dict(plan.plant_params, result_file=str(results[plan.car.name]),
                      publish_clock=True)
+        if cfg.live is not None:  # the bridge is one more subscriber the plant waits for
+            plant["min_subscribers"] += 1
+            plant["min_safety_car_subscribers"] += 1
+            wait = float(cfg.live.get("wait_for_client_s", 0.0))
+            plant["startup_timeout_s"] = max(float(plant.get("startup_timeout_s", 30.0)),
+                                             wait + 30.0)
         strat = dict(plan.strategist_params, track_file=track_file,
                      min_command_subscribers=2, use_sim_time=timed)
         doc[f"{plan.ns}/plant_simulator"] = plant

@@ -36,6 +36,7 @@ from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import recording
 from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
+    BRIDGE,
     BY_NAME_NODES,
     GENERIC_STRATEGIST,
     PLANT,
@@ -181,7 +182,8 @@ def _run(cfg, track, track_file, plans, env, notes) -> RaceOutcome:
 
 def _start_and_wait(cfg, plans, env, params_file, logs_dir, timeout, out) -> dict:
     root = cfg.root_ns
-    specs = [("mcap_recorder", RECORDER, root)]
+    specs = [("foxglove_bridge", BRIDGE, root)] if cfg.live is not None else []
+    specs.append(("mcap_recorder", RECORDER, root))
     for plan in plans:
         tag = f"{plan.car.name}." if plan.car.name else ""
         specs.append((f"{tag}{plan.strategist_node[0]}", plan.strategist_node, plan.ns))

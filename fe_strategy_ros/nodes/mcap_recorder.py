@@ -30,7 +30,13 @@ from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of
+from fe_strategy_ros.io.bag import (
+    RACE_METADATA,
+    BagWriter,
+    qos_yaml,
+    track_metadata,
+    type_name_of,
+)
 from fe_strategy_ros.nodes import common as c
 
 DEFAULT_TOPICS = [c.CAR_STATE, c.STRATEGY_COMMAND, c.SAFETY_CAR, c.RACE_RESULT, c.DIAGNOSTICS]
@@ -44,6 +50,8 @@ class McapRecorder(Node):
         super().__init__("mcap_recorder", **kwargs)
         p = self._declare()
         self.bag = BagWriter(p["output"], chunk_size=p["chunk_size_bytes"])
+        if p["track_file"]:
+            self.bag.add_metadata(RACE_METADATA, track_metadata(p["track_file"]))
         self.finished = Future()
         self.duplicates = 0
         self._last: dict[str, bytes] = {}
@@ -102,6 +110,9 @@ class McapRecorder(Node):
                                  "to the recorder's namespace", read_only=True),
             "record_clock": d(self, "record_clock", False, "also record /clock (timed "
                               "pacing; one per namespace)", read_only=True),
+            "track_file": d(self, "track_file", "", "track YAML of the race, recorded in the "
+                            "bag (metadata fe_strategy_race) for replays; empty: none",
+                            read_only=True),
             "chunk_size_bytes": d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is "
                                   "closed and flushed once it holds this many bytes (1 = after "
                                   "every message)", 1, 2**30, read_only=True),
