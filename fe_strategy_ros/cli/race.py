@@ -91,17 +91,7 @@ def register(sub) -> None:
                    help="plant: wait this long for a command, then fallback")
     p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
                    help="plant's fallback policy when no command came in time")
-    p.add_argument("--namespace", default="", metavar="NS",
-                   help="the car's namespace (its topics: <root>/NS/car_state, ...)")
-    p.add_argument("--cars", type=int, default=None, metavar="N",
-                   help="race N cars (car1..carN unless named with --car)")
-    p.add_argument("--car", type=parse_car, action="append", default=[], metavar="SPEC",
-                   help="one car, repeatable: comma-separated KEY=VALUE with KEY in "
-                        f"{', '.join(CAR_KEYS)}; sc periods joined by '+' (sc=15:3+25:2); "
-                        "unset keys take the common options above")
-    p.add_argument("--root", default=None, metavar="NS",
-                   help="root namespace of the run (default /fe_<race id>, unique per run so "
-                        "runs sharing a domain never cross-talk; '/' = none)")
+    add_team_args(p)
     p.add_argument("--record", default="out/race.mcap", metavar="PATH",
                    help="recording of the race: PATH.mcap = one MCAP file; any other PATH = a "
                         "rosbag2 bag directory (PATH/<name>_0.mcap + metadata.yaml); topics "
@@ -113,6 +103,32 @@ def register(sub) -> None:
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
+    add_live_args(p)
+    p.add_argument("--explain", action="store_true",
+                   help="print, per lap, what the strategist was trading (the reason it "
+                        "published with the command: margins, SC reserve, equivalence "
+                        "factors or cost-to-go, runner-up)")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+    p.set_defaults(func=run)
+
+
+def add_team_args(p) -> None:
+    """--namespace, --cars, --car, --root."""
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="the car's namespace (its topics: <root>/NS/car_state, ...)")
+    p.add_argument("--cars", type=int, default=None, metavar="N",
+                   help="race N cars (car1..carN unless named with --car)")
+    p.add_argument("--car", type=parse_car, action="append", default=[], metavar="SPEC",
+                   help="one car, repeatable: comma-separated KEY=VALUE with KEY in "
+                        f"{', '.join(CAR_KEYS)}; sc periods joined by '+' (sc=15:3+25:2); "
+                        "unset keys take the common options above")
+    p.add_argument("--root", default=None, metavar="NS",
+                   help="root namespace of the run (default /fe_<race id>, unique per run so "
+                        "runs sharing a domain never cross-talk; '/' = none)")
+
+
+def add_live_args(p) -> None:
+    """--live and its server options (foxglove_bridge)."""
     p.add_argument("--live", action="store_true",
                    help="also start foxglove_bridge: the graph's topics live on a Foxglove "
                         "WebSocket server (open the URL in Foxglove with "
@@ -122,12 +138,6 @@ def register(sub) -> None:
     p.add_argument("--live-port", type=int, default=8765, help="port of the live server")
     p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
                    help="hold the race until a Foxglove client subscribes (at most S seconds)")
-    p.add_argument("--explain", action="store_true",
-                   help="print, per lap, what the strategist was trading (the reason it "
-                        "published with the command: margins, SC reserve, equivalence "
-                        "factors or cost-to-go, runner-up)")
-    p.add_argument("--quiet", action="store_true", help="print only the summary")
-    p.set_defaults(func=run)
 
 
 def cars_from_args(args) -> list[CarConfig] | None:
