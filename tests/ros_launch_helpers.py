@@ -6,8 +6,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from ros_helpers import wait_for
 
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
@@ -54,14 +55,7 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def wait_until(predicate, timeout: float, what: str, period: float = 0.05):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+wait_until = wait_for  # one polling helper for all the ROS tests (ros_helpers)
 
 
 def node_pid(launcher: subprocess.Popen, name: str, timeout: float = 60.0) -> int:
