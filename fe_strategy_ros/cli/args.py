@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.regulations import PRESETS, preset
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track, load_track
 from fe_strategy_ros.core.validation import ConfigError
@@ -28,17 +30,38 @@ def add_track_arg(p: argparse.ArgumentParser) -> None:
                    help="track YAML, or a name in config/tracks/ (default: marrakesh)")
 
 
+def add_regulations_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--regulations", default=None, metavar="PRESET",
+                   help=f"race format ({', '.join(PRESETS)}; default: the track file's "
+                        f"regulations section, else paper); see docs/regulations.md")
+
+
+def track_with_regulations(args) -> Track:
+    """The track of ``--track``, with ``--regulations`` (when given) replacing its own."""
+    track = load_track(args.track)
+    name = getattr(args, "regulations", None)
+    return track if name is None else track.with_changes(regulations=preset(name))
+
+
+def scenario_laps(track: Track) -> int:
+    """Laps a scenario's periods may lie on: the longest race the regulations allow."""
+    return race_rules.horizon_laps(track, track.regulations)
+
+
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t0", type=float, default=30.0, metavar="C",
                    help="initial battery temperature T0 [C] (default 30, the paper's DP case)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
+    p.add_argument("--fcy", type=parse_sc, action="append", default=[], metavar="START:LAPS",
+                   help="full-course-yellow period, repeatable (like --sc)")
 
 
 def track_and_scenario(args) -> tuple[Track, Scenario]:
-    track = load_track(args.track)
-    scen = Scenario(float(args.t0), tuple(sorted(args.sc))).validate(track.laps)
-    return track, scen
+    track = track_with_regulations(args)
+    scen = Scenario(float(args.t0), tuple(sorted(args.sc)),
+                    fcy_periods=tuple(sorted(getattr(args, "fcy", []) or [])))
+    return track, scen.validate(scenario_laps(track))
 
 
 def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:
@@ -60,7 +83,11 @@ def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:
 
 def summary_line(race: dict) -> str:
     status = "feasible" if race["feasible"] else f"INFEASIBLE ({race['infeasible_reason']})"
-    return (f"race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
+    regs = ""
+    if "laps_run" in race:
+        regs = (f"{race['laps_run']} laps ({race.get('regulations', 'paper')}), energy deducted "
+                f"{race.get('energy_deducted_kwh', 0.0):.2f} kWh, ")
+    return (f"{regs}race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
             f"final T {race['battery_temp_c'][-1]:.2f} C, {status}")
 
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 
 from fe_strategy_ros.cli.args import (
+    add_regulations_arg,
     add_scenario_args,
     add_track_arg,
     per_lap_table,
+    scenario_laps,
     summary_line,
     track_and_scenario,
 )
@@ -24,6 +26,7 @@ def register(sub) -> None:
                     "(Table 1, eq. 1-2) under a strategy that sees only the current state.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_track_arg(p)
+    add_regulations_arg(p)
     add_scenario_args(p)
     p.add_argument("--strategy", default="baseline",
                    help=f"strategy name ({', '.join(registry.names())})")
@@ -42,12 +45,20 @@ def run(args) -> int:
     if args.no_safety_layer:
         opts["safety_layer"] = False
     strategy = registry.make_strategy(args.strategy, track, **opts)
-    log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
+    batch = ScenarioBatch.from_scenarios([scen], scenario_laps(track))
+    log = simulate(track, batch, strategy)
     race = log.race(0)
-    race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods])
+    race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods],
+                fcy_periods=[list(p) for p in scen.fcy_periods])
     if not args.quiet:
         print(f"{track.name}: {scen.label()}, strategy {strategy.name}")
-        print(per_lap_table(race))
+        extra = None
+        if race["deductions"]:
+            marks = {d["after_lap"] - 1: f"{d['kwh']:.2f}" for d in race["deductions"]}
+            extra = {"rule kWh": [marks.get(k, "") for k in range(race["laps_run"])]}
+        print(per_lap_table(race, extra))
+        for d in race["deductions"]:
+            print(f"  after lap {d['after_lap']}: {d['kwh']:.2f} kWh, {d['why']}")
     print(summary_line(race))
     if args.json:
         write_json(args.json, race)

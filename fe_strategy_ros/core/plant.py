@@ -119,10 +119,13 @@ def lap_dynamics(track: Track, be_lap_kwh, thermal_mode, attack_on):
     return d_soc, d_temp, a_time * track.lap_time(be_lap_kwh, thermal_mode)
 
 
-def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) -> LapResult:
+def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0,
+             neutral: tuple | None = None) -> LapResult:
     """Drive lap ``state.lap + 1`` with ``cmd``; ``sc_lap`` marks races where the SC is out.
 
     ``weight`` is mu_SC(k) of eq. 3 for this lap (only the weighted cost uses it).
+    ``neutral = (energy_kwh, lap_time_s)`` replaces the track's SC lap (the regulations' SC or
+    FCY lap, :mod:`.race_rules`); ``None`` = the paper's SC lap.
     """
     b = state.batch
     lap = state.lap + 1
@@ -134,9 +137,10 @@ def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) 
     flags |= np.where(sc, CommandFlag.SAFETY_CAR, 0)
     d_soc, d_temp, t_lap = lap_dynamics(track, clean.be_lap_kwh, clean.thermal_mode, am == 2)
     scm = track.safety_car
-    d_soc = np.where(sc, -scm.energy_kwh_per_lap / track.battery_kwh, d_soc)
+    sc_e, sc_t = (scm.energy_kwh_per_lap, scm.lap_time_s) if neutral is None else neutral
+    d_soc = np.where(sc, -np.asarray(sc_e) / track.battery_kwh, d_soc)
     d_temp = np.where(sc, -scm.cooling_c_per_lap, d_temp)
-    t_lap = np.where(sc, scm.lap_time_s, t_lap)
+    t_lap = np.where(sc, sc_t, t_lap)
     new = replace(
         state, lap=lap, soc=state.soc + d_soc, battery_temp_c=state.battery_temp_c + d_temp,
         am_phase=phase, am_used=used, am_last=am, race_time_s=state.race_time_s + t_lap,
@@ -144,7 +148,7 @@ def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0) 
         energy_used_kwh=state.energy_used_kwh - d_soc * track.battery_kwh,
     )
     # On an SC lap the command is ignored: report what the lap actually did (energy drawn, TM 0).
-    applied = Command(np.where(sc, scm.energy_kwh_per_lap, clean.be_lap_kwh),
+    applied = Command(np.where(sc, sc_e, clean.be_lap_kwh),
                       np.where(sc, 0.0, clean.thermal_mode), am)
     return LapResult(new, applied, t_lap, flags)
 

@@ -16,31 +16,38 @@ from fe_strategy_ros.core.validation import ConfigError
 
 @dataclass(frozen=True)
 class Scenario:
-    """One race: ``t0_c`` and SC periods as ``(start_lap, laps)`` with 1-based laps."""
+    """One race: ``t0_c`` and SC periods as ``(start_lap, laps)`` with 1-based laps.
+
+    ``fcy_periods``: Full Course Yellow periods, the same way (issue 12); a neutralisation
+    like the SC with its own lap time (:mod:`.regulations`). Periods may not overlap.
+    """
 
     t0_c: float
     sc_periods: tuple[tuple[int, int], ...] = ()
     name: str = ""
+    fcy_periods: tuple[tuple[int, int], ...] = ()
 
     def sc_mask(self, laps: int) -> np.ndarray:
         """Boolean [laps]: True on laps run behind the SC (periods past the flag are cut)."""
-        mask = np.zeros(laps, dtype=bool)
-        for start, n in self.sc_periods:
-            mask[start - 1:min(start - 1 + n, laps)] = True
-        return mask
+        return _mask(self.sc_periods, laps)
+
+    def fcy_mask(self, laps: int) -> np.ndarray:
+        """Boolean [laps]: True on laps run under Full Course Yellow."""
+        return _mask(self.fcy_periods, laps)
 
     def label(self) -> str:
         if self.name:
             return self.name
         sc = ",".join(f"{s}-{s + n - 1}" for s, n in self.sc_periods) or "none"
-        return f"T0={self.t0_c:g}C SC={sc}"
+        fcy = ",".join(f"{s}-{s + n - 1}" for s, n in self.fcy_periods)
+        return f"T0={self.t0_c:g}C SC={sc}" + (f" FCY={fcy}" if fcy else "")
 
     def validate(self, laps: int) -> Scenario:
         """Raise naming the field when a period is outside the race or periods overlap."""
         if not np.isfinite(self.t0_c) or not -30.0 <= self.t0_c <= 80.0:
             raise ConfigError(f"t0_c = {self.t0_c!r}: out of range, expected a number in [-30, 80]")
         last_end = 0
-        for i, (start, n) in enumerate(sorted(self.sc_periods)):
+        for i, (start, n) in enumerate(sorted(self.sc_periods + self.fcy_periods)):
             if not 1 <= start <= laps:
                 raise ConfigError(f"sc_periods[{i}].start_lap = {start}: out of range, expected "
                                   f"an integer in [1, {laps}]")
@@ -54,6 +61,13 @@ class Scenario:
         return self
 
 
+def _mask(periods, laps: int) -> np.ndarray:
+    mask = np.zeros(laps, dtype=bool)
+    for start, n in periods:
+        mask[start - 1:min(start - 1 + n, laps)] = True
+    return mask
+
+
 def sc_weights(sc_mask: np.ndarray, mu_sc: float) -> np.ndarray:
     """mu_SC(k) of eq. 3: ``mu_sc`` for laps before the first SC period, 1 from then on."""
     sc_mask = np.atleast_2d(sc_mask)
@@ -64,19 +78,29 @@ def sc_weights(sc_mask: np.ndarray, mu_sc: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ScenarioBatch:
-    """A batch of scenarios as arrays: ``t0_c`` [B] and ``sc`` [B, laps]."""
+    """A batch of scenarios as arrays: ``t0_c`` [B], ``sc`` [B, laps] (SC laps) and ``fcy``
+    [B, laps] (FCY laps; ``None`` = none)."""
 
     t0_c: np.ndarray
     sc: np.ndarray
     scenarios: tuple[Scenario, ...] = ()
+    fcy: np.ndarray | None = None
 
     @classmethod
     def from_scenarios(cls, scenarios: list[Scenario], laps: int) -> ScenarioBatch:
         for s in scenarios:
             s.validate(laps)
+        fcy = None
+        if any(s.fcy_periods for s in scenarios):
+            fcy = np.array([s.fcy_mask(laps) for s in scenarios], dtype=bool).reshape(-1, laps)
         return cls(np.array([s.t0_c for s in scenarios], dtype=float),
                    np.array([s.sc_mask(laps) for s in scenarios], dtype=bool).reshape(-1, laps),
-                   tuple(scenarios))
+                   tuple(scenarios), fcy)
+
+    @property
+    def fcy_or_none(self) -> np.ndarray:
+        """FCY mask, all False when the batch has none."""
+        return np.zeros_like(self.sc) if self.fcy is None else self.fcy
 
     @property
     def batch(self) -> int:
@@ -88,7 +112,8 @@ class ScenarioBatch:
     def repeat(self, n: int) -> ScenarioBatch:
         """Tile the batch n times (scenario-major inside each tile): used by the PSO."""
         return ScenarioBatch(np.tile(self.t0_c, n), np.tile(self.sc, (n, 1)),
-                             self.scenarios * n)
+                             self.scenarios * n,
+                             None if self.fcy is None else np.tile(self.fcy, (n, 1)))
 
 
 PAPER_T0_C = (22.0, 26.0, 30.0)

@@ -11,6 +11,7 @@ import yaml
 
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.laptime import LapTimeTable
+from fe_strategy_ros.core.regulations import PRESETS, Regulations, regulations_from_dict
 from fe_strategy_ros.core.validation import ConfigError, number, read_yaml, require, vector
 from fe_strategy_ros.core.validation import array as num_array
 
@@ -63,6 +64,7 @@ class Track:
     lap_time: LapTimeTable
     description: str = ""
     source: str = ""
+    regulations: Regulations = PRESETS["paper"]  # race format (issue 12); paper = Table 3
 
     def with_changes(self, **kwargs: Any) -> Track:
         """A copy with some fields replaced (used by the model fit)."""
@@ -147,6 +149,7 @@ def track_from_dict(d: Any) -> Track:
         thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
         attack=attack, safety_car=safety,
         lap_time=LapTimeTable(be_bp, tm_bp, times),
+        regulations=regulations_from_dict(d.get("regulations")),
     )
 
 
@@ -180,7 +183,19 @@ def track_to_dict(track: Track) -> dict[str, Any]:
             "thermal_mode": [round(float(x), 6) for x in lt.thermal_mode],
             "lap_time_s": [[round(float(x), 4) for x in row] for row in np.asarray(lt.lap_time_s)],
         },
+        **({} if track.regulations == PRESETS["paper"] else
+           {"regulations": regulations_to_dict(track.regulations)}),
     }
+
+
+def regulations_to_dict(regs: Regulations) -> dict[str, Any]:
+    """The preset a regulations value started from, plus every field that differs."""
+    base = PRESETS.get(regs.name.split("+")[0], PRESETS["paper"])
+    out: dict[str, Any] = {"preset": base.name}
+    for key, value in regs.as_dict().items():
+        if key != "name" and value != getattr(base, key):
+            out[key] = value
+    return out
 
 
 def track_yaml(track: Track, header: str = "", extra: dict[str, Any] | None = None) -> str:

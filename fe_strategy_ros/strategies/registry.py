@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.race import Strategy
+from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
@@ -18,11 +20,21 @@ def register(name: str, factory: Callable[..., Strategy]) -> None:
     FACTORIES[name] = factory
 
 
-def make_strategy(name: str, track: Track, **options) -> Strategy:
+def make_strategy(name: str, track: Track, regulations: Regulations | None = None,
+                  **options) -> Strategy:
+    """Build ``name`` for ``track``; under regulations other than the paper's (default: the
+    track's) the strategist plans on :func:`~.race_rules.planning_track` and is wrapped in
+    :class:`~.regulated.PlanningFrameStrategy`."""
     _load_optional()
     if name not in FACTORIES:
         raise KeyError(f"unknown strategy {name!r}; choose from {sorted(FACTORIES)}")
-    return FACTORIES[name](track, **options)
+    regs = regulations or track.regulations
+    if regs.is_paper:
+        return FACTORIES[name](track, **options)
+    from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
+
+    plan = race_rules.planning_track(track, regs)
+    return PlanningFrameStrategy(FACTORIES[name](plan, **options), plan)
 
 
 def names() -> list[str]:

@@ -1,0 +1,56 @@
+"""Strategists under any regulations (issue 12): plan on a fixed-lap track, aligned on the laps
+still to run.
+
+Every strategist of the registry is built for a fixed number of laps (its value or equivalence
+tables are indexed by lap). Under a timed or extended race the distance is only known so far
+(:meth:`~fe_strategy_ros.core.race_rules.RuleState.laps_left_estimate`); the adapter hands the
+strategist the lap of its planning track that leaves as many laps to go
+(:func:`~fe_strategy_ros.core.race_rules.planning_track`: the nominal distance, and the SC lap
+energy the rules cost on average). Races of a batch on different planning laps are decided in
+groups. Attack-mode rules are still checked by the plant on the real lap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fe_strategy_ros.core.plant import Command, PlantState
+from fe_strategy_ros.core.race import Observation, Strategy
+from fe_strategy_ros.core.track import Track
+
+_STATE_FIELDS = ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
+                 "am_last", "race_time_s", "weighted_cost_s", "energy_used_kwh")
+
+
+def take_state(state: PlantState, idx: np.ndarray, lap: int) -> PlantState:
+    """The races ``idx`` of a batched state, as after ``lap`` laps."""
+    return PlantState(lap=lap, **{f: getattr(state, f)[idx] for f in _STATE_FIELDS})
+
+
+class PlanningFrameStrategy:
+    """Wraps ``inner`` (built for ``plan_track``) for races whose distance is not fixed."""
+
+    def __init__(self, inner: Strategy, plan_track: Track):
+        self.inner, self.plan_track = inner, plan_track
+        self.name = getattr(inner, "name", type(inner).__name__)
+
+    def planning_lap(self, obs: Observation) -> np.ndarray:
+        """Lap of the planning track with the same laps to go (1..its laps), per race."""
+        n = self.plan_track.laps
+        left = np.broadcast_to(np.asarray(obs.total_laps) - obs.lap + 1, (obs.state.batch,))
+        return np.clip(n - left + 1, 1, n).astype(np.int64)
+
+    def decide(self, track: Track, obs: Observation) -> Command:
+        b = obs.state.batch
+        mapped = self.planning_lap(obs)
+        sc_now = np.broadcast_to(np.asarray(obs.sc_now, dtype=bool), (b,))
+        be, tm, am = np.zeros(b), np.zeros(b), np.zeros(b, dtype=np.int64)
+        for m in np.unique(mapped):
+            idx = np.flatnonzero(mapped == m)
+            sub = Observation(int(m), self.plan_track.laps, take_state(obs.state, idx, int(m) - 1),
+                              sc_now[idx])
+            cmd = self.inner.decide(self.plan_track, sub)
+            be[idx] = np.broadcast_to(np.asarray(cmd.be_lap_kwh, float), idx.shape)
+            tm[idx] = np.broadcast_to(np.asarray(cmd.thermal_mode, float), idx.shape)
+            am[idx] = np.broadcast_to(np.asarray(cmd.attack_mode), idx.shape)
+        return Command(be, tm, am)
