@@ -7,9 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fe_strategy_ros.core import attack
+from fe_strategy_ros.core import attack, race_rules
 from fe_strategy_ros.core.plant import Command, PlantState, initial_state, lap_dynamics, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, RaceLog, simulate
+from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp.grid import DPGrid
@@ -32,6 +33,7 @@ class DPResult:
     attack_mode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     log: RaceLog | None = None
     tables: ValueTables | None = None
+    extra: dict = field(default_factory=dict)  # regulations: laps run, candidates tried
 
     @property
     def resim_gap_pct(self) -> float:
@@ -44,6 +46,7 @@ class DPResult:
         if self.feasible:
             out.update(race_time_s=self.race_time_s, weighted_cost_s=self.weighted_cost_s,
                        dp_value_s=self.value_s, resim_gap_pct=self.resim_gap_pct)
+        out.update(self.extra)
         return out
 
 
@@ -101,7 +104,9 @@ def forward(tables: ValueTables, refine: int = 1) -> tuple[np.ndarray, np.ndarra
     for k in range(n):
         sc_now = tables.sc[k:k + 1]
         cmd = best_command(tables, k, state, sc_now, refine)
-        res = lap_step(track, state, cmd, sc_now, tables.weights[k])
+        plan = tables.plan
+        neutral = None if plan is None else (plan.energy_kwh[k:k + 1], plan.time_s[k:k + 1])
+        res = lap_step(track, state, cmd, sc_now, tables.weights[k], neutral)
         state = res.state
         be[k], tm[k], am[k] = cmd.be_lap_kwh[0], cmd.thermal_mode[0], res.applied.attack_mode[0]
     return be, tm, am
@@ -124,13 +129,21 @@ def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          keep_tables: bool = False, refine: int = 4) -> DPResult:
+          keep_tables: bool = False, refine: int = 4,
+          regulations: Regulations | None = None) -> DPResult:
     """Clairvoyant DP optimum of eq. 3 for one scenario, re-simulated through the plant.
 
     The backward pass runs on ``grid``; the forward pass picks each lap's command from a
     control set ``refine`` times finer (``refine=1``: the grid's own controls, as DPM does).
+    ``regulations`` (default: the track's) other than the paper's: :mod:`.regulated`.
     """
     grid = DPGrid.parse(grid)
+    regs = regulations or track.regulations
+    if not regs.is_paper or scenario.fcy_periods:
+        from fe_strategy_ros.solvers.dp.regulated import solve_regulated
+
+        scenario.validate(race_rules.horizon_laps(track, regs))
+        return solve_regulated(track, scenario, regs, grid, refine, keep_tables)
     scenario.validate(track.laps)
     t_start = time.perf_counter()
     tables = backward(track, scenario, grid)

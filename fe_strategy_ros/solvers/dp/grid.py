@@ -61,6 +61,18 @@ GRID_PRESETS = {
 
 
 @dataclass(frozen=True)
+class LapPlan:
+    """Clairvoyant neutralisation of one race under some regulations (issue 12): which laps
+    run neutralised, the energy each draws (a deduction at a restart included) and its time.
+    ``None`` in the solver = the paper's SC laps from the scenario and the track."""
+
+    neutral: np.ndarray  # [laps] bool
+    energy_kwh: np.ndarray  # [laps] energy drawn on a neutralised lap
+    time_s: np.ndarray  # [laps] its lap time
+    weights: np.ndarray  # [laps] mu_SC(k) of eq. 3 (ones outside the paper)
+
+
+@dataclass(frozen=True)
 class StateBoxes:
     """Per-lap node layout. Index k = laps completed (0..N).
 
@@ -102,7 +114,7 @@ class StateBoxes:
 
 
 def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
-                temp_floor_c: float | None = None) -> StateBoxes:
+                temp_floor_c: float | None = None, plan: LapPlan | None = None) -> StateBoxes:
     """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant).
 
     SOC: the spacing of ``n_soc`` points over [0, 1], nodes from the lap's energy floor up to
@@ -114,9 +126,10 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     nodes down to ``temp_floor_c``.
     """
     n = track.laps
-    sc = scenario.sc_mask(n)
+    sc = scenario.sc_mask(n) if plan is None else plan.neutral
     scm = track.safety_car
-    lap_energy_min = np.where(sc, scm.energy_kwh_per_lap, track.be_lap_min_kwh)
+    sc_energy = scm.energy_kwh_per_lap if plan is None else plan.energy_kwh
+    lap_energy_min = np.where(sc, sc_energy, track.be_lap_min_kwh)
     heat_min = np.where(sc, -scm.cooling_c_per_lap,
                         track.temp_rise_c_per_lap * track.thermal_base ** track.thermal_mode_max)
     # energy still needed after k laps: laps k+1..N (index k..N-1)

@@ -19,7 +19,7 @@ from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.plant import lap_dynamics
 from fe_strategy_ros.core.scenarios import Scenario, sc_weights
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.grid import DPGrid, StateBoxes, state_boxes
+from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan, StateBoxes, state_boxes
 
 SNAP = 1e-9  # shifts within this of an integer are treated as integers
 
@@ -40,6 +40,7 @@ class ValueTables:
     phases: int
     activations: int
     soc_reserve: np.ndarray | None = None  # extra SOC kept above the floor by the policy
+    plan: LapPlan | None = None  # neutralised laps under the regulations (None: the paper's)
 
     def __post_init__(self):
         if self.soc_reserve is None:
@@ -154,26 +155,28 @@ class LapProblem:
 
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
-             temp_floor_c: float | None = None) -> ValueTables:
+             temp_floor_c: float | None = None, plan: LapPlan | None = None) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
-    maps nodes onto nodes, so it needs no interpolation.
+    maps nodes onto nodes, so it needs no interpolation. ``plan`` replaces the paper's SC laps
+    by the regulations' neutralised laps (:class:`.grid.LapPlan`).
     """
     n = track.laps
-    boxes = state_boxes(track, scenario, grid, temp_floor_c)
-    sc = scenario.sc_mask(n)
-    weights = sc_weights(sc, track.safety_car.weight_before)[0]
+    boxes = state_boxes(track, scenario, grid, temp_floor_c, plan)
+    sc = scenario.sc_mask(n) if plan is None else plan.neutral
+    weights = sc_weights(sc, track.safety_car.weight_before)[0] if plan is None else plan.weights
+    sc_time = np.full(n, track.safety_car.lap_time_s) if plan is None else plan.time_s
     prob = LapProblem(track, grid, boxes)
     value = [None] * (n + 1)
     value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
     for k in range(n - 1, -1, -1):
         if sc[k]:
-            value[k] = weights[k] * track.safety_car.lap_time_s + value[k + 1][prob.sc_target]
+            value[k] = weights[k] * sc_time[k] + value[k + 1][prob.sc_target]
         else:
             value[k] = prob.racing_lap(k, value[k + 1], weights[k])
     return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
-                       prob.n_ph, track.attack.max_activations)
+                       prob.n_ph, track.attack.max_activations, plan=plan)
 
 
 def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,

@@ -1,0 +1,176 @@
+"""The clairvoyant DP under any regulations (issue 12).
+
+Clairvoyant: the neutralised laps are known. Under a fixed or extended distance (paper, gen3)
+the race length follows from the scenario alone. Under a timed race it depends on the lap
+times chosen, since the leader's clock (our car) decides when the last lap starts. The
+formulation (docs/regulations.md): for each candidate lap count N, from the most laps any pace
+allows down to the fewest, solve the fixed-N DP (the paper's DP, with the restarts'
+deductions as energy drawn on each period's last lap) and re-simulate its controls under the
+real rules; keep the first N whose re-simulated race runs exactly N laps and finishes. The
+objective is lexicographic: the most laps, then the least race time (a timed race is won on
+distance; minimising time alone would make a car dawdle to lose a lap). The deductions that
+depend on the clock (s7 cut-off) are planned from a nominal clock and re-planned once from the
+re-simulated one when they differ. Each candidate is one fixed-N DP (0.3 s on the paper grid),
+and only 2-3 lap counts are possible.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate_regulated
+from fe_strategy_ros.core.regulations import PRESETS, Regulations
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan
+
+
+def neutral_masks(scenario: Scenario, laps: int) -> tuple[np.ndarray, np.ndarray]:
+    fcy = scenario.fcy_mask(laps)
+    return scenario.sc_mask(laps) | fcy, fcy
+
+
+def lap_plan(track: Track, scenario: Scenario, regs: Regulations, n: int,
+             clock_s: np.ndarray) -> LapPlan:
+    """Neutralised laps of an ``n``-lap race and what each costs; ``clock_s[k]`` = the
+    leader's clock after lap k+1 (for the s7 cut-off)."""
+    neutral, fcy = neutral_masks(scenario, n)
+    energy = np.array(race_rules.neutral_lap_energy_kwh(track, regs, fcy), dtype=float)
+    t = np.array(race_rules.neutral_lap_time_s(track, regs, fcy), dtype=float)
+    if regs.energy_rule == "full_minutes_at_restart":
+        rate = race_rules.deduction_rate(track, regs)
+        k = 0
+        while k < n:
+            if not neutral[k]:
+                k += 1
+                continue
+            j = k
+            while j + 1 < n and neutral[j + 1]:
+                j += 1
+            minutes = np.floor(t[k:j + 1].sum() / 60.0 + 1e-9)
+            late = regs.deduction_cutoff_s is not None and \
+                clock_s[j] > regs.deduction_cutoff_s + 1e-9
+            if j < n - 1 and not late:  # a restart follows, before the cut-off
+                energy[j] += rate * minutes
+            k = j + 1
+    return LapPlan(neutral, energy, t, np.ones(n))
+
+
+def lap_count_range(track: Track, scenario: Scenario, regs: Regulations) -> tuple[int, int]:
+    """Fewest and most laps the race can run (slowest and fastest constant green pace)."""
+    if regs.length_rule == "fixed_laps":
+        n = race_rules.base_laps(track, regs)
+        return n, n
+    h = race_rules.horizon_laps(track, regs)
+    neutral, fcy = neutral_masks(scenario, h)
+    lt = track.lap_time.lap_time_s
+    paces = np.array([float(np.max(lt)), float(np.min(lt)) * track.attack.time_mult])
+    rules = race_rules.RuleState(track, regs, paces.size)
+    t_n = race_rules.neutral_lap_time_s(track, regs, fcy)
+    for k in range(h):
+        nxt = np.full(paces.size, neutral[k + 1] if k + 1 < h else False)
+        rules.after_lap(k + 1, np.where(neutral[k], t_n[k], paces), np.full(2, neutral[k]),
+                        np.full(2, fcy[k]), nxt)
+    return int(rules.laps_run[0]), int(rules.laps_run[1])
+
+
+def nominal_clock(track: Track, scenario: Scenario, regs: Regulations, n: int) -> np.ndarray:
+    neutral, fcy = neutral_masks(scenario, n)
+    green = regs.leader_lap_time_s or race_rules.nominal_lap_time_s(track)
+    return np.cumsum(np.where(neutral, race_rules.neutral_lap_time_s(track, regs, fcy), green))
+
+
+def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am):
+    """The DP's controls (padded to the longest race) through the regulated plant."""
+    h = race_rules.horizon_laps(track, regs)
+    pad = h - be.size
+    ctrl = [np.concatenate([x, np.full(pad, fill)]) for x, fill in
+            ((be, track.be_lap_min_kwh), (tm, track.thermal_mode_max), (am, 0))]
+    batch = ScenarioBatch.from_scenarios([scenario], h)
+    return simulate_regulated(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regs)
+
+
+def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
+                    refine: int = 4, keep_tables: bool = False):
+    """Clairvoyant optimum under ``regs``: a :class:`~.forward.DPResult` whose ``extra`` says
+    the laps run and every candidate lap count tried. Every candidate's controls are a real
+    race once re-simulated (a plan for N laps may run N - 1 when it is too slow); the best
+    finished race wins: most laps, then least time."""
+    from fe_strategy_ros.solvers.dp.forward import DPResult
+
+    t_start = time.perf_counter()
+    n_lo, n_hi = lap_count_range(track, scenario, regs)
+    if regs.length_rule == "laps_plus_neutralised":
+        n_lo = n_hi = _extended_laps(track, scenario, regs)
+    tried, best, reason = [], None, ""
+    for n in range(n_hi, n_lo - 1, -1):
+        out = _candidate(track, scenario, regs, grid, refine, n)
+        tried.append(out["entry"])
+        if "log" not in out:
+            reason = reason or out["reason"]
+            continue
+        log = out["log"]
+        key = (-int(log.laps_run[0]), float(log.race_time_s[0]))
+        if log.feasible[0] and (best is None or key < best[0]):
+            best = (key, out)
+        reason = reason or log.reasons[0]
+    elapsed = time.perf_counter() - t_start
+    if best is None:
+        res = DPResult(False, reason or "no consistent lap count", grid, elapsed)
+        res.extra = {"regulations": regs.name, "candidates": tried}
+        return res
+    o = best[1]
+    log = o["log"]
+    res = DPResult(True, "", grid, elapsed, o["v0"], float(log.race_time_s[0]),
+                   float(log.weighted_cost_s[0]), o["be"], o["tm"], o["am"], log,
+                   o["tables"] if keep_tables else None)
+    res.extra = {"laps": int(log.laps_run[0]), "planned_laps": o["entry"]["laps"],
+                 "regulations": regs.name, "candidates": tried}
+    return res
+
+
+def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
+               refine: int, n: int) -> dict:
+    """The fixed-``n`` DP under the rules' deductions, re-simulated under the real rules."""
+    from fe_strategy_ros.solvers.dp.forward import forward, infeasibility
+    from fe_strategy_ros.solvers.dp.solver import backward
+
+    track_n = track.with_changes(laps=n, regulations=PRESETS["paper"])
+    clock = nominal_clock(track, scenario, regs, n)
+    for _replan in range(3):
+        plan = lap_plan(track, scenario, regs, n, clock)
+        tables = backward(track_n, scenario, grid, plan=plan)
+        v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
+        if not np.isfinite(v0):
+            return {"entry": {"laps": n, "outcome": "infeasible"},
+                    "reason": infeasibility(track_n, scenario, tables)}
+        be, tm, am = forward(tables, refine)
+        log = resimulate(track, scenario, regs, be, tm, am)
+        ran = int(log.laps_run[0])
+        sc = log.safety_car[0, :ran]
+        drawn = log.deduction_kwh[0, :ran][sc].sum() + \
+            track.safety_car.drive_energy_kwh_per_lap * sc.sum()
+        if ran != n or abs(plan.energy_kwh[plan.neutral].sum() - drawn) < 1e-6:
+            break
+        clock = np.cumsum(log.lap_time_s[0, :n])  # the cut-off moved: re-plan on the clock
+    entry = {"laps": n, "laps_run": ran, "feasible": bool(log.feasible[0]),
+             "race_time_s": float(log.race_time_s[0])}
+    return {"entry": entry, "log": log, "be": be, "tm": tm, "am": am, "v0": v0,
+            "tables": tables}
+
+
+def _extended_laps(track: Track, scenario: Scenario, regs: Regulations) -> int:
+    """gen3 distance: base laps plus the neutralised laps run within it (a fixed point)."""
+    base = race_rules.base_laps(track, regs)
+    cap = base if regs.max_added_laps is None else regs.max_added_laps
+    neutral, _ = neutral_masks(scenario, race_rules.horizon_laps(track, regs))
+    n = base
+    for _ in range(len(neutral)):
+        nxt = base + min(int(neutral[:n].sum()), cap)
+        if nxt == n:
+            break
+        n = nxt
+    return n
