@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    add_regulations_arg,
     add_scenario_args,
     add_track_arg,
     per_lap_table,
@@ -30,6 +31,7 @@ def register(sub) -> None:
                     "DIR/result.json, DIR/race.mcap and DIR/race.png. Exit code 1 when the "
                     "scenario is infeasible (the reason names the constraint).")
     add_track_arg(p)
+    add_regulations_arg(p)
     add_scenario_args(p)
     p.add_argument("--grid", default="paper",
                    help=f"preset ({', '.join(GRID_PRESETS)}) or BE,SOC,T,TM point counts")

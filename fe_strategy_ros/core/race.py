@@ -41,6 +41,11 @@ class Observation:
         return self.total_laps - self.lap + 1
 
 
+#: RuleEvent bits that concern the SC/FCY energy rule (the race dict's ``deductions``)
+ENERGY_EVENTS = (RuleEvent.DEDUCTED | RuleEvent.WAIVED_RACE_ENDED | RuleEvent.WAIVED_LATE
+                 | RuleEvent.SC_LAP_ENERGY)
+
+
 class Strategy(Protocol):
     """Maps the (batched) observation to a command for the coming lap."""
 
@@ -99,8 +104,11 @@ class RaceLog:
             "laps_run": n,
             "energy_deducted_kwh": float(ded.sum()),
             "deductions": [{"after_lap": k + 1, "kwh": float(ded[k]),
-                            "why": RuleEvent.describe(ev[k])}
-                           for k in range(n) if ev[k]],
+                            "at_restart": bool(ev[k] & RuleEvent.DEDUCTED),
+                            "why": RuleEvent.describe(ev[k] & ENERGY_EVENTS)}
+                           for k in range(n) if ev[k] & ENERGY_EVENTS],
+            "rule_log": [{"after_lap": k + 1, "events": int(ev[k]),
+                          "why": RuleEvent.describe(ev[k])} for k in range(n) if ev[k]],
             "rule_events": [int(x) for x in ev],
             "full_course_yellow": [bool(x) for x in self.fcy[i, :n]],
             **{k: float(v[i]) for k, v in self.extra.items()},

@@ -73,13 +73,22 @@ def am_phase_from_msg(track: Track, attack_laps_left: int) -> int:
 
 def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: bool,
                  sc_last: bool = False, lap_time_s: float = 0.0, applied: Command | None = None,
-                 flags: int = 0, note: str = "") -> CarState:
-    """CarState for a batch-of-one plant state after ``state.lap`` laps."""
+                 flags: int = 0, note: str = "", total_laps: int | None = None,
+                 energy_deducted_kwh: float = 0.0) -> CarState:
+    """CarState for a batch-of-one plant state after ``state.lap`` laps.
+
+    ``total_laps``: the race distance as known so far (default: the track's fixed laps);
+    ``energy_deducted_kwh``: what the regulations' SC/FCY energy rule has taken so far.
+    """
     msg = CarState()
     msg.header.stamp = stamp_from_ns(stamp_ns)
     msg.header.frame_id = "race"
     msg.lap_completed = int(state.lap)
-    msg.total_laps = int(track.laps)
+    total = int(track.laps if total_laps is None else total_laps)
+    msg.total_laps = total
+    msg.laps_remaining = max(total - int(state.lap), 0)
+    msg.energy_deducted_kwh = float(energy_deducted_kwh)
+    msg.regulations = track.regulations.name
     msg.soc = float(state.soc[0])
     msg.battery_temp_c = float(state.battery_temp_c[0])
     msg.battery_temp_start_c = float(state.battery_temp_start_c[0])
@@ -96,7 +105,7 @@ def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: boo
         msg.last_thermal_mode = float(applied.thermal_mode[0])
     msg.command_flags = int(flags)
     msg.command_note = note
-    msg.race_finished = state.lap >= track.laps
+    msg.race_finished = state.lap >= total
     return msg
 
 
@@ -175,6 +184,11 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     flags = race.get("command_flags") or [0] * n
     dec = race.get("decision_time_s") or [0.0] * n
     times = np.concatenate([[0.0], np.cumsum(race["lap_time_s"])])
+    applied_rule = np.zeros(n)  # energy the rules took after each lap (not the paper's SC lap)
+    for d in race.get("deductions") or []:
+        if d.get("at_restart"):
+            applied_rule[d["after_lap"] - 1] += d["kwh"]
+    deducted = np.concatenate([[0.0], np.cumsum(applied_rule)])
     state = plant.initial_state(track, temp[0], soc_start=soc[0])
     out = []
     for k in range(n + 1):
@@ -197,7 +211,8 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
         out.append((CAR_STATE, state_to_msg(
             track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
             lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0, applied=applied,
-            flags=int(flags[k - 1]) if k else 0), stamp))
+            flags=int(flags[k - 1]) if k else 0, total_laps=n,
+            energy_deducted_kwh=float(deducted[k])), stamp))
     res = RaceResult(total_laps=n, race_time_s=float(race["race_time_s"]),
                      weighted_cost_s=float(race.get("weighted_cost_s", race["race_time_s"])),
                      feasible=bool(race["feasible"]),

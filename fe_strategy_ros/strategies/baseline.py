@@ -23,7 +23,7 @@ class EvenSpreadStrategy:
 
     def decide(self, track: Track, obs: Observation) -> Command:
         st = obs.state
-        laps_left = max(obs.laps_left, 1)
+        laps_left = np.maximum(obs.laps_left, 1)  # an array under a timed race
         energy_kwh = st.soc * track.battery_kwh - self.reserve_kwh
         be = np.clip(energy_kwh / laps_left, track.be_lap_min_kwh, track.be_lap_max_kwh)
         headroom_c = track.battery_temp_max_c - st.battery_temp_c

@@ -11,7 +11,10 @@ uint32 FLAG_SAFETY_CAR=64     # command ignored because the lap ran under safety
 
 std_msgs/Header header        # stamp = time the state was produced (sim or wall clock)
 uint16 lap_completed          # laps completed, 0 = before the start
-uint16 total_laps             # laps in the race
+uint16 total_laps             # laps in the race (as known so far: timed/extended races can change it)
+uint16 laps_remaining         # laps still to run as known so far (total_laps - lap_completed)
+float64 energy_deducted_kwh   # energy the regulations have taken so far (SC/FCY energy rule), kWh
+string regulations            # race format preset: paper, s6, s7, s8, gen3 (docs/regulations.md)
 float64 soc                   # battery state of charge, 0..1 (fraction, 1 = full)
 float64 battery_temp_c        # battery temperature, degC
 float64 battery_temp_start_c  # battery temperature at the start of the race [C]

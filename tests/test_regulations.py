@@ -1,0 +1,155 @@
+"""Race formats as the rules were (issue 12): presets, loader, rule bookkeeping, simulator, DP."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.race import simulate, simulate_regulated
+from fe_strategy_ros.core.regulations import PRESETS, RuleEvent, preset, regulations_from_dict
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
+from fe_strategy_ros.core.track import load_track, track_from_dict, track_to_dict
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
+
+SC_LAP_S = 112.91
+
+
+@pytest.fixture(scope="module")
+def track():
+    return load_track("marrakesh")
+
+
+def run(track, regs, scenarios, strategy=None):
+    regs = preset(regs) if isinstance(regs, str) else regs
+    h = race_rules.horizon_laps(track, regs)
+    batch = ScenarioBatch.from_scenarios(scenarios, h)
+    return simulate(track, batch, strategy or EvenSpreadStrategy(), regs)
+
+
+def test_presets_and_overrides_validated_field_by_field():
+    assert set(PRESETS) == {"paper", "s6", "s7", "s8", "gen3"}
+    assert PRESETS["paper"].is_paper and not PRESETS["s6"].is_paper
+    r = regulations_from_dict({"preset": "s6", "race_duration_s": 1800, "leader_lap_time_s": 81})
+    assert r.length_rule == "timed" and r.race_duration_s == 1800.0 and r.name == "s6+custom"
+    with pytest.raises(ConfigError, match="regulations.laps_total: unknown key"):
+        regulations_from_dict({"preset": "s6", "laps_total": 3})
+    with pytest.raises(ConfigError, match=r"regulations.extra_laps = -1: out of range"):
+        regulations_from_dict({"preset": "s6", "extra_laps": -1})
+    with pytest.raises(ConfigError, match="regulations.preset = 's9': unknown"):
+        regulations_from_dict({"preset": "s9"})
+    with pytest.raises(ConfigError, match="regulations.energy_rule = 'x'"):
+        regulations_from_dict({"energy_rule": "x"})
+
+
+def test_track_file_regulations_section_round_trips(track):
+    d = track_to_dict(track)
+    assert "regulations" not in d  # the paper preset is the default, not written
+    d["regulations"] = {"preset": "s7", "fcy_lap_time_s": 214.0}
+    t2 = track_from_dict(yaml.safe_load(yaml.safe_dump(d)))
+    assert t2.regulations.deduction_cutoff_s == 2400.0 and t2.regulations.fcy_lap_time_s == 214.0
+    assert track_from_dict(track_to_dict(t2)).regulations == t2.regulations
+    d["regulations"] = {"preset": "s7", "bogus": 1}
+    with pytest.raises(ConfigError, match="regulations.bogus"):
+        track_from_dict(d)
+
+
+def test_regulated_loop_under_paper_rules_equals_the_paper_loop(track):
+    scens = paper_scenarios()
+    batch = ScenarioBatch.from_scenarios(scens, track.laps)
+    a = simulate(track, batch, EvenSpreadStrategy())
+    b = simulate_regulated(track, batch, EvenSpreadStrategy(), PRESETS["paper"])
+    np.testing.assert_array_equal(a.race_time_s, b.race_time_s)
+    np.testing.assert_array_equal(a.soc, b.soc)
+    assert (b.laps_run == 35).all() and a.feasible.tolist() == b.feasible.tolist()
+
+
+def test_s6_timed_race_length_and_full_minute_deduction(track):
+    log = run(track, "s6", [Scenario(30.0), Scenario(30.0, ((10, 3),))])
+    assert log.laps_run.tolist() == [35, 34]  # 45 min + 1 lap; the SC shortens the race
+    assert log.deduction_kwh[0].sum() == 0.0
+    # 3 SC laps = 338.7 s = 5 full minutes -> 5 kWh, applied after lap 12 (the restart)
+    assert log.deduction_kwh[1, 11] == pytest.approx(5.0)
+    assert log.rule_events[1, 11] & RuleEvent.DEDUCTED
+    clock = np.cumsum(log.lap_time_s[1, :34])
+    assert clock[32] >= 2700.0 > clock[31]  # lap 33 passes 45:00, lap 34 is the +1
+    race = log.race(1)
+    assert race["laps_run"] == 34 and race["energy_deducted_kwh"] == pytest.approx(5.0)
+    assert len(race["lap_time_s"]) == 34 and len(race["soc"]) == 35
+
+
+def test_no_deduction_when_the_race_ends_neutralised(track):
+    log = run(track, "s6", [Scenario(26.0, ((32, 5),))])
+    n = int(log.laps_run[0])
+    assert log.safety_car[0, n - 1] and log.deduction_kwh[0].sum() == 0.0
+    assert log.rule_events[0, n - 1] & RuleEvent.WAIVED_RACE_ENDED
+
+
+def test_s7_waives_a_period_ending_after_40_minutes(track):
+    scen = [Scenario(26.0, ((5, 2), (29, 3)))]
+    s6, s7 = run(track, "s6", scen), run(track, "s7", scen)
+    assert s6.deduction_kwh[0].sum() == pytest.approx(3.0 + 5.0)
+    assert s7.deduction_kwh[0].sum() == pytest.approx(3.0)
+    assert (s7.rule_events[0] & RuleEvent.WAIVED_LATE).any()
+
+
+def test_s8_extra_time_and_its_cutoff(track):
+    log = run(track, "s8", [Scenario(26.0, ((10, 3),)), Scenario(26.0, ((31, 3),))])
+    assert log.deduction_kwh.sum() == 0.0
+    assert log.extra["extra_time_s"][0] == pytest.approx(5 * 45.0)  # 5 full minutes
+    assert log.extra["extra_time_s"][1] == 0.0  # after the 40th minute: nothing
+    s6 = run(track, "s6", [Scenario(26.0, ((10, 3),))])
+    assert log.laps_run[0] > s6.laps_run[0]
+
+
+def test_gen3_adds_a_lap_per_neutralised_lap_and_fcy_has_its_own_lap_time(track):
+    t = track.with_changes(regulations=regulations_from_dict({"preset": "gen3",
+                                                              "fcy_lap_time_s": 200.0}))
+    log = run(t, t.regulations, [Scenario(26.0, ((10, 3),), fcy_periods=((20, 2),))])
+    assert log.laps_run[0] == 35 + 5 and log.deduction_kwh.sum() == 0.0
+    assert log.lap_time_s[0, 19] == 200.0 and log.lap_time_s[0, 9] == SC_LAP_S
+    assert log.fcy[0, 19:21].all() and not log.fcy[0, 9]
+
+
+def test_races_of_one_batch_end_on_different_laps_as_if_run_alone(track):
+    scens = [Scenario(22.0), Scenario(30.0, ((3, 4),)), Scenario(26.0, ((20, 2), (28, 3)))]
+    together = run(track, "s6", scens)
+    for i, s in enumerate(scens):
+        alone = run(track, "s6", [s])
+        assert together.laps_run[i] == alone.laps_run[0]
+        assert together.race_time_s[i] == pytest.approx(alone.race_time_s[0], abs=1e-9)
+
+
+def test_dp_under_s6_is_consistent_and_no_worse_than_the_baseline(track):
+    from fe_strategy_ros.solvers.dp import solve
+
+    scen = Scenario(30.0, ((10, 3),))
+    res = solve(track, scen, "coarse", regulations=preset("s6"))
+    base = run(track, "s6", [scen])
+    assert res.feasible and res.extra["laps"] == int(res.log.laps_run[0]) == 34
+    assert res.log.deduction_kwh[0].sum() == pytest.approx(5.0)
+    assert base.laps_run[0] == 34 and res.race_time_s <= base.race_time_s[0] + 1e-6
+
+
+@pytest.mark.parametrize("regs", ["s6", "gen3"])
+def test_every_strategist_runs_and_finishes_under_the_presets(track, regs):
+    scen = [Scenario(28.0, ((8, 2),)), Scenario(24.0, ((25, 3),))]
+    for name, opts in (("baseline", {}), ("aecms", {}), ("dp_policy", {"grid": "coarse"}),
+                       ("sdp", {"grid": "coarse"})):
+        strat = registry.make_strategy(name, track, regulations=preset(regs), **opts)
+        log = run(track, regs, scen, strat)
+        assert log.feasible.all(), (name, log.reasons)
+
+
+def test_cli_simulate_s6_reports_laps_and_deductions(tmp_path):
+    out = tmp_path / "race.json"
+    rc = main(["simulate", "--regulations", "s6", "--sc", "10:3", "--json", str(out), "--quiet"])
+    race = json.loads(out.read_text())
+    assert rc == 0 and race["laps_run"] == 34 and race["regulations"] == "s6"
+    assert race["deductions"] == [{"after_lap": 12, "kwh": 5.0, "at_restart": True,
+                                   "why": RuleEvent.describe(RuleEvent.DEDUCTED)}]
+    assert main(["simulate", "--regulations", "s9", "--quiet"]) == 2
