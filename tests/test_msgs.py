@@ -11,8 +11,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
 CAR_STATE_FIELDS = [
-    "header", "lap_completed", "total_laps", "soc", "battery_temp_c", "battery_temp_start_c",
-    "safety_car_next_lap",
+    "header", "lap_completed", "total_laps", "laps_remaining", "energy_deducted_kwh",
+    "regulations", "soc", "battery_temp_c", "battery_temp_start_c", "safety_car_next_lap",
     "safety_car_last_lap", "am_state", "am_attack_laps_left", "am_activations_used",
     "last_lap_time_s", "race_time_s", "energy_used_kwh", "last_be_lap_kwh", "last_thermal_mode",
     "command_flags", "command_note", "race_finished",
@@ -35,6 +35,9 @@ def car_state() -> CarState:
         header=header(1700, "car"),
         lap_completed=12,
         total_laps=45,
+        laps_remaining=33,
+        energy_deducted_kwh=5.0,
+        regulations="s6",
         soc=0.4375,
         battery_temp_c=48.25,
         battery_temp_start_c=27.5,

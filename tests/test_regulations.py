@@ -153,3 +153,15 @@ def test_cli_simulate_s6_reports_laps_and_deductions(tmp_path):
     assert race["deductions"] == [{"after_lap": 12, "kwh": 5.0, "at_restart": True,
                                    "why": RuleEvent.describe(RuleEvent.DEDUCTED)}]
     assert main(["simulate", "--regulations", "s9", "--quiet"]) == 2
+
+
+def test_car_state_carries_laps_remaining_and_energy_deducted(track):
+    from fe_strategy_ros.io.messages import CAR_STATE, race_to_messages
+
+    t6 = track.with_changes(regulations=preset("s6"))
+    race = run(t6, "s6", [Scenario(30.0, ((10, 3),))]).race(0)
+    states = [m for topic, m, _ in race_to_messages(t6, race, "baseline", 0) if topic == CAR_STATE]
+    assert len(states) == 35 and states[-1].race_finished and not states[-2].race_finished
+    assert [s.laps_remaining for s in states[:2]] == [34, 33] and states[0].regulations == "s6"
+    assert states[12].energy_deducted_kwh == pytest.approx(5.0)
+    assert states[11].energy_deducted_kwh == 0.0
