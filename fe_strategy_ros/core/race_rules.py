@@ -79,31 +79,55 @@ def horizon_laps(track: Track, regs: Regulations) -> int:
     return timed_laps(regs.race_duration_s + extra, fastest, regs.extra_laps) + 1
 
 
+#: Extra Time the strategists' horizon makes room for: two typical 3-lap periods' worth (s8)
+PLANNED_EXTRA_MINUTES = 10
+
+
 def planning_laps(track: Track, regs: Regulations) -> int:
-    """Laps of a race without neutralisation at the nominal pace (the strategists' horizon)."""
+    """The strategists' horizon: laps of a race without neutralisation at the nominal pace,
+    plus room for ``PLANNED_EXTRA_MINUTES`` of Extra Time where the rules give it (a longer
+    race than the horizon is planned as if it had the horizon's laps left)."""
     if regs.length_rule != "timed":
         return base_laps(track, regs)
     lap_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
-    return timed_laps(regs.race_duration_s, lap_s, regs.extra_laps)
+    extra_s = regs.extra_time_s_per_min * PLANNED_EXTRA_MINUTES
+    return timed_laps(regs.race_duration_s + extra_s, lap_s, regs.extra_laps)
 
 
 def planning_track(track: Track, regs: Regulations | None = None) -> Track:
-    """The fixed-lap track a strategist plans on: the planning horizon, and an SC lap whose
-    energy is what one neutralised lap costs under the rules on average (drive energy plus,
-    s6/s7, the full-minute deduction spread over a typical 3-lap period). The paper: unchanged.
+    """The fixed-lap track a strategist plans on (the paper's: unchanged).
+
+    Laps: the planning horizon. SC lap energy: what one neutralised lap costs in the
+    strategist's frame, where laps are counted as laps still to run:
+    ``drive + average deduction + (1 - f) * BE_min``. ``f`` is the share of a green lap of
+    distance that the neutralised lap uses up: 1 for a fixed distance, 0 for gen3 (the lap is
+    added back), ``(t_SC - Extra Time earned) / t_green`` for a timed race, capped at 1 (an SC
+    that shortens the race by more than a lap is not counted as a saving). The s6/s7 deduction
+    is spread over a typical 3-lap period (full minutes only).
     """
     regs = regs or track.regulations
     if regs.is_paper:
         return track
     scm = track.safety_car
-    per_lap_min = 0.0
+    minutes_per_lap = scm.lap_time_s / 60.0
     if regs.energy_rule == "per_neutralised_lap":
-        per_lap_min = deduction_rate(track, regs)
+        ded_per_lap = deduction_rate(track, regs) * minutes_per_lap
     elif regs.energy_rule == "full_minutes_at_restart":
         typical = 3
-        minutes = np.floor(typical * scm.lap_time_s / 60.0 + _EPS)
-        per_lap_min = deduction_rate(track, regs) * minutes / (typical * scm.lap_time_s / 60.0)
-    sc = replace(scm, deduction_kwh_per_min=float(per_lap_min))
+        ded_per_lap = deduction_rate(track, regs) * np.floor(typical * minutes_per_lap + _EPS) \
+            / typical
+    else:
+        ded_per_lap = 0.0
+    if regs.length_rule == "fixed_laps":
+        share = 1.0
+    elif regs.length_rule == "laps_plus_neutralised":
+        share = 0.0
+    else:
+        earned_s = regs.extra_time_s_per_min * minutes_per_lap
+        green_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
+        share = min(max((scm.lap_time_s - earned_s) / green_s, 0.0), 1.0)
+    extra_kwh = ded_per_lap + (1.0 - share) * track.be_lap_min_kwh
+    sc = replace(scm, deduction_kwh_per_min=float(extra_kwh / minutes_per_lap))
     return track.with_changes(laps=planning_laps(track, regs), safety_car=sc,
                               regulations=PRESETS["paper"])
 

@@ -185,3 +185,21 @@ class ScenarioDistribution:
             if gaps_ok:
                 return tuple(periods)
         return ()
+
+
+#: Valencia-2021-LIKE stress patterns (issue 12): several neutralisations, one ending late
+#: (after the 40th minute on config/tracks/valencia_synthetic.yaml, ~96 s laps). Not the real
+#: race's timeline, which we do not have lap by lap: (name, SC periods, FCY periods).
+VALENCIA_PATTERNS = (
+    ("five periods, late SC", ((1, 1), (8, 2), (19, 2), (24, 2)), ((14, 1),)),
+    ("late SC only", ((24, 2),), ()),
+    ("two early SCs + late SC", ((3, 2), (12, 2), (24, 2)), ()),
+    ("three FCYs + late SC", ((25, 2),), ((6, 1), (15, 1), (21, 1))),
+)
+VALENCIA_T0_C = (24.0, 30.0)
+
+
+def valencia_like_scenarios() -> list[Scenario]:
+    """The Valencia-2021-like stress set: every pattern at each T0 (8 scenarios)."""
+    return [Scenario(t0, sc, name=f"T0={t0:g}C {name}", fcy_periods=fcy)
+            for name, sc, fcy in VALENCIA_PATTERNS for t0 in VALENCIA_T0_C]

@@ -46,25 +46,44 @@ def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
     return sc_reserve_kwh(track, laps_left, reserve_sc_laps) / track.battery_kwh
 
 
+#: Under a race that can shorten (issue 12) the policy is looked up at the laps still to run,
+#: where the car can hold the energy of this many more laps than the plan's reachable band.
+HEADROOM_LAPS = 8
+
+
+def soc_headroom_nodes(track: Track, grid: DPGrid, regulations=None) -> int:
+    """SOC nodes above the reachable band: none under the paper's fixed distance."""
+    if regulations is None or regulations.is_paper:
+        return 0
+    return int(np.ceil(HEADROOM_LAPS * track.be_lap_min_kwh / track.battery_kwh
+                       * (grid.n_soc - 1)))
+
+
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
               temp_floor_c: float | None = 5.0, refine: int = 4, reserve_sc_laps: float = 0.0,
-              **_) -> TablePolicyStrategy:
+              regulations=None, **_) -> TablePolicyStrategy:
     """Deterministic DP for a no-SC future as a closed-loop policy.
 
     ``reserve_sc_laps`` keeps enough energy for that many SC laps above the no-SC floor.
+    ``regulations``: the race format the policy will run under (:func:`soc_headroom_nodes`).
     """
-    tables = backward(track, Scenario(t_ref_c), DPGrid.parse(grid), temp_floor_c)
+    grid = DPGrid.parse(grid)
+    tables = backward(track, Scenario(t_ref_c), grid, temp_floor_c,
+                      soc_above_nodes=soc_headroom_nodes(track, grid, regulations))
     tables.soc_reserve = sc_reserve(track, reserve_sc_laps)
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
                temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, **_) -> TablePolicyStrategy:
-    """Stochastic-DP policy; hazard defaults to the generator's SC statistics."""
+               hazard: SCHazard | None = None, regulations=None, **_) -> TablePolicyStrategy:
+    """Stochastic-DP policy; hazard defaults to the generator's SC statistics. Under other
+    regulations than the paper's ``track`` is the planning track (its SC lap costs what a
+    neutralised lap costs under the rules, :func:`~fe_strategy_ros.core.race_rules.planning_track`)."""
     hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
-    tables = backward_stochastic(track, hazard, DPGrid.parse(grid), t_ref_c, temp_floor_c,
-                                 penalty_s)
+    grid = DPGrid.parse(grid)
+    tables = backward_stochastic(track, hazard, grid, t_ref_c, temp_floor_c, penalty_s,
+                                 soc_above_nodes=soc_headroom_nodes(track, grid, regulations))
     return TablePolicyStrategy(tables, refine, "sdp")
 
 

@@ -34,7 +34,7 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
-    return PlanningFrameStrategy(FACTORIES[name](plan, **options), plan)
+    return PlanningFrameStrategy(FACTORIES[name](plan, regulations=regs, **options), plan)
 
 
 def names() -> list[str]:

@@ -114,13 +114,16 @@ class StateBoxes:
 
 
 def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
-                temp_floor_c: float | None = None, plan: LapPlan | None = None) -> StateBoxes:
+                temp_floor_c: float | None = None, plan: LapPlan | None = None,
+                soc_above_nodes: int = 0) -> StateBoxes:
     """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant).
 
     SOC: the spacing of ``n_soc`` points over [0, 1], nodes from the lap's energy floor up to
     the highest reachable SOC. T: ``n_temp`` points across the thermal slack, from the lap's
     highest finishable T down to its coldest reachable T (the band has the same width on
     every lap, since both edges move by the least heating of each lap).
+    ``soc_above_nodes`` adds nodes above the reachable band (a policy whose race can shorten,
+    issue 12, meets more SOC than the plan at a given number of laps to go).
     ``temp_floor_c`` instead lays a wide grid for closed-loop policies, which meet states the
     planned race never reaches: spacing of ``n_temp`` points over [T0 - SC cooling, T_max],
     nodes down to ``temp_floor_c``.
@@ -138,7 +141,7 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     soc_lo = energy_to_go / track.battery_kwh
     h_soc = 1.0 / (grid.n_soc - 1)
     span = 1.0 - soc_lo[0]  # reachable SOC band width, the same on every lap
-    n_soc = max(int(np.floor(max(span, 0.0) / h_soc + 1e-9)) + 2, 2)
+    n_soc = max(int(np.floor(max(span, 0.0) / h_soc + 1e-9)) + 2, 2) + soc_above_nodes
     temp_top = track.battery_temp_max_c - heat_to_go
     if temp_floor_c is None:
         # thermal slack: T_allow(k) minus the coldest reachable T(k), the same on every lap

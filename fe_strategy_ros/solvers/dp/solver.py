@@ -155,7 +155,8 @@ class LapProblem:
 
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
-             temp_floor_c: float | None = None, plan: LapPlan | None = None) -> ValueTables:
+             temp_floor_c: float | None = None, plan: LapPlan | None = None,
+             soc_above_nodes: int = 0) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
@@ -163,7 +164,7 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
     by the regulations' neutralised laps (:class:`.grid.LapPlan`).
     """
     n = track.laps
-    boxes = state_boxes(track, scenario, grid, temp_floor_c, plan)
+    boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes)
     sc = scenario.sc_mask(n) if plan is None else plan.neutral
     weights = sc_weights(sc, track.safety_car.weight_before)[0] if plan is None else plan.weights
     sc_time = np.full(n, track.safety_car.lap_time_s) if plan is None else plan.time_s

@@ -75,8 +75,8 @@ class StochasticTables(ValueTables):
 
 def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: float = 26.0,
                         temp_floor_c: float = 5.0, penalty_s: float = 100.0,
-                        extend_soc_kwh: float = 8.0, extend_temp_c: float = 6.0
-                        ) -> StochasticTables:
+                        extend_soc_kwh: float = 8.0, extend_temp_c: float = 6.0,
+                        soc_above_nodes: int = 0) -> StochasticTables:
     """Expected-cost value tables V_k(SOC, T, d, s) for every lap.
 
     The no-SC boxes are extended below the SOC floor by ``extend_soc_kwh`` and above the
@@ -86,7 +86,8 @@ def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: f
     status of lap k+1, so :func:`~.forward.best_command` serves as the policy.
     """
     n = track.laps
-    base = state_boxes(track, Scenario(t_ref_c), grid, temp_floor_c)
+    base = state_boxes(track, Scenario(t_ref_c), grid, temp_floor_c,
+                       soc_above_nodes=soc_above_nodes)
     boxes = base.extended(int(np.ceil(extend_soc_kwh / track.battery_kwh / base.h_soc)),
                           int(np.ceil(extend_temp_c / base.h_temp)))
     prob = LapProblem(track, grid, boxes, pad_value=None)
