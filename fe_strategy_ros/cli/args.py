@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.regulations import PRESETS, preset
+from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track, load_track
 from fe_strategy_ros.core.validation import ConfigError
@@ -40,7 +40,9 @@ def track_with_regulations(args) -> Track:
     """The track of ``--track``, with ``--regulations`` (when given) replacing its own."""
     track = load_track(args.track)
     name = getattr(args, "regulations", None)
-    return track if name is None else track.with_changes(regulations=preset(name))
+    if name is None:
+        return track
+    return track.with_changes(regulations=for_track(name, track.regulations))
 
 
 def scenario_laps(track: Track) -> int:

@@ -130,6 +130,14 @@ def preset(name: str) -> Regulations:
     return PRESETS[name]
 
 
+def for_track(name: str, track_regs: Regulations) -> Regulations:
+    """Preset ``name`` keeping what a track file says about the track itself (its FCY lap
+    time, the leader's pace), e.g. ``--regulations s6`` on valencia_synthetic."""
+    base = preset(name)
+    return replace(base, fcy_lap_time_s=track_regs.fcy_lap_time_s or base.fcy_lap_time_s,
+                   leader_lap_time_s=track_regs.leader_lap_time_s or base.leader_lap_time_s)
+
+
 def regulations_from_dict(d: Any, where: str = "regulations") -> Regulations:
     """``{preset: s6, <field>: value, ...}``: a preset with overrides, validated field by
     field; unknown keys are refused."""

@@ -145,6 +145,7 @@ class ScenarioDistribution:
     min_gap_laps: float = 1.5
     max_duration_laps: int | None = None
     extra: dict = field(default_factory=dict)
+    fcy_share: float = 0.0  # share of periods run as FCY (issue 12; no FE statistics: a knob)
 
     def sample(self, rng: np.random.Generator, n: int, laps: int) -> list[Scenario]:
         """Draw ``n`` scenarios; every draw comes from ``rng``."""
@@ -162,6 +163,11 @@ class ScenarioDistribution:
             t0 = float(np.round(rng.uniform(*self.t0_range_c), 2))
             k = int(rng.choice(len(n_p), p=n_p))
             periods = self._periods(rng, k, laps, start_p, dur_p)
+            if self.fcy_share > 0 and periods:  # no extra draw otherwise: old seeds unchanged
+                fcy = rng.random(len(periods)) < self.fcy_share
+                out.append(Scenario(t0, tuple(p for p, f in zip(periods, fcy) if not f),
+                                    fcy_periods=tuple(p for p, f in zip(periods, fcy) if f)))
+                continue
             out.append(Scenario(t0, periods))
         return out
 

@@ -1,0 +1,81 @@
+"""``fe-strategy regulations``: the DP and the strategists under each race format (issue 12)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from fe_strategy_ros.core.regulations import PRESETS, for_track
+from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import write_json, write_text
+
+SETS = ("paper12", "valencia", "random")
+DEFAULT_TRACK = {"paper12": "marrakesh", "valencia": "valencia_synthetic", "random": "marrakesh"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "regulations", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="DP optimum and strategists under each race format (paper, s6, s7, s8, gen3)",
+        description="Solve the clairvoyant DP (mu_SC = 1) of every scenario of a set under "
+                    "each preset, run the strategists on the same races, and write "
+                    "DIR/SET.json and DIR/SET.md (see docs/regulations.md).")
+    p.add_argument("--scenarios", choices=SETS, default="paper12",
+                   help="paper12 = Table 3's 12; valencia = the Valencia-2021-like stress set; "
+                        "random = N seeded random scenarios (25 %% of periods FCY)")
+    p.add_argument("--track", default=None,
+                   help="track (default: marrakesh; valencia_synthetic for --scenarios valencia)")
+    p.add_argument("--presets", default="paper,s6", help="comma-separated presets")
+    p.add_argument("--strategists", default="baseline,aecms,dp_policy,sdp")
+    p.add_argument("--n", type=int, default=40, help="random scenarios")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
+    p.add_argument("--grid", default="paper", help="DP grid of the references")
+    p.add_argument("--out", default="out/regulations", metavar="DIR")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from fe_strategy_ros.studies import regulations as study
+
+    presets = [s.strip() for s in args.presets.split(",") if s.strip()]
+    for name in presets:
+        if name not in PRESETS:
+            raise ConfigError(f"--presets {name!r}: expected names from {', '.join(PRESETS)}")
+    if args.n < 1:
+        raise ConfigError(f"--n = {args.n}: expected an integer >= 1")
+    track = load_track(args.track or DEFAULT_TRACK[args.scenarios])
+    if args.scenarios == "paper12":
+        scens = paper_scenarios()
+    elif args.scenarios == "valencia":
+        scens = valencia_like_scenarios()
+    else:
+        scens = study.random_scenarios(track, args.n, np.random.default_rng(args.seed))
+    names = [s.strip() for s in args.strategists.split(",") if s.strip()]
+    report = {}
+    for name in presets:
+        regs = for_track(name, track.regulations)
+        report[name] = study.run_preset(
+            track, regs, scens, names, args.grid,
+            progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"track": track.name, "scenarios": args.scenarios, "n": len(scens),
+            "seed": args.seed if args.scenarios == "random" else None, "grid": args.grid,
+            "command": "fe-strategy regulations " + " ".join(
+                f"--{k} {v}" for k, v in (("scenarios", args.scenarios), ("presets", args.presets),
+                                          ("track", track.name), ("n", args.n),
+                                          ("seed", args.seed)))}
+    write_json(out / f"{args.scenarios}.json", {"meta": meta, "presets": report})
+    md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)")
+    if args.scenarios == "paper12" and len(presets) >= 2:
+        md += "\n" + study.per_scenario_table(report, presets[0], presets[1], names)
+    write_text(out / f"{args.scenarios}.md", md)
+    print(md)
+    print(f"wrote {out}/{args.scenarios}.json, {args.scenarios}.md")
+    return 0
