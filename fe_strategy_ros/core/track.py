@@ -104,6 +104,28 @@ def track_from_dict(d: Any) -> Track:
     if tm_bp[0] > tm_range[0] or tm_bp[-1] < tm_range[1]:
         raise ConfigError(f"lap_time_table.thermal_mode = [{tm_bp[0]:g} .. {tm_bp[-1]:g}]: must "
                           f"cover thermal_mode_range [{tm_range[0]:g}, {tm_range[1]:g}]")
+    attack = _attack_from_dict(am)
+    safety = _safety_car_from_dict(sc)
+    return Track(
+        name=str(d["name"]),
+        description=str(d.get("description", "")),
+        source=str(d.get("source", "")),
+        laps=number(require(d, "laps", "track"), "laps", 1, 500, integer=True),
+        battery_kwh=number(require(d, "battery_kwh", "track"), "battery_kwh", 1.0, 1000.0),
+        battery_temp_max_c=number(require(d, "battery_temp_max_c", "track"),
+                                  "battery_temp_max_c", 0.0, 150.0),
+        temp_rise_c_per_lap=number(require(d, "temp_rise_c_per_lap", "track"),
+                                   "temp_rise_c_per_lap", 0.0, 20.0),
+        thermal_base=number(require(d, "thermal_base", "track"), "thermal_base", 0.01, 1.0),
+        be_lap_min_kwh=float(be_range[0]), be_lap_max_kwh=float(be_range[1]),
+        thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
+        attack=attack, safety_car=safety,
+        lap_time=LapTimeTable(be_bp, tm_bp, times),
+        regulations=regulations_from_dict(d.get("regulations")),
+    )
+
+
+def _attack_from_dict(am: Any) -> AttackMode:
     attack = AttackMode(
         soc_mult=number(require(am, "soc_mult", "attack_mode"), "attack_mode.soc_mult", 1.0, 2.0),
         temp_mult=number(require(am, "temp_mult", "attack_mode"), "attack_mode.temp_mult",
@@ -122,7 +144,11 @@ def track_from_dict(d: Any) -> Track:
     if attack.min_laps > attack.max_laps:
         raise ConfigError(f"attack_mode.min_laps = {attack.min_laps}: out of range, expected "
                           f"an integer in [1, max_laps = {attack.max_laps}]")
-    safety = SafetyCar(
+    return attack
+
+
+def _safety_car_from_dict(sc: Any) -> SafetyCar:
+    return SafetyCar(
         lap_time_s=number(require(sc, "lap_time_s", "safety_car"), "safety_car.lap_time_s",
                           1.0, 3600.0),
         cooling_c_per_lap=number(require(sc, "cooling_c_per_lap", "safety_car"),
@@ -133,23 +159,6 @@ def track_from_dict(d: Any) -> Track:
                                      "safety_car.deduction_kwh_per_min", 0.0, 10.0),
         weight_before=number(require(sc, "weight_before", "safety_car"),
                              "safety_car.weight_before", 0.01, 1.0),
-    )
-    return Track(
-        name=str(d["name"]),
-        description=str(d.get("description", "")),
-        source=str(d.get("source", "")),
-        laps=number(require(d, "laps", "track"), "laps", 1, 500, integer=True),
-        battery_kwh=number(require(d, "battery_kwh", "track"), "battery_kwh", 1.0, 1000.0),
-        battery_temp_max_c=number(require(d, "battery_temp_max_c", "track"),
-                                  "battery_temp_max_c", 0.0, 150.0),
-        temp_rise_c_per_lap=number(require(d, "temp_rise_c_per_lap", "track"),
-                                   "temp_rise_c_per_lap", 0.0, 20.0),
-        thermal_base=number(require(d, "thermal_base", "track"), "thermal_base", 0.01, 1.0),
-        be_lap_min_kwh=float(be_range[0]), be_lap_max_kwh=float(be_range[1]),
-        thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
-        attack=attack, safety_car=safety,
-        lap_time=LapTimeTable(be_bp, tm_bp, times),
-        regulations=regulations_from_dict(d.get("regulations")),
     )
 
 

@@ -7,10 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fe_strategy_ros.core import attack, race_rules
+from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.plant import Command, PlantState, initial_state, lap_dynamics, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, RaceLog, simulate
-from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp.grid import DPGrid
@@ -129,21 +128,14 @@ def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          keep_tables: bool = False, refine: int = 4,
-          regulations: Regulations | None = None) -> DPResult:
+          keep_tables: bool = False, refine: int = 4) -> DPResult:
     """Clairvoyant DP optimum of eq. 3 for one scenario, re-simulated through the plant.
 
     The backward pass runs on ``grid``; the forward pass picks each lap's command from a
     control set ``refine`` times finer (``refine=1``: the grid's own controls, as DPM does).
-    ``regulations`` (default: the track's) other than the paper's: :mod:`.regulated`.
+    The paper's rules; :func:`.regulated.solve` (the package's ``solve``) handles every preset.
     """
     grid = DPGrid.parse(grid)
-    regs = regulations or track.regulations
-    if not regs.is_paper or scenario.fcy_periods:
-        from fe_strategy_ros.solvers.dp.regulated import solve_regulated
-
-        scenario.validate(race_rules.horizon_laps(track, regs))
-        return solve_regulated(track, scenario, regs, grid, refine, keep_tables)
     scenario.validate(track.laps)
     t_start = time.perf_counter()
     tables = backward(track, scenario, grid)

@@ -25,7 +25,10 @@ from fe_strategy_ros.core.race import OpenLoopStrategy, simulate_regulated
 from fe_strategy_ros.core.regulations import PRESETS, Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.forward import DPResult, forward, infeasibility
+from fe_strategy_ros.solvers.dp.forward import solve as solve_paper
 from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan
+from fe_strategy_ros.solvers.dp.solver import backward
 
 
 def neutral_masks(scenario: Scenario, laps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -93,14 +96,24 @@ def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am):
     return simulate_regulated(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regs)
 
 
+def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
+          keep_tables: bool = False, refine: int = 4,
+          regulations: Regulations | None = None) -> DPResult:
+    """Clairvoyant DP optimum under ``regulations`` (default: the track's); the paper's rules
+    run :func:`.forward.solve` unchanged (Table 3)."""
+    regs = regulations or track.regulations
+    if regs.is_paper and not scenario.fcy_periods:
+        return solve_paper(track, scenario, grid, keep_tables, refine)
+    scenario.validate(race_rules.horizon_laps(track, regs))
+    return solve_regulated(track, scenario, regs, DPGrid.parse(grid), refine, keep_tables)
+
+
 def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
                     refine: int = 4, keep_tables: bool = False):
     """Clairvoyant optimum under ``regs``: a :class:`~.forward.DPResult` whose ``extra`` says
     the laps run and every candidate lap count tried. Every candidate's controls are a real
     race once re-simulated (a plan for N laps may run N - 1 when it is too slow); the best
     finished race wins: most laps, then least time."""
-    from fe_strategy_ros.solvers.dp.forward import DPResult
-
     t_start = time.perf_counter()
     n_lo, n_hi = lap_count_range(track, scenario, regs)
     if regs.length_rule == "laps_plus_neutralised":
@@ -135,9 +148,6 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
 def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
                refine: int, n: int) -> dict:
     """The fixed-``n`` DP under the rules' deductions, re-simulated under the real rules."""
-    from fe_strategy_ros.solvers.dp.forward import forward, infeasibility
-    from fe_strategy_ros.solvers.dp.solver import backward
-
     track_n = track.with_changes(laps=n, regulations=PRESETS["paper"])
     clock = nominal_clock(track, scenario, regs, n)
     for _replan in range(3):
