@@ -165,3 +165,31 @@ def test_car_state_carries_laps_remaining_and_energy_deducted(track):
     assert [s.laps_remaining for s in states[:2]] == [34, 33] and states[0].regulations == "s6"
     assert states[12].energy_deducted_kwh == pytest.approx(5.0)
     assert states[11].energy_deducted_kwh == 0.0
+
+
+def test_random_generator_fcy_share_and_valencia_set():
+    from fe_strategy_ros.core.scenarios import ScenarioDistribution, valencia_like_scenarios
+
+    plain = ScenarioDistribution().sample(np.random.default_rng(3), 30, 35)
+    again = ScenarioDistribution(fcy_share=0.0).sample(np.random.default_rng(3), 30, 35)
+    assert plain == again  # the knob off draws nothing extra
+    mixed = ScenarioDistribution(fcy_share=1.0).sample(np.random.default_rng(3), 30, 35)
+    assert all(not s.sc_periods for s in mixed) and sum(len(s.fcy_periods) for s in mixed) > 5
+    val = valencia_like_scenarios()
+    vt = load_track("valencia_synthetic")
+    assert len(val) == 8 and vt.regulations.length_rule == "timed"
+    for s in val:
+        s.validate(race_rules.horizon_laps(vt, vt.regulations))
+    log = run(vt, vt.regulations, val[:1])
+    late = [d for d in log.race(0)["deductions"] if d["at_restart"]][-1]
+    assert np.cumsum(log.lap_time_s[0])[late["after_lap"] - 1] > 2400.0  # ends after 40 min
+
+
+def test_study_counts_lap_down_and_violations(track):
+    from fe_strategy_ros.studies.regulations import run_preset
+
+    rep = run_preset(track, preset("s6"), [Scenario(30.0, ((10, 3),))], ("baseline",), "coarse")
+    row, summ = rep["races"][0], rep["summary"]["baseline"]
+    assert row["dp"]["laps"] == row["baseline"]["laps"] == 34
+    assert row["baseline"]["gap_pct"] >= -1e-9 and summ["violations"] == 0
+    assert summ["same_laps"] == 1 and row["dp"]["energy_deducted_kwh"] == pytest.approx(5.0)
