@@ -34,6 +34,9 @@ def register(sub) -> None:
     p.add_argument("--n", type=int, default=40, help="random scenarios")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument("--grid", default="paper", help="DP grid of the references")
+    p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
+                   help="strategist option, repeatable, e.g. dp_policy.reserve_sc_laps=4")
+    p.add_argument("--tag", default="", help="suffix of the output files (SET-TAG.json)")
     p.add_argument("--out", default="out/regulations", metavar="DIR")
     p.set_defaults(func=run)
 
@@ -57,11 +60,12 @@ def run(args) -> int:
     else:
         scens = study.random_scenarios(track, args.n, np.random.default_rng(args.seed))
     names = [s.strip() for s in args.strategists.split(",") if s.strip()]
+    opts = _options(args.set)
     report = {}
     for name in presets:
         regs = for_track(name, track.regulations)
         report[name] = study.run_preset(
-            track, regs, scens, names, args.grid,
+            track, regs, scens, names, args.grid, opts,
             progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -70,12 +74,29 @@ def run(args) -> int:
             "command": "fe-strategy regulations " + " ".join(
                 f"--{k} {v}" for k, v in (("scenarios", args.scenarios), ("presets", args.presets),
                                           ("track", track.name), ("n", args.n),
-                                          ("seed", args.seed)))}
-    write_json(out / f"{args.scenarios}.json", {"meta": meta, "presets": report})
+                                          ("seed", args.seed)))
+            + "".join(f" --set {x}" for x in args.set) + (f" --tag {args.tag}" if args.tag else "")}
+    meta["options"] = opts
+    stem = args.scenarios + (f"-{args.tag}" if args.tag else "")
+    write_json(out / f"{stem}.json", {"meta": meta, "presets": report})
     md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)")
     if args.scenarios == "paper12" and len(presets) >= 2:
         md += "\n" + study.per_scenario_table(report, presets[0], presets[1], names)
-    write_text(out / f"{args.scenarios}.md", md)
+    write_text(out / f"{stem}.md", md)
     print(md)
-    print(f"wrote {out}/{args.scenarios}.json, {args.scenarios}.md")
+    print(f"wrote {out}/{stem}.json, {stem}.md")
     return 0
+
+
+def _options(items: list[str]) -> dict[str, dict]:
+    import yaml
+
+    opts: dict[str, dict] = {}
+    for item in items:
+        try:
+            key, value = item.split("=", 1)
+            name, opt = key.split(".", 1)
+        except ValueError:
+            raise ConfigError(f"--set {item!r}: expected NAME.KEY=VALUE") from None
+        opts.setdefault(name, {})[opt] = yaml.safe_load(value)
+    return opts

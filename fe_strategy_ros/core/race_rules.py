@@ -109,6 +109,31 @@ def planning_track(track: Track, regs: Regulations | None = None) -> Track:
     if regs.is_paper:
         return track
     scm = track.safety_car
+    extra_kwh = _planned_sc_extra_kwh(track, regs)
+    sc = replace(scm, deduction_kwh_per_min=float(extra_kwh / (scm.lap_time_s / 60.0)))
+    return track.with_changes(laps=planning_laps(track, regs), safety_car=sc,
+                              regulations=PRESETS["paper"])
+
+
+def planning_sc_energy_kwh(track: Track, regs: Regulations) -> np.ndarray:
+    """Per planning lap, what a neutralised lap costs (:func:`planning_track`), with the s7
+    cut-off: no deduction on a lap whose nominal clock is past it (the stochastic DP's SC)."""
+    n = planning_laps(track, regs)
+    scm = track.safety_car
+    full = scm.drive_energy_kwh_per_lap + _planned_sc_extra_kwh(track, regs)
+    out = np.full(n, full)
+    if regs.deduction_cutoff_s is not None:
+        clock = np.arange(1, n + 1) * (regs.leader_lap_time_s or nominal_lap_time_s(track))
+        waived = scm.drive_energy_kwh_per_lap + \
+            _planned_sc_extra_kwh(track, replace(regs, energy_rule="none"))
+        out = np.where(clock > regs.deduction_cutoff_s, waived, out)
+    return out
+
+
+def _planned_sc_extra_kwh(track: Track, regs: Regulations) -> float:
+    """Energy of a neutralised lap beyond its driving, in the laps-to-go frame (see
+    :func:`planning_track`)."""
+    scm = track.safety_car
     minutes_per_lap = scm.lap_time_s / 60.0
     if regs.energy_rule == "per_neutralised_lap":
         ded_per_lap = deduction_rate(track, regs) * minutes_per_lap
@@ -126,10 +151,7 @@ def planning_track(track: Track, regs: Regulations | None = None) -> Track:
         earned_s = regs.extra_time_s_per_min * minutes_per_lap
         green_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
         share = min(max((scm.lap_time_s - earned_s) / green_s, 0.0), 1.0)
-    extra_kwh = ded_per_lap + (1.0 - share) * track.be_lap_min_kwh
-    sc = replace(scm, deduction_kwh_per_min=float(extra_kwh / minutes_per_lap))
-    return track.with_changes(laps=planning_laps(track, regs), safety_car=sc,
-                              regulations=PRESETS["paper"])
+    return float(ded_per_lap + (1.0 - share) * track.be_lap_min_kwh)
 
 
 class RuleState:

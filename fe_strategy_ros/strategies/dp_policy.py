@@ -76,14 +76,17 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
 
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
                temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, regulations=None, **_) -> TablePolicyStrategy:
+               hazard: SCHazard | None = None, regulations=None, sc_energy_kwh=None,
+               **_) -> TablePolicyStrategy:
     """Stochastic-DP policy; hazard defaults to the generator's SC statistics. Under other
     regulations than the paper's ``track`` is the planning track (its SC lap costs what a
-    neutralised lap costs under the rules, :func:`~fe_strategy_ros.core.race_rules.planning_track`)."""
+    neutralised lap costs under the rules, :func:`~fe_strategy_ros.core.race_rules.planning_track`;
+    ``sc_energy_kwh`` per lap, s7's cut-off included)."""
     hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
     grid = DPGrid.parse(grid)
     tables = backward_stochastic(track, hazard, grid, t_ref_c, temp_floor_c, penalty_s,
-                                 soc_above_nodes=soc_headroom_nodes(track, grid, regulations))
+                                 soc_above_nodes=soc_headroom_nodes(track, grid, regulations),
+                                 sc_energy_kwh=sc_energy_kwh)
     return TablePolicyStrategy(tables, refine, "sdp")
 
 

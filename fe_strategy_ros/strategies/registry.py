@@ -34,7 +34,9 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
-    return PlanningFrameStrategy(FACTORIES[name](plan, regulations=regs, **options), plan)
+    opts = {"regulations": regs,
+            "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs), **options}
+    return PlanningFrameStrategy(FACTORIES[name](plan, **opts), plan)
 
 
 def names() -> list[str]:

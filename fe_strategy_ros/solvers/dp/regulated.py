@@ -113,7 +113,9 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
     """Clairvoyant optimum under ``regs``: a :class:`~.forward.DPResult` whose ``extra`` says
     the laps run and every candidate lap count tried. Every candidate's controls are a real
     race once re-simulated (a plan for N laps may run N - 1 when it is too slow); the best
-    finished race wins: most laps, then least time."""
+    finished race wins: most laps, then least time. The search stops at the first N whose
+    plan runs N laps and finishes: no N-lap race is faster than the fixed-N DP, and every
+    larger N was tried before."""
     t_start = time.perf_counter()
     n_lo, n_hi = lap_count_range(track, scenario, regs)
     if regs.length_rule == "laps_plus_neutralised":
@@ -130,6 +132,8 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
         if log.feasible[0] and (best is None or key < best[0]):
             best = (key, out)
         reason = reason or log.reasons[0]
+        if log.feasible[0] and int(log.laps_run[0]) == n:
+            break  # the fixed-n DP is the least time of any n-lap race: fewer laps lose
     elapsed = time.perf_counter() - t_start
     if best is None:
         res = DPResult(False, reason or "no consistent lap count", grid, elapsed)

@@ -76,7 +76,8 @@ class StochasticTables(ValueTables):
 def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: float = 26.0,
                         temp_floor_c: float = 5.0, penalty_s: float = 100.0,
                         extend_soc_kwh: float = 8.0, extend_temp_c: float = 6.0,
-                        soc_above_nodes: int = 0) -> StochasticTables:
+                        soc_above_nodes: int = 0,
+                        sc_energy_kwh: np.ndarray | None = None) -> StochasticTables:
     """Expected-cost value tables V_k(SOC, T, d, s) for every lap.
 
     The no-SC boxes are extended below the SOC floor by ``extend_soc_kwh`` and above the
@@ -84,6 +85,7 @@ def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: f
     terminal penalty (``penalty_s`` plus 50 s per kWh or C of violation). ``value[k]`` (what a
     one-lap lookahead needs before lap k, a green lap) is the expectation of V_k over the SC
     status of lap k+1, so :func:`~.forward.best_command` serves as the policy.
+    ``sc_energy_kwh`` [laps]: an SC lap's energy per lap (default: the track's, every lap).
     """
     n = track.laps
     base = state_boxes(track, Scenario(t_ref_c), grid, temp_floor_c,
@@ -94,8 +96,8 @@ def backward_stochastic(track: Track, hazard: SCHazard, grid: DPGrid, t_ref_c: f
     n_status = hazard.duration_p.size + 1
     scm = track.safety_car
     # SC lap on the no-SC boxes: a constant shift of every node, interpolated
-    s_sc = (boxes.soc_lo[:-1] - scm.energy_kwh_per_lap / track.battery_kwh
-            - boxes.soc_lo[1:]) / boxes.h_soc
+    sc_e = scm.energy_kwh_per_lap if sc_energy_kwh is None else np.asarray(sc_energy_kwh)
+    s_sc = (boxes.soc_lo[:-1] - sc_e / track.battery_kwh - boxes.soc_lo[1:]) / boxes.h_soc
     r_sc = (boxes.temp_top[1:] - boxes.temp_top[:-1] + scm.cooling_c_per_lap) / boxes.h_temp
     soc_end, temp_end = boxes.soc_nodes(n), boxes.temp_nodes(n)
     short_kwh = np.maximum(0.0, -soc_end)[:, None] * track.battery_kwh
