@@ -1,51 +1,66 @@
-"""Strategies selectable by name from the CLI (``--strategy``)."""
+"""Every strategist, reachable from one place by name.
+
+The registry names each strategist's :class:`~.options.Builder` as a ``"module:attribute"``
+string and imports it on demand: nothing registers itself on import (no import cycles), and a
+DP policy builds its tables only when it is made. The CLI (``--strategy``, ``--set``), the studies
+and the ROS strategist nodes all make strategists through :func:`make_strategy`.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import importlib
+import inspect
+from typing import Any
 
 from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.race import Strategy
 from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
+from fe_strategy_ros.core.validation import ConfigError
 
-#: name -> factory(track, **options) -> Strategy
-FACTORIES: dict[str, Callable[..., Strategy]] = {
-    "baseline": lambda track, **kw: EvenSpreadStrategy(),
+#: strategist name -> "module:Builder attribute"
+BUILDERS: dict[str, str] = {
+    "baseline": "fe_strategy_ros.strategies.baseline:BUILDER",
+    "aecms": "fe_strategy_ros.strategies.aecms.builder:BUILDER",
+    "dp_policy": "fe_strategy_ros.strategies.dp_policy:DP_POLICY",
+    "sdp": "fe_strategy_ros.strategies.dp_policy:SDP",
 }
 
 
-def register(name: str, factory: Callable[..., Strategy]) -> None:
-    FACTORIES[name] = factory
+def names() -> list[str]:
+    return sorted(BUILDERS)
+
+
+def builder(name: str):
+    """The :class:`~.options.Builder` of ``name`` (ConfigError listing the names if unknown)."""
+    if name not in BUILDERS:
+        raise ConfigError(f"strategy = {name!r}: unknown strategist, expected one of "
+                          f"{', '.join(names())}")
+    module, attr = BUILDERS[name].split(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 def make_strategy(name: str, track: Track, regulations: Regulations | None = None,
-                  **options) -> Strategy:
-    """Build ``name`` for ``track``; under regulations other than the paper's (default: the
-    track's) the strategist plans on :func:`~.race_rules.planning_track` and is wrapped in
-    :class:`~.regulated.PlanningFrameStrategy`."""
-    _load_optional()
-    if name not in FACTORIES:
-        raise KeyError(f"unknown strategy {name!r}; choose from {sorted(FACTORIES)}")
+                  **options: Any):
+    """Build strategist ``name`` for ``track``; every option is validated first.
+
+    Under regulations other than the paper's (default: the track's) the strategist plans on
+    :func:`~fe_strategy_ros.core.race_rules.planning_track` and is wrapped in
+    :class:`~.regulated.PlanningFrameStrategy`. A builder whose function takes them also gets
+    the rules (``regulations``), the per-lap price of a neutralised lap (``sc_energy_kwh``)
+    and the real track (``binding_track``: A-ECMS checks its tables' binding against it).
+    """
+    b = builder(name)
     regs = regulations or track.regulations
     if regs.is_paper:
-        return FACTORIES[name](track, **options)
+        return b.make(track, **options)
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
-    opts = {"regulations": regs,
-            "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs), **options}
-    return PlanningFrameStrategy(FACTORIES[name](plan, **opts), plan)
-
-
-def names() -> list[str]:
-    _load_optional()
-    return sorted(FACTORIES)
-
-
-def _load_optional() -> None:
-    """Strategies living in other modules register themselves on import (lazy: they import
-    this module, and the DP policies build tables only when made)."""
-    from fe_strategy_ros.strategies import dp_policy as _dp  # noqa: F401
-    from fe_strategy_ros.strategies.aecms import strategy as _aecms  # noqa: F401
+    context = {"regulations": regs, "binding_track": track,
+               "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs)}
+    accepted = inspect.signature(b.build).parameters
+    extra = {k: v for k, v in context.items() if k in accepted}
+    inner = b.build(plan, **b.validate(options), **extra)
+    wrapped = PlanningFrameStrategy(inner, plan)
+    wrapped.warnings = list(getattr(inner, "warnings", []))
+    return wrapped

@@ -97,13 +97,14 @@ def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am):
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          keep_tables: bool = False, refine: int = 4,
+          keep_tables: bool = False, refine: int = 4, progress=None,
           regulations: Regulations | None = None) -> DPResult:
     """Clairvoyant DP optimum under ``regulations`` (default: the track's); the paper's rules
-    run :func:`.forward.solve` unchanged (Table 3)."""
+    run :func:`.forward.solve` unchanged (Table 3). ``progress``: the paper's path only (a
+    timed race solves several lap counts)."""
     regs = regulations or track.regulations
     if regs.is_paper and not scenario.fcy_periods:
-        return solve_paper(track, scenario, grid, keep_tables, refine)
+        return solve_paper(track, scenario, grid, keep_tables, refine, progress)
     scenario.validate(race_rules.horizon_laps(track, regs))
     return solve_regulated(track, scenario, regs, DPGrid.parse(grid), refine, keep_tables)
 

@@ -156,12 +156,13 @@ class LapProblem:
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
              temp_floor_c: float | None = None, plan: LapPlan | None = None,
-             soc_above_nodes: int = 0) -> ValueTables:
+             soc_above_nodes: int = 0, progress=None) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
     maps nodes onto nodes, so it needs no interpolation. ``plan`` replaces the paper's SC laps
-    by the regulations' neutralised laps (:class:`.grid.LapPlan`).
+    by the regulations' neutralised laps (:class:`.grid.LapPlan`). ``progress(laps_done)``, if
+    given, is called after each lap.
     """
     n = track.laps
     boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes)
@@ -176,6 +177,8 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
             value[k] = weights[k] * sc_time[k] + value[k + 1][prob.sc_target]
         else:
             value[k] = prob.racing_lap(k, value[k + 1], weights[k])
+        if progress is not None:  # called once per lap: the CLI's progress bar
+            progress(n - k)
     return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
                        prob.n_ph, track.attack.max_activations, plan=plan)
 
