@@ -193,3 +193,29 @@ def test_study_counts_lap_down_and_violations(track):
     assert row["dp"]["laps"] == row["baseline"]["laps"] == 34
     assert row["baseline"]["gap_pct"] >= -1e-9 and summ["violations"] == 0
     assert summ["same_laps"] == 1 and row["dp"]["energy_deducted_kwh"] == pytest.approx(5.0)
+
+
+def test_race_json_rebuilt_from_messages_reports_laps_and_deductions(track):
+    from fe_strategy_ros.io.messages import race_from_messages, race_to_messages
+
+    t6 = track.with_changes(regulations=preset("s6"))
+    race = run(t6, "s6", [Scenario(30.0, ((10, 3),))]).race(0)
+    msgs = list(race_to_messages(t6, race, "baseline", 0))
+    from fe_strategy_msgs.msg import RaceResult
+
+    msgs.append(("race_result", RaceResult(total_laps=34, race_time_s=race["race_time_s"],
+                                           feasible=True), 0))
+    back = race_from_messages(msgs)
+    assert back["laps_run"] == 34 and back["regulations"] == "s6"
+    assert back["energy_deducted_kwh"] == pytest.approx(5.0)
+    assert [d["after_lap"] for d in back["deductions"]] == [12]
+
+
+def test_cli_regulations_study_writes_json_and_md(tmp_path):
+    rc = main(["regulations", "--scenarios", "random", "--n", "2", "--presets", "s6,gen3",
+               "--strategists", "baseline", "--grid", "coarse", "--out", str(tmp_path)])
+    rep = json.loads((tmp_path / "random.json").read_text())
+    assert rc == 0 and set(rep["presets"]) == {"s6", "gen3"}
+    assert rep["presets"]["s6"]["summary"]["baseline"]["races"] == 2
+    assert "| gen3 | baseline |" in (tmp_path / "random.md").read_text()
+    assert main(["regulations", "--presets", "s9", "--out", str(tmp_path)]) == 2

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
 import numpy as np
 
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.files import write_json, write_text
+from fe_strategy_ros.io.files import check_writable, write_json, write_text
 
 SETS = ("paper12", "valencia", "random")
 DEFAULT_TRACK = {"paper12": "marrakesh", "valencia": "valencia_synthetic", "random": "marrakesh"}
@@ -52,6 +50,8 @@ def run(args) -> int:
             raise ConfigError(f"--presets {name!r}: expected names from {', '.join(PRESETS)}")
     if args.n < 1:
         raise ConfigError(f"--n = {args.n}: expected an integer >= 1")
+    stem = args.scenarios + (f"-{args.tag}" if args.tag else "")
+    out = check_writable(args.out, "--out", folder=True, members=(f"{stem}.json", f"{stem}.md"))
     track = load_track(args.track or DEFAULT_TRACK[args.scenarios])
     if args.scenarios == "paper12":
         scens = paper_scenarios()
@@ -67,7 +67,6 @@ def run(args) -> int:
         report[name] = study.run_preset(
             track, regs, scens, names, args.grid, opts,
             progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"))
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"track": track.name, "scenarios": args.scenarios, "n": len(scens),
             "seed": args.seed if args.scenarios == "random" else None, "grid": args.grid,
@@ -77,7 +76,6 @@ def run(args) -> int:
                                           ("seed", args.seed)))
             + "".join(f" --set {x}" for x in args.set) + (f" --tag {args.tag}" if args.tag else "")}
     meta["options"] = opts
-    stem = args.scenarios + (f"-{args.tag}" if args.tag else "")
     write_json(out / f"{stem}.json", {"meta": meta, "presets": report})
     md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)")
     if args.scenarios == "paper12" and len(presets) >= 2:

@@ -265,7 +265,23 @@ def race_from_messages(messages) -> dict:
                             else float(commands[k].decision_time_s) for k in range(1, n + 1)],
         "command_note": [str(s.command_note) for s in laps],
         "t0_c": float(states[0].battery_temp_c),
+        "laps_run": n,
+        "regulations": str(states[n].regulations) or "paper",
+        "energy_deducted_kwh": float(states[n].energy_deducted_kwh),
+        "deductions": _deductions_of([states[k] for k in range(n + 1)]),
     }
+
+
+def _deductions_of(states) -> list[dict]:
+    """Restart deductions from CarState.energy_deducted_kwh (the paper's SC lap energy is in
+    the lap itself and is not listed here)."""
+    out = []
+    for k in range(1, len(states)):
+        kwh = float(states[k].energy_deducted_kwh) - float(states[k - 1].energy_deducted_kwh)
+        if kwh > 1e-12:
+            out.append({"after_lap": k, "kwh": kwh, "at_restart": True,
+                        "why": "energy deducted at the restart (CarState.energy_deducted_kwh)"})
+    return out
 
 
 def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
