@@ -264,12 +264,13 @@ def regulations_to_dict(regs: Regulations) -> dict[str, Any]:
 
 def track_fingerprint(track: Track) -> str:
     """sha256 (16 hex digits) of the track's model data: everything the plant reads, not the
-    name, description or source. Tables calibrated for a track record it."""
+    name, description, source or race format (``regulations``: the same car and track under
+    other rules). Tables calibrated for a track record it."""
     import hashlib
     import json
 
     data = {k: v for k, v in track_to_dict(track).items()
-            if k not in ("name", "description", "source")}
+            if k not in ("name", "description", "source", "regulations")}
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 

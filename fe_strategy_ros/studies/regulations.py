@@ -42,17 +42,19 @@ def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
                strategists=STRATEGISTS, grid: str = "paper", options: dict | None = None,
                progress=None) -> dict:
     """DP reference and every strategist on ``scenarios`` under ``regs``."""
-    ref = race_time_track(track).with_changes(regulations=regs)
+    ref = race_time_track(track)
     it = progress(scenarios) if progress else scenarios
     dps = [solve(ref, s, grid, regulations=regs) for s in it]
     batch = ScenarioBatch.from_scenarios(scenarios, race_rules.horizon_laps(ref, regs))
-    logs = {}
-    for name in strategists:
-        strat = registry.make_strategy(name, ref, regulations=regs, **(options or {}).get(name, {}))
+    logs, warnings = {}, {}
+    for name in strategists:  # built for the track as it is (mu_SC plays no part in them)
+        strat = registry.make_strategy(name, track, regulations=regs,
+                                       **(options or {}).get(name, {}))
+        warnings[name] = list(getattr(strat, "warnings", []))
         logs[name] = simulate(ref, batch, strat, regs)
     races = [_race_row(s, dps[i], {n: (lg, i) for n, lg in logs.items()})
              for i, s in enumerate(scenarios)]
-    return {"regulations": regs.as_dict(), "races": races,
+    return {"regulations": regs.as_dict(), "races": races, "warnings": warnings,
             "dp_compute_s": {"mean": float(np.mean([d.compute_time_s for d in dps])),
                              "max": float(np.max([d.compute_time_s for d in dps]))},
             "summary": {n: summarise(races, n) for n in strategists}}
