@@ -219,3 +219,11 @@ def test_cli_regulations_study_writes_json_and_md(tmp_path):
     assert rep["presets"]["s6"]["summary"]["baseline"]["races"] == 2
     assert "| gen3 | baseline |" in (tmp_path / "random.md").read_text()
     assert main(["regulations", "--presets", "s9", "--out", str(tmp_path)]) == 2
+
+
+def test_dp_under_paper_rules_on_a_track_whose_file_says_s6():
+    from fe_strategy_ros.solvers.dp import solve
+
+    vt = load_track("valencia_synthetic")
+    res = solve(vt, Scenario(26.0, ((24, 2),)), "coarse", regulations=PRESETS["paper"])
+    assert res.feasible and int(res.log.laps_run[0]) == vt.laps == 30

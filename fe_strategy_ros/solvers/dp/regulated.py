@@ -103,6 +103,7 @@ def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
     run :func:`.forward.solve` unchanged (Table 3). ``progress``: the paper's path only (a
     timed race solves several lap counts)."""
     regs = regulations or track.regulations
+    track = track.with_changes(regulations=regs)  # the re-simulation runs under these rules
     if regs.is_paper and not scenario.fcy_periods:
         return solve_paper(track, scenario, grid, keep_tables, refine, progress)
     scenario.validate(race_rules.horizon_laps(track, regs))
