@@ -227,3 +227,22 @@ def test_dp_under_paper_rules_on_a_track_whose_file_says_s6():
     vt = load_track("valencia_synthetic")
     res = solve(vt, Scenario(26.0, ((24, 2),)), "coarse", regulations=PRESETS["paper"])
     assert res.feasible and int(res.log.laps_run[0]) == vt.laps == 30
+
+
+@pytest.mark.parametrize(("regs", "scen"), [
+    ("s6", Scenario(22.88, ((13, 4),))),  # min-time 33-lap plan is too fast: it would run 34
+    ("s7", Scenario(24.97, ((24, 5),))),  # only a slower start ends the SC after 40 min
+])
+def test_dp_slows_down_where_the_clock_binds_and_beats_every_strategist(track, regs, scen):
+    from fe_strategy_ros.solvers.dp import solve
+
+    res = solve(track, scen, "paper", regulations=preset(regs))
+    assert res.feasible and res.extra["laps"] == 33
+    assert any("slowed" in c for c in res.extra["candidates"])
+    for name in ("baseline", "dp_policy"):
+        log = run(track, regs, [scen], registry.make_strategy(name, track,
+                                                               regulations=preset(regs)))
+        if log.feasible[0]:  # (dp_policy runs dry in the s6 case: 34 laps on 33 laps' energy)
+            assert log.laps_run[0] <= 33 and res.race_time_s <= log.race_time_s[0] + 1e-6
+    if regs == "s7":
+        assert res.log.deduction_kwh[0].sum() == 0.0  # the period ended after the cut-off

@@ -17,6 +17,7 @@ and only 2-3 lap counts are possible.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -153,18 +154,15 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
 
 def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
                refine: int, n: int) -> dict:
-    """The fixed-``n`` DP under the rules' deductions, re-simulated under the real rules."""
-    track_n = track.with_changes(laps=n, regulations=PRESETS["paper"])
+    """The fixed-``n`` DP under the rules' deductions, re-simulated under the real rules;
+    then the two timing constraints min-time cannot see (:func:`_slow_down`)."""
     clock = nominal_clock(track, scenario, regs, n)
     for _replan in range(3):
         plan = lap_plan(track, scenario, regs, n, clock)
-        tables = backward(track_n, scenario, grid, plan=plan)
-        v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
-        if not np.isfinite(v0):
-            return {"entry": {"laps": n, "outcome": "infeasible"},
-                    "reason": infeasibility(track_n, scenario, tables)}
-        be, tm, am = forward(tables, refine)
-        log = resimulate(track, scenario, regs, be, tm, am)
+        out = _solve_plan(track, scenario, regs, grid, refine, n, plan)
+        if "log" not in out:
+            return out
+        log = out["log"]
         ran = int(log.laps_run[0])
         sc = log.safety_car[0, :ran]
         drawn = log.deduction_kwh[0, :ran][sc].sum() + \
@@ -172,10 +170,100 @@ def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid
         if ran != n or abs(plan.energy_kwh[plan.neutral].sum() - drawn) < 1e-6:
             break
         clock = np.cumsum(log.lap_time_s[0, :n])  # the cut-off moved: re-plan on the clock
-    entry = {"laps": n, "laps_run": ran, "feasible": bool(log.feasible[0]),
-             "race_time_s": float(log.race_time_s[0])}
-    return {"entry": entry, "log": log, "be": be, "tm": tm, "am": am, "v0": v0,
-            "tables": tables}
+    timed_by_us = regs.length_rule == "timed" and regs.leader_lap_time_s is None
+    if timed_by_us and ran > n:  # too fast: it would run n + 1 laps on n laps' energy
+        d_s = regs.race_duration_s + float(log.extra["extra_time_s"][0])
+        out = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1, d_s) or out
+    if timed_by_us and regs.deduction_cutoff_s is not None:
+        out = _try_waiver(track, scenario, regs, grid, refine, n, out)
+    log = out["log"]
+    out["entry"] = {"laps": n, "laps_run": int(log.laps_run[0]),
+                    "feasible": bool(log.feasible[0]), "race_time_s": float(log.race_time_s[0]),
+                    **({"slowed": {"weight": out["weight"], "unused_kwh": out["reserve_kwh"]}}
+                       if "weight" in out else {})}
+    return out
+
+
+def _solve_plan(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
+                refine: int, n: int, plan: LapPlan, reserve_kwh: float = 0.0) -> dict:
+    """The fixed-``n`` DP of ``plan``, leaving ``reserve_kwh`` unused, re-simulated."""
+    track_n = track.with_changes(laps=n, regulations=PRESETS["paper"],
+                                 battery_kwh=track.battery_kwh - reserve_kwh)
+    tables = backward(track_n, scenario, grid, plan=plan)
+    v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
+    if not np.isfinite(v0):
+        return {"entry": {"laps": n, "outcome": "infeasible"},
+                "reason": infeasibility(track_n, scenario, tables)}
+    be, tm, am = forward(tables, refine)
+    log = resimulate(track, scenario, regs, be, tm, am)
+    return {"log": log, "be": be, "tm": tm, "am": am, "v0": v0, "tables": tables}
+
+
+def _slow_down(track, scenario, regs, grid, refine, n, plan: LapPlan, laps_before: int,
+               clock_min_s: float, steps: int = 8) -> dict | None:
+    """The least slow-down that puts the leader's clock after ``laps_before`` laps at or past
+    ``clock_min_s`` (a race that must end at ``n`` laps, or an SC period that must end after
+    the s7 cut-off) and runs ``n`` laps. First a Lagrange weight w in [0.5, 1) on those laps
+    (energy moves to the later laps), else energy left unused at the flag (the DP on a
+    smaller battery, up to what the race can spare), each by bisection. ``None`` if neither
+    meets it."""
+    def attempt(w=1.0, r=0.0):
+        weights = plan.weights.copy()
+        weights[:laps_before] = w
+        out = _solve_plan(track, scenario, regs, grid, refine, n,
+                          replace(plan, weights=weights), r)
+        if "log" not in out:
+            return out, False
+        log = out["log"]
+        clock = float(np.cumsum(log.lap_time_s[0])[laps_before - 1])
+        out.update(weight=w, reserve_kwh=r, v0=float(log.race_time_s[0]))
+        return out, clock >= clock_min_s - 1e-9 and bool(log.feasible[0]) and \
+            int(log.laps_run[0]) == n
+
+    floor_kwh = float(np.where(plan.neutral, plan.energy_kwh, track.be_lap_min_kwh).sum())
+    spare = max(track.battery_kwh - floor_kwh - 0.05, 0.0)
+    for make, good, bad in ((lambda x: attempt(w=x), 0.5, 1.0),
+                            (lambda x: attempt(r=x), spare, 0.0)):
+        best, ok = make(good)
+        if not ok:
+            continue
+        for _ in range(steps):
+            mid = 0.5 * (good + bad)
+            out, ok = make(mid)
+            best, good, bad = (out, mid, bad) if ok else (best, good, mid)
+        return best
+    return None
+
+
+def _try_waiver(track, scenario, regs, grid, refine, n, out: dict) -> dict:
+    """s7: a period ending just before the cut-off is deducted; ending it after the cut-off
+    (driving slower before it) may finish a race the deduction makes impossible, or faster."""
+    log = out.get("log")
+    if log is None:
+        return out
+    ran = int(log.laps_run[0])
+    clock = np.cumsum(log.lap_time_s[0, :ran])
+    ends = np.flatnonzero(log.deduction_kwh[0, :ran] > 0)
+    ends = [j for j in ends if regs.deduction_cutoff_s - 120.0 <= clock[j]
+            <= regs.deduction_cutoff_s]
+    if not ends:
+        return out
+    j = int(ends[-1])
+    fake = nominal_clock(track, scenario, regs, n)
+    fake[j] = regs.deduction_cutoff_s + 1.0  # plan that period's deduction waived
+    plan = lap_plan(track, scenario, regs, n, fake)
+    alt = _solve_plan(track, scenario, regs, grid, refine, n, plan)
+    if "log" in alt and int(alt["log"].laps_run[0]) > n:  # the saved energy makes it too fast
+        alt = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1,
+                         regs.race_duration_s) or alt
+    if "log" not in alt or alt["log"].deduction_kwh[0, j] > 0:  # the period still ended early
+        alt = _slow_down(track, scenario, regs, grid, refine, n, plan, j + 1,
+                         regs.deduction_cutoff_s + 1e-6)
+    if alt is None or "log" not in alt:
+        return out
+    key = (lambda o: (not o["log"].feasible[0], -int(o["log"].laps_run[0]),
+                      float(o["log"].race_time_s[0])))
+    return alt if key(alt) < key(out) else out
 
 
 def _extended_laps(track: Track, scenario: Scenario, regs: Regulations) -> int:
