@@ -80,7 +80,10 @@ def files(tmp_path_factory) -> dict[str, str]:
 
 
 def _snapshot(folder: str) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(Path(folder).iterdir())}
+    """Every file under ``folder`` (bag directories included) by relative path."""
+    root = Path(folder)
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
 
 
 # (argv, text the message must contain: the field)
@@ -442,7 +445,7 @@ def test_failed_dp_write_leaves_the_set_and_removes_stale_members(tmp_path, monk
         ImportError("no rclpy")))
     assert main(["dp", "--t0", "26", "--grid", "coarse", "--quiet", "--out", str(out)]) == 0
     assert json.loads((out / "result.json").read_text())["t0_c"] == 26.0
-    assert not (out / "race.mcap").exists()
+    assert not (out / "race").exists() and not (out / "race.mcap").exists()
 
 
 CALIB = ["calibrate", "--swarm", "3", "--iters", "2", "--chunk", "3", "--no-progress"]

@@ -28,7 +28,7 @@ def run(track, regs, scenarios, strategy=None):
     regs = preset(regs) if isinstance(regs, str) else regs
     h = race_rules.horizon_laps(track, regs)
     batch = ScenarioBatch.from_scenarios(scenarios, h)
-    return simulate(track, batch, strategy or EvenSpreadStrategy(), regs)
+    return simulate(track, batch, strategy or EvenSpreadStrategy(), regulations=regs)
 
 
 def test_presets_and_overrides_validated_field_by_field():

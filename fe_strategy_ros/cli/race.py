@@ -14,8 +14,10 @@ from fe_strategy_ros.cli.args import (
     DEFAULT_TRACK,
     parse_sc,
     per_lap_table,
+    reasons_table,
     summary_line,
 )
+from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import write_json
 from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
@@ -54,8 +56,9 @@ def register(sub) -> None:
                    help="plant: wait this long for a command, then fallback")
     p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
                    help="plant's fallback policy when no command came in time")
-    p.add_argument("--record", default="out/race.mcap", metavar="PATH.mcap",
-                   help="MCAP recording of the race")
+    p.add_argument("--record", default="out/race.mcap", metavar="PATH",
+                   help="recording of the race: PATH.mcap = one MCAP file; any other PATH = a "
+                        "rosbag2 bag directory (PATH/<name>_0.mcap + metadata.yaml)")
     p.add_argument("--json", default="out/race.json", metavar="PATH",
                    help="race summary JSON (the simulate --json keys + fallback_laps, "
                         "decision_time_s)")
@@ -63,6 +66,19 @@ def register(sub) -> None:
                    help="give up after this many seconds (default: 120 + race duration)")
     p.add_argument("--logs", default=None, metavar="DIR",
                    help="keep the nodes' logs and the generated params file here")
+    p.add_argument("--live", action="store_true",
+                   help="also start foxglove_bridge: the graph's topics live on a Foxglove "
+                        "WebSocket server (open the URL in Foxglove with "
+                        "config/foxglove_race_layout.json); best with --pacing timed")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address the live server binds to (loopback unless told otherwise)")
+    p.add_argument("--live-port", type=int, default=8765, help="port of the live server")
+    p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
+                   help="hold the race until a Foxglove client subscribes (at most S seconds)")
+    p.add_argument("--explain", action="store_true",
+                   help="print, per lap, what the strategist was trading (the reason it "
+                        "published with the command: margins, SC reserve, equivalence "
+                        "factors or cost-to-go, runner-up)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     p.set_defaults(func=run)
 
@@ -74,11 +90,17 @@ def config_from_args(args) -> RaceConfig:
         pacing=args.pacing, time_scale=args.time_scale,
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
         race_params=args.race_params, strategist_params=args.params, record=args.record,
-        timeout_s=args.timeout, logs_dir=args.logs)
+        timeout_s=args.timeout, logs_dir=args.logs,
+        live={"host": args.live_host, "port": args.live_port,
+              "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
 def run(args) -> int:
+    check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
+    if cfg.live is not None:
+        print(f"live: open ws://{args.live_host}:{args.live_port} in Foxglove (layout "
+              f"config/foxglove_race_layout.json)", flush=True)
     out = run_race(cfg)
     for err in out.errors:
         print(f"fe-strategy race: error: {err}", file=sys.stderr)
@@ -98,6 +120,8 @@ def run(args) -> int:
         print(f"{race['strategy'] or args.strategist} through the ROS graph "
               f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
         print(per_lap_table(race, {"flags": flags, "dec ms": dec}))
+        if args.explain:
+            print(reasons_table(race))
         if race["fallback_laps"]:
             print(f"fallback laps: {race['fallback_laps']}")
     print(summary_line(race))

@@ -71,6 +71,8 @@ class RaceLog:
     feasible: np.ndarray
     reasons: list[str]
     strategy: str = ""
+    #: per lap, the strategy's ``explain`` dict (``simulate(..., explain=True)``), else None
+    explanations: list[dict] | None = None
     laps_run: np.ndarray | None = None  # [batch] laps each race ran (its flag lap)
     deduction_kwh: np.ndarray | None = None  # [batch, laps] energy the rules took after a lap
     rule_events: np.ndarray | None = None  # [batch, laps] RuleEvent bits per lap
@@ -124,19 +126,34 @@ class RaceLog:
             "battery_temp_c": self.battery_temp_c[i, :n + 1].tolist(),
             "safety_car": [bool(x) for x in self.safety_car[i, :n]],
             "command_flags": [int(x) for x in self.flags[i, :n]],
+            **({"reasons": [_one(e, i) for e in self.explanations]}
+               if self.explanations is not None else {}),
         }
 
 
+def _one(explained: dict, i: int) -> dict:
+    """Race ``i`` of a batched ``explain`` dict, as plain Python values (NaN = "does not
+    apply" becomes None: JSON-clean, and equal to itself)."""
+    out = {}
+    for k, v in explained.items():
+        x = v[i] if isinstance(v, list) else np.asarray(v).reshape(-1)[i].item()
+        out[k] = None if isinstance(x, float) and not np.isfinite(x) else x
+    return out
+
+
 def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
-             regulations: Regulations | None = None) -> RaceLog:
+             explain: bool = False, regulations: Regulations | None = None) -> RaceLog:
     """Run every scenario of the batch to the flag under ``strategy`` (closed loop).
 
+    ``explain``: also keep, per lap, what the strategy was trading (its ``explain(track, obs,
+    cmd)``, issue 11) in ``RaceLog.explanations`` (the paper's rules only).
     ``regulations`` (default: the track's) decide where each race ends and what a
     neutralisation costs; the paper's rules run the original fixed-lap loop unchanged.
     """
     regs = regulations or track.regulations
     if not regs.is_paper or scenarios.fcy is not None:
         return simulate_regulated(track, scenarios, strategy, regs)
+    why = [] if explain and hasattr(strategy, "explain") else None
     n, b = track.laps, scenarios.batch
     if scenarios.sc.shape != (b, n):
         raise ValueError(f"scenario SC mask has shape {scenarios.sc.shape}, expected {(b, n)}")
@@ -151,6 +168,8 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     for k in range(n):
         obs = Observation(lap=k + 1, total_laps=n, state=state, sc_now=scenarios.sc[:, k])
         cmd = strategy.decide(track, obs)
+        if why is not None:
+            why.append(strategy.explain(track, obs, cmd))
         res = lap_step(track, state, cmd, scenarios.sc[:, k], weights[:, k])
         state = res.state
         log["be"][:, k], log["tm"][:, k] = res.applied.be_lap_kwh, res.applied.thermal_mode
@@ -162,7 +181,7 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     ev = np.where(scenarios.sc, int(RuleEvent.SC_LAP_ENERGY), 0)
     return RaceLog(log["be"], log["tm"], am, log["lt"], soc, temp, scenarios.sc.copy(), flags,
                    state.race_time_s, state.weighted_cost_s, feasible, reasons,
-                   getattr(strategy, "name", type(strategy).__name__),
+                   getattr(strategy, "name", type(strategy).__name__), why,
                    deduction_kwh=ded, rule_events=ev)
 
 
@@ -204,7 +223,7 @@ def simulate_regulated(track: Track, scenarios: ScenarioBatch, strategy: Strateg
         reasons[i] = (reasons[i] + "; " if reasons[i] else "") + "race did not reach the flag"
     return RaceLog(log["be"], log["tm"], ints["am"], log["lt"], soc, temp, neutral, ints["flags"],
                    state.race_time_s, state.race_time_s, feasible & ~unfinished, reasons,
-                   getattr(strategy, "name", type(strategy).__name__), rules.laps_run,
+                   getattr(strategy, "name", type(strategy).__name__), None, rules.laps_run,
                    log["ded"], ints["ev"], fcy, regs.name,
                    {"extra_time_s": rules.added_s, "race_clock_s": rules.clock_s})
 

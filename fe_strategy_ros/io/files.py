@@ -62,12 +62,24 @@ def output_set(folder: str | Path, names: list[str] | tuple[str, ...]) -> Iterat
     try:
         yield {n: stage / n for n in names}
         for n in names:
-            if (stage / n).is_file():
+            if (stage / n).is_dir():  # a folder member (a rosbag2 bag directory)
+                _remove(dest / n)
+                os.replace(stage / n, dest / n)
+            elif (stage / n).is_file():
+                if (dest / n).is_dir():
+                    shutil.rmtree(dest / n)
                 os.replace(stage / n, dest / n)
             else:
-                (dest / n).unlink(missing_ok=True)
+                _remove(dest / n)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:

@@ -1,16 +1,17 @@
-"""``mcap_recorder``: records the race graph's topics to a rosbag2-style MCAP file.
+"""``mcap_recorder``: records the race graph's topics to a rosbag2 bag (or one MCAP file).
 
 Raw subscriptions (CDR bytes, no deserialisation) to ``topics`` (+ ``/clock`` with
-``record_clock``), written by :class:`fe_strategy_ros.mcap_io.BagWriter`: log_time = receive
+``record_clock``), written by :class:`fe_strategy_ros.io.bag.BagWriter` (``output`` ending in
+``.mcap``: one file; otherwise a bag directory DIR/DIR_0.mcap + metadata.yaml): log_time = receive
 time, publish_time = the publisher's source timestamp (send time). A byte-identical repeat of the
 previous message on a stamped topic (the plant republishing its grid state, or a latched sample
 delivered again) is written once.
 
 SIGINT / SIGTERM: stop, take what DDS has already delivered, write the summary and the
 ``rosbag2`` metadata record, exit 0. SIGKILL: every message received so far is in a complete
-chunk (``chunk_size_bytes: 1``); ``python -m fe_strategy_ros.mcap_io recover`` restores the
-file. With ``stop_on_race_result`` it closes and exits by itself after the race result and the
-final CarState are recorded.
+chunk (``chunk_size_bytes: 1``) of the ``*.mcap.part`` file; ``python -m fe_strategy_ros.io.bag
+recover`` restores the file. With ``stop_on_race_result`` it closes and exits by itself after
+the race result and the final CarState are recorded.
 """
 
 from __future__ import annotations
@@ -27,7 +28,13 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of
+from fe_strategy_ros.io.bag import (
+    RACE_METADATA,
+    BagWriter,
+    qos_yaml,
+    track_metadata,
+    type_name_of,
+)
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.rosenv import force_loopback
 
@@ -41,7 +48,8 @@ class McapRecorder(Node):
     def __init__(self, **kwargs):
         super().__init__("mcap_recorder", **kwargs)
         d = c.declare
-        out = d(self, "output", "out/race.mcap", "MCAP file to write (overwritten)",
+        out = d(self, "output", "out/race.mcap", "PATH.mcap (one MCAP file) or a rosbag2 bag "
+                "directory (DIR/DIR_0.mcap + metadata.yaml); overwritten",
                 read_only=True)
         topics = d(self, "topics", DEFAULT_TOPICS, "graph topics to record (relative names)",
                    read_only=True)
@@ -54,12 +62,16 @@ class McapRecorder(Node):
           "the final car_state are recorded")
         d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
           "stragglers [s]", 0.0, 10.0)
+        track_file = d(self, "track_file", "", "track YAML of the race, recorded in the bag "
+                       "(metadata fe_strategy_race) for replays; empty: none", read_only=True)
         topics = list(topics) + ([c.CLOCK] if clock and c.CLOCK not in topics else [])
         for t in topics:
             if t not in c.GRAPH_TOPICS:
                 raise ConfigError(f"topics: {t!r} is not a topic of the race graph "
                                   f"({', '.join(c.GRAPH_TOPICS)})")
         self.bag = BagWriter(out, chunk_size=chunk)
+        if track_file:
+            self.bag.add_metadata(RACE_METADATA, track_metadata(track_file))
         self.finished = Future()
         self.duplicates = 0
         self._last: dict[str, bytes] = {}

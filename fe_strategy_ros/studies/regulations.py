@@ -51,7 +51,7 @@ def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
         strat = registry.make_strategy(name, track, regulations=regs,
                                        **(options or {}).get(name, {}))
         warnings[name] = list(getattr(strat, "warnings", []))
-        logs[name] = simulate(ref, batch, strat, regs)
+        logs[name] = simulate(ref, batch, strat, regulations=regs)
     races = [_race_row(s, dps[i], {n: (lg, i) for n, lg in logs.items()})
              for i, s in enumerate(scenarios)]
     return {"regulations": regs.as_dict(), "races": races, "warnings": warnings,
