@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+
 import numpy as np
 
 from fe_strategy_ros.core.regulations import PRESETS, for_track

@@ -8,6 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
+from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.plant import (
     Command,
     PlantState,
@@ -15,7 +16,6 @@ from fe_strategy_ros.core.plant import (
     initial_state,
     lap_step,
 )
-from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.regulations import Regulations, RuleEvent
 from fe_strategy_ros.core.scenarios import ScenarioBatch
 from fe_strategy_ros.core.track import Track

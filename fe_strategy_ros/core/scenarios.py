@@ -174,8 +174,9 @@ class ScenarioDistribution:
             periods = self._periods(rng, k, laps, start_p, dur_p)
             if self.fcy_share > 0 and periods:  # no extra draw otherwise: old seeds unchanged
                 fcy = rng.random(len(periods)) < self.fcy_share
-                out.append(Scenario(t0, tuple(p for p, f in zip(periods, fcy) if not f),
-                                    fcy_periods=tuple(p for p, f in zip(periods, fcy) if f)))
+                pairs = list(zip(periods, fcy, strict=True))
+                out.append(Scenario(t0, tuple(p for p, f in pairs if not f),
+                                    fcy_periods=tuple(p for p, f in pairs if f)))
                 continue
             out.append(Scenario(t0, periods))
         return out

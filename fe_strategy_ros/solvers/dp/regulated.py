@@ -261,9 +261,13 @@ def _try_waiver(track, scenario, regs, grid, refine, n, out: dict) -> dict:
                          regs.deduction_cutoff_s + 1e-6)
     if alt is None or "log" not in alt:
         return out
-    key = (lambda o: (not o["log"].feasible[0], -int(o["log"].laps_run[0]),
-                      float(o["log"].race_time_s[0])))
-    return alt if key(alt) < key(out) else out
+    return alt if _rank(alt) < _rank(out) else out
+
+
+def _rank(o: dict) -> tuple:
+    """Finished first, then most laps, then least time."""
+    log = o["log"]
+    return (not log.feasible[0], -int(log.laps_run[0]), float(log.race_time_s[0]))
 
 
 def _extended_laps(track: Track, scenario: Scenario, regs: Regulations) -> int:
