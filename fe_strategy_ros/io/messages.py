@@ -18,6 +18,7 @@ from std_msgs.msg import Bool
 from fe_strategy_ros.core import attack, plant
 from fe_strategy_ros.core.plant import Command, CommandFlag, PlantState
 from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.track import Track
 
 CAR_STATE = "car_state"
@@ -316,11 +317,24 @@ def race_from_messages(messages, require_result: bool = True) -> dict:
         "reasons": [reason_from_msg(commands[k].reason) if k in commands
                     and hasattr(commands[k], "reason") else None for k in range(1, n + 1)],
         "t0_c": float(states[0].battery_temp_c),
-        "laps_run": n,
-        "regulations": str(states[n].regulations) or "paper",
-        "energy_deducted_kwh": float(states[n].energy_deducted_kwh),
-        "deductions": _deductions_of([states[k] for k in range(n + 1)]),
+        **_rules_of([states[k] for k in range(n + 1)]),
     }
+
+
+def _rules_of(states) -> dict:
+    """The regulations keys of the ``simulate --json`` dict, as far as CarState carries them
+    (laps, preset, restart deductions; no FCY laps in the live graph)."""
+    n = len(states) - 1
+    deductions = _deductions_of(states)
+    events = [0] * n
+    for d in deductions:
+        events[d["after_lap"] - 1] = int(RuleEvent.DEDUCTED)
+    return {"laps_run": n, "regulations": str(states[n].regulations) or "paper",
+            "energy_deducted_kwh": float(states[n].energy_deducted_kwh),
+            "deductions": deductions, "rule_events": events,
+            "rule_log": [{"after_lap": d["after_lap"], "events": int(RuleEvent.DEDUCTED),
+                          "why": d["why"]} for d in deductions],
+            "full_course_yellow": [False] * n, "fcy_periods": []}
 
 
 def _deductions_of(states) -> list[dict]:
