@@ -140,6 +140,8 @@ def test_layout_paths_resolve_on_a_recorded_race(logs, tmp_path):
         first.setdefault(topic, msg)
     for path in paths:
         topic, _, fields = re.sub(r"\{[^}]*\}", "", path).partition(".")
+        if topic == "/diagnostics":  # published by the live nodes only, not in an offline bag
+            continue
         assert topic in first, path
         obj = first[topic]
         for f in filter(None, fields.split(".")):
