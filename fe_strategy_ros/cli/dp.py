@@ -9,6 +9,7 @@ from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
     add_force_arg,
+    add_regulations_arg,
     add_scenario_args,
     add_track_arg,
     dp_cost_guard,
@@ -46,6 +47,7 @@ def register(sub) -> None:
                     "written, earlier outputs stay). The memory and time are estimated first; "
                     "past 4 GiB or 10 min the run is refused unless --force.")
     add_track_arg(p)
+    add_regulations_arg(p)
     add_scenario_args(p)
     p.add_argument("--grid", default="paper",
                    help=f"preset ({', '.join(GRID_PRESETS)}) or BE,SOC,T,TM point counts")

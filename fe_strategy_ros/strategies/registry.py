@@ -9,8 +9,11 @@ and the ROS strategist nodes all make strategists through :func:`make_strategy`.
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any
 
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
 
@@ -36,6 +39,28 @@ def builder(name: str):
     return getattr(importlib.import_module(module), attr)
 
 
-def make_strategy(name: str, track: Track, **options: Any):
-    """Build strategist ``name`` for ``track``; every option is validated first."""
-    return builder(name).make(track, **options)
+def make_strategy(name: str, track: Track, regulations: Regulations | None = None,
+                  **options: Any):
+    """Build strategist ``name`` for ``track``; every option is validated first.
+
+    Under regulations other than the paper's (default: the track's) the strategist plans on
+    :func:`~fe_strategy_ros.core.race_rules.planning_track` and is wrapped in
+    :class:`~.regulated.PlanningFrameStrategy`. A builder whose function takes them also gets
+    the rules (``regulations``), the per-lap price of a neutralised lap (``sc_energy_kwh``)
+    and the real track (``binding_track``: A-ECMS checks its tables' binding against it).
+    """
+    b = builder(name)
+    regs = regulations or track.regulations
+    if regs.is_paper:
+        return b.make(track, **options)
+    from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
+
+    plan = race_rules.planning_track(track, regs)
+    context = {"regulations": regs, "binding_track": track,
+               "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs)}
+    accepted = inspect.signature(b.build).parameters
+    extra = {k: v for k, v in context.items() if k in accepted}
+    inner = b.build(plan, **b.validate(options), **extra)
+    wrapped = PlanningFrameStrategy(inner, plan)
+    wrapped.warnings = list(getattr(inner, "warnings", []))
+    return wrapped

@@ -47,8 +47,11 @@ OPTIONS = (
 )
 
 
-def build(track: Track, params: str, allow_track_mismatch: bool, **values) -> AecmsStrategy:
-    """The strategist for ``track`` (options as in :data:`OPTIONS`, already validated)."""
+def build(track: Track, params: str, allow_track_mismatch: bool,
+          binding_track: Track | None = None, **values) -> AecmsStrategy:
+    """The strategist for ``track`` (options as in :data:`OPTIONS`, already validated).
+    ``binding_track``: the track the tables must have been calibrated for, when ``track`` is
+    only its planning track under other regulations (issue 12); default ``track``."""
     given = {k: v for k, v in values.items() if v is not None}
     tables_given = [k for k in TABLE_KEYS if k in given]
     if params or not tables_given:
@@ -62,7 +65,7 @@ def build(track: Track, params: str, allow_track_mismatch: bool, **values) -> Ae
         mapping = given
     tables = tables_from_parameters(mapping)
     opts = options_from_parameters(mapping)
-    warnings = check_binding(track, opts, allow_track_mismatch)
+    warnings = check_binding(binding_track or track, opts, allow_track_mismatch)
     strat = AecmsStrategy(track, tables, safety_layer=opts["safety_layer"], n_be=opts["n_be"],
                           n_tm=opts["n_tm"], sc_reserve_laps=opts["sc_reserve_laps"])
     strat.warnings = warnings
