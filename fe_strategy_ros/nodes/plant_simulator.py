@@ -34,7 +34,8 @@ from std_msgs.msg import Bool
 from fe_strategy_ros.core import plant
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import Observation
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution, sc_weights
+from fe_strategy_ros.core.race_session import RaceSession
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import write_json
@@ -53,8 +54,7 @@ class PlantSimulator(Node):
         p = self._declare_parameters()
         self.track = load_track(p["track_file"])
         self.scenario = self._scenario(p)
-        self.sc = self.scenario.sc_mask(self.track.laps)
-        self.weights = sc_weights(self.sc, self.track.safety_car.weight_before)[0]
+        self.session = RaceSession(self.track, self.scenario)  # the race under its regulations
         self.pacing = p["pacing"]
         self.state = plant.initial_state(self.track, self.scenario.t0_c)
         self.epoch_ns = time.time_ns()  # sim time = epoch + race time (header stamps, /clock)
@@ -190,10 +190,14 @@ class PlantSimulator(Node):
 
     def _publish_state(self, state, sc_last, lap_time=0.0, applied=None, flags=0, note=""):
         k = state.lap
-        sc_next = bool(self.sc[k]) if k < self.track.laps else False
+        done = self.session.finished(k)
+        sc_next = self.session.neutral_lap(k + 1) and not done
         stamp = self.epoch_ns + int(round(float(state.race_time_s[0]) * 1e9))
         msg = c.state_to_msg(self.track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=sc_last,
-                             lap_time_s=lap_time, applied=applied, flags=flags, note=note)
+                             lap_time_s=lap_time, applied=applied, flags=flags, note=note,
+                             total_laps=self.session.total_laps(k),
+                             energy_deducted_kwh=self.session.deducted_kwh)
+        msg.race_finished = done
         self._last_msg = msg
         # Depth-1 latched topics: make sure every matched reader has the previous sample
         # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
@@ -271,7 +275,7 @@ class PlantSimulator(Node):
             notes.append(f"no valid command for lap {k} in time: fallback '{policy}'")
             self.fallback_laps.append(k)
             self.get_logger().warning(notes[-1])
-        res = plant.lap_step(self.track, self.state, cmd, self.sc[k - 1:k], self.weights[k - 1])
+        res = self.session.step(self.state, cmd)
         flags |= int(res.flags[0])
         note = c.flag_note(flags, k, cmd, res.applied, notes)
         if flags and from_strategist and note:
@@ -280,7 +284,7 @@ class PlantSimulator(Node):
         self.state = res.state
         lap_time = float(res.lap_time_s[0])
         self.lap_times.append(lap_time)
-        args = (self.state, bool(self.sc[k - 1]), lap_time, res.applied, flags, note)
+        args = (self.state, self.session.neutral_lap(k), lap_time, res.applied, flags, note)
         if self.pacing == "timed":
             self.driving = (args, time.monotonic(), lap_time / self.param("time_scale"))
         else:
@@ -290,7 +294,7 @@ class PlantSimulator(Node):
         self.driving = None
         self._publish_state(*args)
         self.wait_since = time.monotonic()
-        if self.state.lap >= self.track.laps:
+        if self.session.finished(self.state.lap):
             self._finish()
 
     def on_tick(self) -> None:
@@ -318,7 +322,8 @@ class PlantSimulator(Node):
         timeout = self.param("startup_timeout_s" if first else "command_timeout_s")
         if now - self.wait_since >= timeout:
             k = self.next_lap
-            obs = Observation(k, self.track.laps, self.state, self.sc[k - 1:k])
+            obs = Observation(k, self.session.total_laps(k - 1), self.state,
+                              np.array([self.session.neutral_lap(k)]))
             self._apply(c.fallback_command(self.track, obs, self.param("fallback_policy")),
                         from_strategist=False)
 
@@ -332,7 +337,7 @@ class PlantSimulator(Node):
         msg = RaceResult()
         msg.header.stamp = self._last_msg.header.stamp
         msg.header.frame_id = "race"
-        msg.total_laps = track.laps
+        msg.total_laps = self.state.lap
         msg.race_time_s = float(st.race_time_s[0])
         msg.weighted_cost_s = float(st.weighted_cost_s[0])
         msg.feasible = bool(ok[0])
@@ -366,13 +371,13 @@ class PlantSimulator(Node):
         """/diagnostics: WARN once a lap was driven on fallback or a command was refused."""
         n_fb = len(self.fallback_laps)
         bad = n_fb or self.counts["wrong_lap_commands"]
-        done = self.state.lap >= self.track.laps
-        values = {"lap": self.state.lap, "total_laps": self.track.laps,
+        done = self.session.finished(self.state.lap)
+        values = {"lap": self.state.lap, "total_laps": self.session.total_laps(self.state.lap),
                   "race_time_s": float(self.state.race_time_s[0]), "fallback_laps": n_fb,
                   "fallback_lap_list": self.fallback_laps, **self.counts,
                   "last_decision_time_s": self._last_decision_s(),
                   "pacing": self.pacing, "finished": done}
-        message = (f"lap {self.state.lap}/{self.track.laps}" + (" finished" if done else "")
+        message = (f"lap {self.state.lap}/{values['total_laps']}" + (" finished" if done else "")
                    + (f", {n_fb} fallback laps" if n_fb else ""))
         self.pub_diag.publish(c.diagnostics_msg(self, "race", "warn" if bad else "ok", message,
                                                 values, self._last_msg_stamp()))

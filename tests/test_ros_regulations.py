@@ -1,0 +1,41 @@
+"""The live graph under the regulations (issue 12): the plant ends the race where the rules say
+and applies the restart deductions, so a timed season-6 race through the ROS graph equals the
+offline regulated simulation, and the CarStates carry the distance known so far and the energy
+deducted."""
+
+import numpy as np
+import pytest
+
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.bag import read_mcap_messages
+from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
+from fe_strategy_ros.nodes.rosenv import fresh_domain_id
+from fe_strategy_ros.strategies import registry
+
+pytestmark = pytest.mark.ros
+
+
+def test_timed_s6_race_through_the_graph_equals_the_offline_regulated_race(tmp_path):
+    track = load_track("valencia_synthetic")
+    assert track.regulations.name.startswith("s6")
+    periods = [(8, 3), (20, 2)]
+    out = run_race(RaceConfig(track="valencia_synthetic", strategist="baseline", t0_c=26.0,
+                              sc_periods=periods, record=tmp_path / "r.mcap",
+                              logs_dir=tmp_path / "logs", domain_id=fresh_domain_id()))
+    assert out.ok, (out.errors, out.exit_codes)
+    scen = Scenario(26.0, tuple(periods))
+    offline = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps),
+                       registry.make_strategy("baseline", track)).race(0)
+    race = out.race
+    assert len(race["lap_time_s"]) == offline["laps_run"] != track.laps
+    assert abs(race["race_time_s"] - offline["race_time_s"]) <= 1e-9
+    np.testing.assert_allclose(race["soc"], offline["soc"][:offline["laps_run"] + 1],
+                               rtol=0, atol=1e-12)
+    states = [m for t, m, _ in read_mcap_messages(tmp_path / "r.mcap") if t == "/car_state"]
+    last = states[-1]
+    assert last.race_finished and last.laps_remaining == 0
+    assert last.energy_deducted_kwh == pytest.approx(offline["energy_deducted_kwh"], abs=1e-9)
+    assert offline["energy_deducted_kwh"] > 0
+    assert {s.regulations for s in states} == {track.regulations.name}
