@@ -20,6 +20,7 @@ def test_same_seed_same_report():
     r = a["results"]["dp_policy"]["paper"]
     assert r["scenarios"] == 12 and len(r["gaps_pct"]) == 12
     assert "| dp_policy | paper (12) |" in markdown_table(a)
+    assert r["finished"] + r["violations"] == 12
 
 
 def test_cli_writes_json_markdown_and_png(tmp_path):

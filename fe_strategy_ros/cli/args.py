@@ -69,3 +69,19 @@ def require_positive(value: str) -> int:
     if n < 1:
         raise ConfigError(f"expected a positive integer, got {value}")
     return n
+
+
+def add_backend_args(p: argparse.ArgumentParser, workers: int = 2) -> None:
+    """``--workers`` (local processes) and ``--cluster`` (a Dask scheduler address)."""
+    p.add_argument("--workers", type=require_positive, default=workers,
+                   help="local worker processes (ignored with --cluster)")
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
+                   help="run the tasks on this Dask distributed scheduler instead of local "
+                        "processes (docs/scale.md); results are identical")
+
+
+def tqdm_bar(total: int, desc: str = ""):
+    """Progress-bar factory for the studies' backends (``progress(total=, desc=)``)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="race", smoothing=0.1)

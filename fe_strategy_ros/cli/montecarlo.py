@@ -7,10 +7,10 @@ from pathlib import Path
 
 import yaml
 
-from fe_strategy_ros.cli.args import add_track_arg
+from fe_strategy_ros.cli.args import add_backend_args, add_track_arg, tqdm_bar
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.files import write_json, write_text
+from fe_strategy_ros.io.files import check_writable, write_json, write_text
 
 
 def register(sub) -> None:
@@ -28,7 +28,7 @@ def register(sub) -> None:
                    help="comma-separated strategist names")
     p.add_argument("--params", default=None, help="A-ECMS parameter file (default: shipped)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
-    p.add_argument("--workers", type=int, default=2, help="processes for the DP references")
+    add_backend_args(p)
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. sdp.penalty_s=300 or "
                         "dp_policy.reserve_sc_laps=2")
@@ -37,13 +37,19 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
     from fe_strategy_ros.io.plots import plot_gaps
+    from fe_strategy_ros.strategies import registry
+    from fe_strategy_ros.studies.backend import make_backend
     from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
     track = load_track(args.track)
     names = [s.strip() for s in args.strategists.split(",") if s.strip()]
+    unknown = [n for n in names if n not in registry.names()]
+    if unknown or not names:
+        raise ConfigError(f"strategists = {args.strategists!r}: expected names among "
+                          f"{', '.join(registry.names())}")
+    if args.n < 1:
+        raise ConfigError(f"n = {args.n}: out of range, expected an integer >= 1")
     opts: dict[str, dict] = {"aecms": {"params": args.params}} if args.params else {}
     for item in args.set:
         try:
@@ -52,10 +58,11 @@ def run(args) -> int:
         except ValueError:
             raise ConfigError(f"--set {item!r}: expected NAME.KEY=VALUE") from None
         opts.setdefault(name, {})[opt] = yaml.safe_load(value)
-    report = run_montecarlo(track, args.n, args.seed, names, args.grid, args.workers, opts,
-                            progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
-                                                            unit="race"))
     out = Path(args.out)
+    check_writable(out, "out", folder=True)
+    with make_backend(args.cluster, args.workers) as backend:
+        report = run_montecarlo(track, args.n, args.seed, names, args.grid,
+                                strategy_options=opts, progress=tqdm_bar, backend=backend)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "montecarlo.json", report)
     md = markdown_table(report)

@@ -15,8 +15,8 @@ from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.forward import best_command
 from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
 from fe_strategy_ros.strategies.registry import register
@@ -36,7 +36,7 @@ class TablePolicyStrategy:
             self.name = name
 
     def decide(self, track: Track, obs: Observation) -> Command:
-        return best_command(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
+        return best_command_fast(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
 
 
 def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:

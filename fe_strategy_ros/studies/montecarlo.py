@@ -3,14 +3,18 @@
 Reference: the DP of eq. 3 with mu_SC = 1, i.e. the least race time a strategist that knew the
 SC laps in advance could reach (the paper's mu_SC < 1 weighting is a planning device, not the
 race result, so it is switched off for the reference). Scenarios where even that DP cannot
-finish are counted apart ("impossible for anyone"); gaps and violations are over the rest.
+finish are counted apart ("impossible for anyone"); every other race counts for every
+strategist: a race it does not finish is a DNF, scored with a stated penalty (:data:`DNF_GAP_PCT`),
+never dropped. References are solved per SC mask (:mod:`fe_strategy_ros.solvers.dp.batch`) and
+strategists run in batches; both are cut into the same tasks whatever the backend.
 """
 
 from __future__ import annotations
 
+import hashlib
+import pickle
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -25,9 +29,16 @@ from fe_strategy_ros.core.scenarios import (
 )
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid, solve
+from fe_strategy_ros.solvers.dp.batch import plan_tasks, solve_task
 from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.studies.backend import LocalBackend
 
 MC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)  # issue 6: SC periods of 1-6 laps
+#: Gap charged for a DNF in the penalised mean (a DNF scores nothing: 10 % is ~280 s, 20x the
+#: worst gap of any finishing strategist measured here).
+DNF_GAP_PCT = 10.0
+REF_CHUNK = 256  # scenarios per reference task (one backward pass per task)
+SIM_CHUNK = 250  # races per strategist task
 
 
 def race_time_track(track: Track) -> Track:
@@ -41,60 +52,111 @@ def _dp_reference(args) -> tuple[bool, float]:
     return r.feasible, r.race_time_s
 
 
-def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, workers: int = 2,
-                  progress: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Clairvoyant DP (mu_SC = 1) race time per scenario, ``workers`` processes."""
-    ref_track = race_time_track(track)
-    jobs = [(ref_track, s, grid) for s in scenarios]
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            it = pool.map(_dp_reference, jobs, chunksize=4)
-            out = list(progress(it, total=len(jobs)) if progress else it)
-    else:
-        it = map(_dp_reference, jobs)
-        out = list(progress(it, total=len(jobs)) if progress else it)
+def dp_references_per_scenario(track: Track, scenarios: list[Scenario], grid: DPGrid,
+                               backend=None) -> tuple[np.ndarray, np.ndarray]:
+    """The former way (one :func:`solve` per scenario), kept for ``fe-strategy bench``."""
+    backend = backend or LocalBackend(1)
+    out = backend.map(_dp_reference, [(race_time_track(track), s, grid) for s in scenarios])
     return np.array([o[0] for o in out]), np.array([o[1] for o in out])
 
 
-def strategist_stats(track: Track, scenarios: list[Scenario], strategy, ref_ok: np.ndarray,
-                     ref_time_s: np.ndarray) -> dict:
-    """Gap statistics of one strategist over the scenarios the reference can finish."""
-    t0 = time.perf_counter()
-    log = simulate(track, ScenarioBatch.from_scenarios(scenarios, track.laps), strategy)
-    elapsed = time.perf_counter() - t0
-    ok = ref_ok & log.feasible
-    gap = (log.race_time_s - ref_time_s) / ref_time_s * 100.0
-    corrected = (log.flags & ~int(CommandFlag.SAFETY_CAR)) != 0
-    g = gap[ok]
+def _ref_task(args) -> dict:
+    track, task, grid = args
+    return solve_task(track, task, grid)
+
+
+def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, backend=None,
+                  progress: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Clairvoyant DP (mu_SC = 1) feasibility and race time per scenario, batched by SC mask."""
+    backend = backend or LocalBackend(1)
+    ref_track = race_time_track(track)
+    tasks = plan_tasks(scenarios, track.laps, REF_CHUNK)
+    out = backend.map(_ref_task, [(ref_track, t, grid) for t in tasks],
+                      [len(t.index) for t in tasks], progress, "DP refs")
+    ok, rt = np.zeros(len(scenarios), bool), np.full(len(scenarios), np.nan)
+    for r in out:
+        idx = list(r["index"])
+        ok[idx], rt[idx] = r["feasible"], r["race_time_s"]
+    return ok, rt
+
+
+_BUILT: dict[str, object] = {}  # per process: strategists built once, reused by every task
+
+
+def build_cached(name: str, track: Track, options: dict):
+    key = hashlib.sha1(pickle.dumps((name, track, sorted(options.items())))).hexdigest()
+    if key not in _BUILT:
+        _BUILT[key] = registry.make_strategy(name, track, **options)
+    return _BUILT[key]
+
+
+def _sim_task(args) -> dict:
+    track, name, options, scenarios = args
+    strat = build_cached(name, track, options)
+    log = simulate(track, ScenarioBatch.from_scenarios(scenarios, track.laps), strat)
+    corrected = ((log.flags & ~int(CommandFlag.SAFETY_CAR)) != 0).sum(axis=1)
+    return {"race_time_s": log.race_time_s, "feasible": log.feasible, "corrected": corrected}
+
+
+def run_strategist(track: Track, name: str, options: dict, scenarios: list[Scenario],
+                   backend, progress: Callable | None = None, desc: str = "") -> dict:
+    """Race times, finish flags and corrected-lap counts of one strategist, in tasks."""
+    chunks = [scenarios[i:i + SIM_CHUNK] for i in range(0, len(scenarios), SIM_CHUNK)]
+    out = backend.map(_sim_task, [(track, name, options, c) for c in chunks],
+                      [len(c) for c in chunks], progress, desc)
+    return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def strategist_stats(sim: dict, ref_ok: np.ndarray, ref_time_s: np.ndarray) -> dict:
+    """Scores of one strategist over the scenarios the reference can finish (DNFs counted)."""
+    gap = (sim["race_time_s"] - ref_time_s) / ref_time_s * 100.0
+    fin = ref_ok & sim["feasible"]
+    g = gap[fin]
+    n_ok, n_fin = int(ref_ok.sum()), int(fin.sum())
+    penalised = np.where(sim["feasible"], gap, DNF_GAP_PCT)[ref_ok]
     return {
-        "scenarios": int(ref_ok.sum()),
+        "scenarios": n_ok,
+        "finished": n_fin,
+        "finished_fraction": n_fin / n_ok if n_ok else float("nan"),
         "mean_gap_pct": float(g.mean()) if g.size else float("nan"),
         "p95_gap_pct": float(np.percentile(g, 95)) if g.size else float("nan"),
         "worst_gap_pct": float(g.max()) if g.size else float("nan"),
-        "mean_race_time_s": float(log.race_time_s[ok].mean()) if g.size else float("nan"),
-        "violations": int((ref_ok & ~log.feasible).sum()),
-        "violations_impossible_anyway": int((~ref_ok & ~log.feasible).sum()),
-        "fallback_or_corrected_laps": int(corrected[ref_ok].sum()),
+        "penalised_mean_gap_pct": float(penalised.mean()) if n_ok else float("nan"),
+        "mean_race_time_s": float(sim["race_time_s"][fin].mean()) if g.size else float("nan"),
+        "violations": int((ref_ok & ~sim["feasible"]).sum()),
+        "violations_impossible_anyway": int((~ref_ok & ~sim["feasible"]).sum()),
+        "fallback_or_corrected_laps": int(sim["corrected"][ref_ok].sum()),
         "gaps_pct": [float(x) for x in gap],
-        "feasible": [bool(x) for x in log.feasible],
-        "sim_time_s": elapsed,
+        "feasible": [bool(x) for x in sim["feasible"]],
     }
 
 
 def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
                    grid: str | DPGrid = "paper", workers: int = 2,
                    strategy_options: dict[str, dict] | None = None,
-                   progress: Callable | None = None) -> dict:
-    """The whole report (JSON-ready). Same seed, same report (timings under ``timing``)."""
+                   progress: Callable | None = None, backend=None) -> dict:
+    """The whole report (JSON-ready). Same seed, same report (timings under ``timing``),
+    whatever the backend. ``progress(total=, desc=)`` makes a bar (tqdm's signature)."""
+    own = backend is None
+    backend = backend or LocalBackend(workers)
+    try:
+        return _run(track, n, seed, strategists, DPGrid.parse(grid), strategy_options or {},
+                    progress, backend)
+    finally:
+        if own:
+            backend.close()
+
+
+def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
+    t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    grid = DPGrid.parse(grid)
     sets = {"random": MC_DISTRIBUTION.sample(rng, n, track.laps), "paper": paper_scenarios()}
-    t_ref = time.perf_counter()
-    refs = {k: dp_references(track, v, grid, workers, progress if k == "random" else None)
+    refs = {k: dp_references(track, v, grid, backend, progress if k == "random" else None)
             for k, v in sets.items()}
-    timing = {"dp_references_s": time.perf_counter() - t_ref}
+    timing = {"backend": backend.describe(), "dp_references_s": time.perf_counter() - t_start}
     report = {"track": track.name, "n": n, "seed": seed, "grid": grid.as_dict(),
               "reference": "clairvoyant DP, mu_SC = 1 (least race time knowing the SC laps)",
+              "dnf_gap_pct": DNF_GAP_PCT,
               "scenarios": {k: [{"t0_c": s.t0_c, "sc_periods": [list(p) for p in s.sc_periods]}
                                 for s in v] for k, v in sets.items()},
               "impossible_for_anyone": {k: int((~refs[k][0]).sum()) for k in sets},
@@ -102,30 +164,53 @@ def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
               "results": {}}
     for name in strategists:
         t0 = time.perf_counter()
-        strat = registry.make_strategy(name, track, **(strategy_options or {}).get(name, {}))
-        timing[f"{name}_build_s"] = time.perf_counter() - t0
         report["results"][name] = {}
         for k, scen in sets.items():
-            stats = strategist_stats(track, scen, strat, *refs[k])
-            timing[f"{name}_{k}_sim_s"] = stats.pop("sim_time_s")
-            report["results"][name][k] = stats
+            sim = run_strategist(track, name, options.get(name, {}), scen, backend,
+                                 progress if k == "random" else None, name)
+            report["results"][name][k] = strategist_stats(sim, *refs[k])
+        timing[f"{name}_s"] = time.perf_counter() - t0
+    timing["total_s"] = time.perf_counter() - t_start
+    timing["races_per_s"] = (n + 12) / timing["total_s"]
+    report["ranking"] = ranking(report)
     report["timing"] = timing
     return report
 
 
+def ranking(report: dict, key: str = "random") -> list[str]:
+    """Strategists best first by the penalised mean gap (DNF = :data:`DNF_GAP_PCT`)."""
+    res = report["results"]
+    return sorted(res, key=lambda s: (res[s][key]["penalised_mean_gap_pct"], s))
+
+
 def markdown_table(report: dict) -> str:
+    imp = report["impossible_for_anyone"]
+    n_paper = len(report["scenarios"]["paper"])
+    dnf = report.get("dnf_gap_pct", DNF_GAP_PCT)
     lines = [f"# Monte Carlo benchmark: {report['track']}, N = {report['n']}, "
              f"seed {report['seed']}", "",
              f"Reference: {report['reference']}. Scenarios impossible for anyone: "
-             f"{report['impossible_for_anyone']['random']} of {report['n']} random, "
-             f"{report['impossible_for_anyone']['paper']} of 12 paper.", "",
-             "| strategist | set | mean gap % | p95 gap % | worst gap % "
-             "| mean race time s (finished) | violations | corrected laps |",
-             "|---|---|---|---|---|---|---|---|"]
-    for name, by_set in report["results"].items():
-        for k, r in by_set.items():
-            lines.append(f"| {name} | {k} ({r['scenarios']}) | {r['mean_gap_pct']:.3f} | "
-                         f"{r['p95_gap_pct']:.3f} | {r['worst_gap_pct']:.3f} | "
-                         f"{r['mean_race_time_s']:.1f} | {r['violations']} | "
-                         f"{r['fallback_or_corrected_laps']} |")
+             f"{imp['random']} of {report['n']} random, {imp['paper']} of {n_paper} paper; "
+             f"every other race counts for every strategist.", "",
+             f"Ranked by the **penalised mean gap**: the mean over every finishable race, a "
+             f"race the strategist did not finish (DNF) counted as a {dnf:g} % gap. The mean, "
+             f"p95 and worst gaps are over the races the strategist finished (their number is "
+             f"given).", "",
+             "| rank | strategist | set (finishable) | finished | penalised mean gap % "
+             "| mean gap % (finished) | p95 gap % | worst gap % | DNF | corrected laps |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    order = report.get("ranking") or list(report["results"])
+    for k in ("random", "paper"):
+        for rank, name in enumerate(order, 1):
+            r = report["results"][name][k]
+            lines.append(
+                f"| {rank} | {name} | {k} ({r['scenarios']}) | {r['finished']} "
+                f"({100 * r['finished_fraction']:.2f} %) | {r['penalised_mean_gap_pct']:.3f} | "
+                f"{r['mean_gap_pct']:.3f} (over {r['finished']}) | {r['p95_gap_pct']:.3f} | "
+                f"{r['worst_gap_pct']:.3f} | {r['violations']} | "
+                f"{r['fallback_or_corrected_laps']} |")
+    t = report.get("timing", {})
+    if "total_s" in t:
+        lines += ["", f"Wall time {t['total_s']:.0f} s ({t['races_per_s']:.1f} races/s, "
+                      f"{t['backend']})."]
     return "\n".join(lines) + "\n"

@@ -1,0 +1,99 @@
+"""Fast one-lap lookahead on value tables: the same policy as :func:`.forward.best_command`.
+
+Eq. 1 moves SOC by an amount that depends on BE only and eq. 2 moves T by one that depends on
+TM only, so the bilinear interpolation of V_{k+1} at the successors of every (BE, TM) candidate
+is separable: interpolate along T once per TM ([batch, SOC nodes, TM]), then along SOC once per
+BE ([batch, BE, TM]). That is ~5x fewer operations than four corner gathers per candidate, with
+the same +inf rules (a zero-weight corner never counts, any used infinite corner is +inf). The
+numbers differ from the corner form only by rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fe_strategy_ros.core import attack
+from fe_strategy_ros.core.plant import Command, PlantState, lap_dynamics
+from fe_strategy_ros.solvers.dp.forward import refined_controls
+from fe_strategy_ros.solvers.dp.solver import SNAP, ValueTables
+
+
+def _snap(p: np.ndarray) -> np.ndarray:
+    r = np.round(p)
+    return np.where(np.abs(p - r) < SNAP, r, p)
+
+
+#: Stand-in for +inf inside the interpolation: a zero-weight corner then adds exactly 0; a used
+#: one (weights are 0, 1 or in [1e-9, 1 - 1e-9] after snapping) keeps the sum above
+#: ``BIG * 1e-10`` (far above any race time), read back as +inf.
+BIG = 1e30
+
+
+def _lerp(lo: np.ndarray, hi: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """lo + w (hi - lo); exactly ``hi`` at w = 1 (BIG - BIG would cancel)."""
+    return np.where(w >= 1.0, hi, lo + w * (hi - lo))
+
+
+def finite_values(tables: ValueTables) -> list[np.ndarray]:
+    """The tables with +inf replaced by :data:`BIG` (cached on the tables object)."""
+    cached = getattr(tables, "_finite_value", None)
+    if cached is None or len(cached) != len(tables.value):
+        cached = [np.where(np.isfinite(v), v, BIG) for v in tables.value]
+        tables._finite_value = cached
+    return cached
+
+
+def _cell(p: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    i0 = np.clip(np.floor(p).astype(np.int64), 0, n - 2)
+    return i0, np.clip(p - i0, 0.0, 1.0)
+
+
+def successor_values(tables: ValueTables, k: int, d_next: np.ndarray, soc1: np.ndarray,
+                     t1: np.ndarray) -> np.ndarray:
+    """V_{k+1}(d_next[b], soc1[b, BE], t1[b, TM]) as [batch, BE, TM] (inf outside the box)."""
+    b, v = tables.boxes, finite_values(tables)[k + 1]
+    ns, nt = v.shape[1], v.shape[2]
+    ps = _snap((soc1 - b.soc_lo[k + 1]) / b.h_soc)
+    pt = np.minimum(_snap((b.temp_top[k + 1] - t1) / b.h_temp), nt - 1)  # colder: clamp
+    i0, ws = _cell(ps, ns)
+    j0, wt = _cell(pt, nt)
+    rows = (d_next[:, None, None], np.arange(ns)[None, :, None], j0[:, None, :])
+    along_t = _lerp(v[rows], v[rows[:2] + (j0[:, None, :] + 1,)], wt[:, None, :])  # [b, nS, TM]
+    bi = np.arange(ps.shape[0])[:, None]
+    out = _lerp(along_t[bi, i0], along_t[bi, i0 + 1], ws[:, :, None])  # [batch, BE, TM]
+    ok = ((ps >= 0) & (ps <= ns - 1))[:, :, None] & (pt >= 0)[:, None, :] & (out < BIG * 1e-10)
+    return np.where(ok, out, np.inf)
+
+
+def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
+                      refine: int = 1) -> Command:
+    """:func:`.forward.best_command` (same candidates, safety mask and tie rule), separable."""
+    track = tables.track
+    rules = track.attack
+    nb = state.batch
+    be, tm = refined_controls(tables, refine)
+    ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
+    best = np.full(nb, np.inf)
+    choice = np.zeros((nb, 3))
+    choice[:, 0], choice[:, 1] = be[0], tm[-1]
+    floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
+    t_allow = tables.boxes.temp_allow[k + 1]
+    for am in (0, 1, 2):
+        d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2)
+        d_soc = np.broadcast_to(d_soc, t_lap.shape)[:, 0]  # eq. 1: BE only
+        d_temp = np.broadcast_to(d_temp, t_lap.shape)[0, :]  # eq. 2: TM only
+        ph, us = attack.transition(rules, state.am_phase, state.am_used, np.full(nb, am),
+                                   np.zeros(nb, bool))
+        soc1 = state.soc[:, None] + d_soc[None, :]
+        t1 = state.battery_temp_c[:, None] + d_temp[None, :]
+        v = successor_values(tables, k, tables.d_index(ph, us), soc1, t1)
+        safe = (soc1 >= floor - 1e-12)[:, :, None] & (t1 <= t_allow + 1e-9)[:, None, :]
+        total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
+        flat = total.reshape(nb, -1)
+        idx = np.argmin(flat, axis=1)
+        val = flat[np.arange(nb), idx]
+        better = ok[:, am] & (val < best - 1e-12)
+        best = np.where(better, val, best)
+        ib, it = np.unravel_index(idx, t_lap.shape)
+        choice[better] = np.stack([be[ib], tm[it], np.full(nb, am)], axis=1)[better]
+    return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
