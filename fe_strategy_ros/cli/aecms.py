@@ -6,9 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import add_track_arg, require_positive
+from fe_strategy_ros.cli.args import add_backend_args, add_track_arg, require_positive
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import write_json, write_text
 
 DEFAULT_PARAMS = None  # the shipped tables: resources.default_aecms_params()
@@ -50,7 +51,13 @@ def register(sub) -> None:
                    help="cost = mu_SC-weighted race cost (eq. 3) instead of race time")
     p.add_argument("--flat-penalty", action="store_true",
                    help="infeasible race = flat 1e5 s (paper) instead of 1e5 x (1 + violation)")
-    p.add_argument("--out", required=True, help="parameter file to write (.yaml)")
+    p.add_argument("--tracks", default=None, metavar="A,B,...",
+                   help="calibrate several tracks in one call (names or YAMLs); --out is "
+                        "then a folder receiving aecms_<track>.yaml (+ history, png, "
+                        "checkpoint) per track")
+    add_backend_args(p, workers=1)
+    p.add_argument("--out", required=True, help="parameter file to write (.yaml); a folder "
+                                                "with --tracks")
     p.add_argument("--checkpoint", default=None, help="checkpoint .npz (default OUT.ckpt.npz)")
     p.add_argument("--resume", action="store_true", help="resume from the checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -84,29 +91,46 @@ def register(sub) -> None:
     p.set_defaults(func=run_generalise)
 
 
+def _calibrate_targets(args) -> list[tuple[str, str]]:
+    """(track, params path) per track: ``--track`` -> ``--out``; ``--tracks`` -> a folder."""
+    if not args.tracks:
+        return [(args.track, args.out)]
+    names = [t.strip() for t in args.tracks.split(",") if t.strip()]
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"tracks = {args.tracks!r}: expected distinct comma-separated track "
+                          f"names or YAML files")
+    if args.checkpoint:
+        raise ConfigError(f"checkpoint = {args.checkpoint!r}: one file cannot hold several "
+                          f"tracks; with --tracks each track's checkpoint sits in --out")
+    return [(t, str(Path(args.out) / f"aecms_{Path(t).stem}.yaml")) for t in names]
+
+
 def run_calibrate(args) -> int:
+    from fe_strategy_ros.io.files import save_params
+    from fe_strategy_ros.io.plots import plot_history
     from fe_strategy_ros.solvers.pso import PsoConfig
+    from fe_strategy_ros.studies.backend import make_backend
     from fe_strategy_ros.studies.calibrate import calibrate
 
-    track = load_track(args.track)
     cfg = PsoConfig(swarm=args.swarm, iters=args.iters, inertia=args.inertia,
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
                     social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk)
-    track_file = args.track
-    res = calibrate(track, track_file, args.out, cfg, args.seed,
-                    safety_layer=not args.no_safety_layer, weighted=args.weighted,
-                    resume=args.resume, checkpoint=args.checkpoint,
-                    progress=not args.no_progress, s_t_max=args.s_t_max,
-                    graded=not args.flat_penalty)
-    from fe_strategy_ros.io.files import save_params
-    from fe_strategy_ros.io.plots import plot_history
-
-    save_params(res["out"], res["tables"], safety_layer=True, track_file=res["track_file"],
-                header=res["header"], n_be=res["n_be"], n_tm=res["n_tm"])
-    write_json(res["history"], res["history_data"])
-    plot_history(res["history_data"]["iterations"], res["png"])
-    print(f"best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; wrote {res['out']}, "
-          f"{res['history']}, {res['png']}")
+    targets = [(load_track(t), t, out) for t, out in _calibrate_targets(args)]  # all first
+    with make_backend(args.cluster, args.workers) as backend:
+        for track, track_file, out in targets:
+            res = calibrate(track, track_file, out, cfg, args.seed,
+                            safety_layer=not args.no_safety_layer, weighted=args.weighted,
+                            resume=args.resume, checkpoint=args.checkpoint,
+                            progress=not args.no_progress, s_t_max=args.s_t_max,
+                            graded=not args.flat_penalty,
+                            backend=backend if backend.workers > 1 or args.cluster else None)
+            save_params(res["out"], res["tables"], safety_layer=True,
+                        track_file=res["track_file"], header=res["header"], n_be=res["n_be"],
+                        n_tm=res["n_tm"])
+            write_json(res["history"], res["history_data"])
+            plot_history(res["history_data"]["iterations"], res["png"])
+            print(f"{track.name}: best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} "
+                  f"s; wrote {res['out']}, {res['history']}, {res['png']}")
     return 0
 
 

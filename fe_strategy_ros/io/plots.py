@@ -162,21 +162,54 @@ def plot_sweep(rows: list[dict], path: Path, title: str) -> None:
 
 
 def plot_gaps(report: dict, path) -> None:
+    """Gaps of the finished races per strategist, each box labelled with its real size and the
+    DNFs it leaves out; strategists in ranking order (penalised mean gap, DNFs counted)."""
     plt = _pyplot()
-    names = list(report["results"])
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    data = []
+    ranking = report.get("ranking", {})
+    names = ranking.get("random") if isinstance(ranking, dict) else None
+    names = names or list(report["results"])
+    fig, ax = plt.subplots(figsize=(8.5, 4.8))
+    data, labels = [], []
     for name in names:
         r = report["results"][name]["random"]
         g = np.array(r["gaps_pct"])[np.array(r["feasible"])]
         data.append(g[np.isfinite(g)])
+        pen = r.get("penalised_mean_gap_pct", float("nan"))
+        labels.append(f"{name}\nfinished {r.get('finished', len(data[-1]))} of {r['scenarios']}"
+                      f"\nDNF {r['violations']}, penalised mean {pen:.3f} %")
     ax.boxplot(data, showfliers=True)
-    labels = [f"{n}\n({report['results'][n]['random']['violations']} not finished)"
-              for n in names]
-    ax.set_xticks(range(1, len(names) + 1), labels)
-    ax.set_ylabel("gap to clairvoyant DP [%]")
-    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}), finished races")
+    ax.set_xticks(range(1, len(names) + 1), labels, fontsize=8)
+    ax.set_ylabel("gap to clairvoyant DP (mu_SC = 1) [%]")
+    dnf = report.get("dnf_gap_pct", 10.0)
+    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}): boxes over the "
+                 f"finished races;\nranked by the mean over all finishable races with a DNF "
+                 f"= {dnf:g} %", fontsize=9)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)
+
+
+def plot_frontier(rows: list[dict], path, title: str) -> None:
+    """Unfinished-but-finishable rate vs mean gap to the clairvoyant DP, one line per lever."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for lever in dict.fromkeys(r["lever"] for r in rows):
+        pts = [r for r in rows if r["lever"] == lever]
+        x = [r["mean_gap_pct"] for r in pts]
+        y = [r["unfinished_pct"] for r in pts]
+        ax.plot(x, y, "o-", label=lever)
+        for r in pts:
+            ax.annotate(r["label"], (r["mean_gap_pct"], r["unfinished_pct"]), fontsize=7,
+                        textcoords="offset points", xytext=(4, 4))
+    ax.axhline(0.1, color="grey", ls="--", lw=0.8)
+    ax.axvline(0.2, color="grey", ls=":", lw=0.8)
+    ax.set_xlabel("mean gap to clairvoyant DP over the finished races [%]")
+    ax.set_ylabel("finishable races not finished [%]")
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)

@@ -58,13 +58,26 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
+#: SDP default chance constraint: hold back the extra energy of this many SC laps (fewer as
+#: the laps run out). 6 = the longest SC of the Monte Carlo statistics (issue 13 frontier:
+#: docs/results/sdp_frontier.csv).
+SDP_RESERVE_SC_LAPS = 6.0
+
+
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
                temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, **_) -> TablePolicyStrategy:
-    """Stochastic-DP policy; hazard defaults to the generator's SC statistics."""
+               hazard: SCHazard | None = None, reserve_sc_laps: float = SDP_RESERVE_SC_LAPS,
+               **_) -> TablePolicyStrategy:
+    """Stochastic-DP policy; hazard defaults to the generator's SC statistics.
+
+    ``reserve_sc_laps``: a chance constraint on finishing. Every command keeps enough energy
+    for an SC of min(laps left, ``reserve_sc_laps``) laps starting on the next lap (the
+    worst plausible SC from here), on top of the no-SC floor; 0 = expected cost only.
+    """
     hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
     tables = backward_stochastic(track, hazard, DPGrid.parse(grid), t_ref_c, temp_floor_c,
                                  penalty_s)
+    tables.soc_reserve = sc_reserve(track, reserve_sc_laps)
     return TablePolicyStrategy(tables, refine, "sdp")
 
 

@@ -93,3 +93,32 @@ class SwarmCost:
     def feasible_fraction(self, cost: np.ndarray) -> float:
         """Fraction of particles feasible in every scenario (one infeasible race adds 1e5 / n)."""
         return float(np.mean(np.asarray(cost) < INFEASIBLE_COST_S / self.n_scenarios))
+
+
+def _chunk_costs(args) -> np.ndarray:
+    cost_fn, x = args
+    return cost_fn.race_costs(x)
+
+
+def swarm_evaluator(cost_fn: SwarmCost, chunk: int, backend=None, progress=None):
+    """J_PSO of a swarm, its chunks of ``chunk`` particles spread over ``backend`` (see
+    :mod:`fe_strategy_ros.studies.backend`; None = this process). The chunks are the same
+    whatever the backend, so the costs are bit-identical. ``progress(total=, desc=)`` makes a
+    bar per swarm (tqdm's signature)."""
+    def evaluate(x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        parts = [x[i:i + chunk] for i in range(0, x.shape[0], chunk)]
+        if backend is None:
+            res = []
+            bar = progress(total=x.shape[0], desc="PSO") if progress else None
+            for p in parts:
+                res.append(cost_fn.race_costs(p))
+                if bar is not None:
+                    bar.update(p.shape[0])
+        else:
+            res = backend.map(_chunk_costs, [(cost_fn, p) for p in parts],
+                              [p.shape[0] for p in parts], progress, "PSO")
+        return np.concatenate(res).mean(axis=1)
+
+    evaluate.n_scenarios = cost_fn.n_scenarios
+    return evaluate

@@ -19,7 +19,12 @@ from fe_strategy_ros.core.track import Track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.pso import PsoConfig, PsoState, run_pso
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
-from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
+from fe_strategy_ros.studies.aecms_cost import (
+    INFEASIBLE_COST_S,
+    SwarmCost,
+    default_bounds,
+    swarm_evaluator,
+)
 
 
 def _sha(path: str) -> str:
@@ -38,9 +43,10 @@ def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig,
               safety_layer: bool = True, weighted: bool = False, resume: bool = False,
               checkpoint: str | Path | None = None, progress: bool = True,
               n_be: int = 33, n_tm: int = 31, s_t_max: float = 0.5,
-              graded: bool = True) -> dict:
+              graded: bool = True, backend=None) -> dict:
     """Run the PSO (or resume it); returns the tables, the params-file header and the history
-    (the CLI writes them: params YAML, ``.history.json``, ``.png``)."""
+    (the CLI writes them: params YAML, ``.history.json``, ``.png``). ``backend`` spreads each
+    swarm's particle chunks (:mod:`.backend`; None = this process); same costs either way."""
     out, hist_path, png_path, ckpt = _paths(out, checkpoint)
     cost_fn = SwarmCost(track, safety_layer=safety_layer, weighted=weighted,
                         chunk=config.chunk, n_be=n_be, n_tm=n_tm, graded=graded)
@@ -68,18 +74,19 @@ def calibrate(track: Track, track_file: str, out: str | Path, config: PsoConfig,
 
         bar = tqdm(total=config.iters * config.swarm, unit="particle", desc="PSO",
                    initial=(state.iteration if state else 0) * config.swarm, smoothing=0.1)
-        inner = cost_fn.race_costs
 
-        def with_bar(x):
-            res = []
-            for lo_i in range(0, x.shape[0], config.chunk):
-                res.append(inner(x[lo_i:lo_i + config.chunk]))
-                bar.update(res[-1].shape[0])
-            return np.concatenate(res).mean(axis=1)
-        with_bar.n_scenarios = cost_fn.n_scenarios
-        evaluate = with_bar
+        class _Shared:  # one bar across all iterations: each swarm advances it
+            def __init__(self, total=0, desc=""):
+                pass
+
+            def update(self, n=1):
+                bar.update(n)
+
+            def close(self):
+                pass
+        evaluate = swarm_evaluator(cost_fn, config.chunk, backend, _Shared)
     else:
-        evaluate = cost_fn
+        evaluate = swarm_evaluator(cost_fn, config.chunk, backend)
 
     def on_iteration(st: PsoState) -> None:
         st.save(ckpt, config, lo, hi, meta)

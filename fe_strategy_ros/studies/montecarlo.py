@@ -72,7 +72,7 @@ def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, backend
     ref_track = race_time_track(track)
     tasks = plan_tasks(scenarios, track.laps, REF_CHUNK)
     out = backend.map(_ref_task, [(ref_track, t, grid) for t in tasks],
-                      [len(t.index) for t in tasks], progress, "DP refs")
+                      [t.size for t in tasks], progress, "DP refs")
     ok, rt = np.zeros(len(scenarios), bool), np.full(len(scenarios), np.nan)
     for r in out:
         idx = list(r["index"])
@@ -172,7 +172,7 @@ def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
         timing[f"{name}_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_start
     timing["races_per_s"] = (n + 12) / timing["total_s"]
-    report["ranking"] = ranking(report)
+    report["ranking"] = {k: ranking(report, k) for k in sets}
     report["timing"] = timing
     return report
 
@@ -196,12 +196,11 @@ def markdown_table(report: dict) -> str:
              f"race the strategist did not finish (DNF) counted as a {dnf:g} % gap. The mean, "
              f"p95 and worst gaps are over the races the strategist finished (their number is "
              f"given).", "",
-             "| rank | strategist | set (finishable) | finished | penalised mean gap % "
+             "| rank in set | strategist | set (finishable) | finished | penalised mean gap % "
              "| mean gap % (finished) | p95 gap % | worst gap % | DNF | corrected laps |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    order = report.get("ranking") or list(report["results"])
     for k in ("random", "paper"):
-        for rank, name in enumerate(order, 1):
+        for rank, name in enumerate(ranking(report, k), 1):
             r = report["results"][name][k]
             lines.append(
                 f"| {rank} | {name} | {k} ({r['scenarios']}) | {r['finished']} "

@@ -1,12 +1,14 @@
 """Clairvoyant DP optimum for many scenarios at once (Monte Carlo references, issue 13).
 
 The backward pass of :mod:`.solver` depends on a scenario's SC mask and on T0 only through the
-temperature nodes: T0 sets the bottom of the thermal band. Scenarios that share an SC mask
-therefore share one backward pass laid on a band reaching down to the group's coldest T0 (at a T
-spacing of at most ``h_temp_max_c``, never coarser than the single-scenario grid); each T0 is
-then a lookup of V_0 and a forward pass, batched over the group. A group of one scenario gets
-exactly the grid of :func:`.forward.solve`. Results do not depend on how the groups are cut
-into tasks, so any backend and any number of workers give the same numbers.
+temperature nodes: T0 sets the bottom of the thermal band. Scenarios with the same number of SC
+laps (a family) get one grid, laid on a band reaching down to the family's coldest T0 (T spacing
+at most ``h_temp_max_c``, never coarser than the single-scenario grid). With mu_SC = 1 and that
+grid, V_k depends only on the SC laps after lap k, so masks sharing a tail share those tables
+(:func:`shared_backward`), and every T0 of a mask is a lookup of V_0 and a forward pass, batched.
+A family of one scenario gets exactly the grid of :func:`.forward.solve`. Results do not depend
+on how families are cut into tasks, so any backend and any number of workers give the same
+numbers.
 """
 
 from __future__ import annotations
@@ -21,49 +23,103 @@ from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp.grid import DPGrid, state_boxes
 from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
-from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
+from fe_strategy_ros.solvers.dp.solver import LapProblem, ValueTables, backward
 
-#: Largest T spacing of a shared band (C). The race time moves by < 0.01 s between 31 and 3
-#: T nodes across a 0.6 C band (docs/scale.md), so 0.2 C is far inside the 0.01 % target.
-H_TEMP_MAX_C = 0.2
+#: Largest T spacing of a shared band (C), and at most half the thermal slack of the family's
+#: hottest T0: the race time moves by < 0.03 s between 31 T nodes and 3 nodes across the slack
+#: (T spacing = slack / 2), far inside the 0.01 % target (~0.3 s; docs/scale.md).
+H_TEMP_MAX_C = 0.5
 
 
 @dataclass(frozen=True)
 class RefTask:
-    """One backward pass (an SC mask) and the T0s it serves (a chunk of the mask's group)."""
+    """SC masks of one family (equal SC-lap count: equal grid) and the T0s each serves."""
 
-    sc_periods: tuple[tuple[int, int], ...]
-    t0_c: tuple[float, ...]
-    group_t0_min_c: float  # coldest T0 of the whole group: fixes the grid for every chunk
-    group_size: int
-    index: tuple[int, ...]  # positions in the caller's scenario list
+    sc_periods: tuple[tuple[tuple[int, int], ...], ...]  # one entry per mask
+    t0_c: tuple[tuple[float, ...], ...]  # T0s per mask
+    index: tuple[tuple[int, ...], ...]  # positions in the caller's scenario list, per mask
+    family_t0_min_c: float  # coldest and hottest T0 of the family: fix its grid
+    family_t0_max_c: float
+    family_size: int  # scenarios in the family
+
+    @property
+    def size(self) -> int:
+        return sum(len(i) for i in self.index)
 
 
-def group_grid(track: Track, scenario: Scenario, grid: DPGrid, group_size: int,
-               h_temp_max_c: float = H_TEMP_MAX_C) -> DPGrid:
-    """The grid of a group whose coldest T0 is ``scenario.t0_c``: more T nodes when shared."""
-    if group_size <= 1:
+def family_grid(track: Track, scenario: Scenario, grid: DPGrid, family_size: int,
+                t0_max_c: float, h_temp_max_c: float = H_TEMP_MAX_C) -> DPGrid:
+    """The grid of a family whose coldest T0 is ``scenario.t0_c``: more T nodes when shared
+    (one scenario alone gets exactly the grid of :func:`.forward.solve`)."""
+    if family_size <= 1:
         return grid
-    band = state_boxes(track, scenario, grid).temp_top[0] - scenario.t0_c
-    n_temp = int(np.ceil(max(band, 0.0) / h_temp_max_c - 1e-9)) + 1
+    top = state_boxes(track, scenario, grid).temp_top[0]
+    slack = top - t0_max_c
+    h = min(h_temp_max_c, slack / 2) if slack > 0.05 else h_temp_max_c
+    n_temp = int(np.ceil(max(top - scenario.t0_c, 0.0) / h - 1e-9)) + 1
     return replace(grid, n_temp=max(grid.n_temp, n_temp))
 
 
 def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256) -> list[RefTask]:
-    """Group scenarios by SC mask, cut groups into chunks; biggest work first (load balance)."""
+    """Scenarios by SC mask, masks by family (SC-lap count), sorted so that masks with equal
+    tails follow each other; cut into tasks of about ``chunk`` scenarios, biggest first."""
     by_mask: dict[bytes, list[int]] = {}
     for i, s in enumerate(scenarios):
         by_mask.setdefault(s.sc_mask(laps).tobytes(), []).append(i)
+    families: dict[int, list[bytes]] = {}
+    for key in by_mask:
+        families.setdefault(sum(key), []).append(key)
     tasks = []
-    for idx in by_mask.values():  # every scenario of a group has the same SC laps
-        t0_min = float(min(scenarios[i].t0_c for i in idx))
-        for c in range(0, len(idx), chunk):
-            part = idx[c:c + chunk]
-            tasks.append(RefTask(scenarios[idx[0]].sc_periods,
-                                 tuple(scenarios[i].t0_c for i in part), t0_min, len(idx),
-                                 tuple(part)))
-    tasks.sort(key=lambda t: (-len(t.index), t.index[0]))
+    for keys in families.values():
+        keys.sort(key=lambda m: m[::-1])  # equal tails next to each other
+        t0s = [scenarios[i].t0_c for m in keys for i in by_mask[m]]
+        size = sum(len(by_mask[m]) for m in keys)
+        cur: list[bytes] = []
+        for m in keys + [None]:
+            if m is None or (cur and sum(len(by_mask[c]) for c in cur) + len(by_mask[m]) > chunk):
+                tasks.append(RefTask(
+                    tuple(scenarios[by_mask[c][0]].sc_periods for c in cur),
+                    tuple(tuple(scenarios[i].t0_c for i in by_mask[c]) for c in cur),
+                    tuple(tuple(by_mask[c]) for c in cur), float(min(t0s)), float(max(t0s)),
+                    size))
+                cur = []
+            if m is not None:
+                cur.append(m)
+    tasks.sort(key=lambda t: (-t.size, t.index[0][0]))
     return tasks
+
+
+def shared_backward(track: Track, task: RefTask, grid: DPGrid):
+    """Value tables of every mask of a task; laps whose SC tail equals the previous mask's
+    reuse its tables (with mu_SC = 1 and the family grid, V_k depends on the tail only)."""
+    n = track.laps
+    rep = Scenario(task.family_t0_min_c, task.sc_periods[0])
+    g = family_grid(track, rep, grid, task.family_size, task.family_t0_max_c)
+    prev_sc, prev_values, prob = None, None, None
+    for periods in task.sc_periods:
+        scen = Scenario(task.family_t0_min_c, periods)
+        if track.safety_car.weight_before != 1.0:  # mu_SC < 1 weights the prefix: no sharing
+            yield backward(track, scen, g)
+            continue
+        sc = scen.sc_mask(n)
+        boxes = state_boxes(track, scen, g)
+        if prob is None:
+            prob = LapProblem(track, g, boxes)
+        prob.boxes = boxes
+        values = [None] * (n + 1)
+        values[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
+        j = n
+        while prev_sc is not None and j > 0 and sc[j - 1] == prev_sc[j - 1]:
+            j -= 1
+        values[j:] = prev_values[j:] if j < n else values[j:]
+        for k in range(j - 1, -1, -1):
+            if sc[k]:
+                values[k] = track.safety_car.lap_time_s + values[k + 1][prob.sc_target]
+            else:
+                values[k] = prob.racing_lap(k, values[k + 1], 1.0)
+        prev_sc, prev_values = sc, values
+        yield ValueTables(track, scen, g, boxes, values, prob.be, prob.tm, sc, np.ones(n),
+                          prob.n_ph, track.attack.max_activations)
 
 
 def forward_batch(tables: ValueTables, t0_c: np.ndarray, refine: int = 4
@@ -85,19 +141,19 @@ def forward_batch(tables: ValueTables, t0_c: np.ndarray, refine: int = 4
 
 def solve_task(track: Track, task: RefTask, grid: DPGrid, refine: int = 4) -> dict:
     """Race time (re-simulated) and feasibility of the clairvoyant optimum for a task's T0s."""
-    rep = Scenario(task.group_t0_min_c, task.sc_periods)
-    g = group_grid(track, rep, grid, task.group_size)
-    tables = backward(track, rep, g)
-    t0 = np.array(task.t0_c, dtype=float)
-    v0 = tables.lookup(0, np.zeros(t0.size, int), np.ones(t0.size), t0)
-    be, tm, am = forward_batch(tables, t0, refine)
-    batch = ScenarioBatch.from_scenarios([Scenario(t, task.sc_periods) for t in task.t0_c],
-                                         track.laps)
-    log = simulate(track, batch, OpenLoopStrategy(be, tm, am, name="dp"))
-    ok = np.isfinite(v0) & log.feasible
-    return {"index": task.index, "feasible": ok,
-            "race_time_s": np.where(np.isfinite(v0), log.race_time_s, np.nan),
-            "value_s": v0}
+    v0s, cmds, scens = [], [], []
+    for tables, periods, t0s in zip(shared_backward(track, task, grid), task.sc_periods,
+                                    task.t0_c, strict=True):
+        t0 = np.array(t0s, dtype=float)
+        v0s.append(tables.lookup(0, np.zeros(t0.size, int), np.ones(t0.size), t0))
+        cmds.append(forward_batch(tables, t0, refine))
+        scens += [Scenario(t, periods) for t in t0s]
+    be, tm, am = (np.concatenate([c[i] for c in cmds]) for i in range(3))
+    v0 = np.concatenate(v0s)
+    log = simulate(track, ScenarioBatch.from_scenarios(scens, track.laps),
+                   OpenLoopStrategy(be, tm, am, name="dp"))
+    return {"index": sum(task.index, ()), "feasible": np.isfinite(v0) & log.feasible,
+            "race_time_s": np.where(np.isfinite(v0), log.race_time_s, np.nan), "value_s": v0}
 
 
 def solve_many(track: Track, scenarios: list[Scenario], grid: str | DPGrid = "paper",

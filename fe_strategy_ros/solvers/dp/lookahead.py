@@ -65,13 +65,30 @@ def successor_values(tables: ValueTables, k: int, d_next: np.ndarray, soc1: np.n
     return np.where(ok, out, np.inf)
 
 
+def candidate_terms(tables: ValueTables, refine: int) -> tuple:
+    """Controls and control-only terms per AM (SOC drop by BE, heating by TM, lap time by
+    both), computed once per tables object and ``refine``."""
+    cache = getattr(tables, "_candidate_terms", None)
+    if cache is None:
+        cache = tables._candidate_terms = {}
+    if refine not in cache:
+        be, tm = refined_controls(tables, refine)
+        terms = []
+        for am in (0, 1, 2):
+            d_soc, d_temp, t_lap = lap_dynamics(tables.track, be[:, None], tm[None, :], am == 2)
+            terms.append((np.broadcast_to(d_soc, t_lap.shape)[:, 0].copy(),  # eq. 1: BE only
+                          np.broadcast_to(d_temp, t_lap.shape)[0, :].copy(),  # eq. 2: TM only
+                          t_lap))
+        cache[refine] = (be, tm, terms)
+    return cache[refine]
+
+
 def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
                       refine: int = 1) -> Command:
     """:func:`.forward.best_command` (same candidates, safety mask and tie rule), separable."""
-    track = tables.track
-    rules = track.attack
+    rules = tables.track.attack
     nb = state.batch
-    be, tm = refined_controls(tables, refine)
+    be, tm, terms = candidate_terms(tables, refine)
     ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
     best = np.full(nb, np.inf)
     choice = np.zeros((nb, 3))
@@ -79,9 +96,7 @@ def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np
     floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
     t_allow = tables.boxes.temp_allow[k + 1]
     for am in (0, 1, 2):
-        d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2)
-        d_soc = np.broadcast_to(d_soc, t_lap.shape)[:, 0]  # eq. 1: BE only
-        d_temp = np.broadcast_to(d_temp, t_lap.shape)[0, :]  # eq. 2: TM only
+        d_soc, d_temp, t_lap = terms[am]
         ph, us = attack.transition(rules, state.am_phase, state.am_used, np.full(nb, am),
                                    np.zeros(nb, bool))
         soc1 = state.soc[:, None] + d_soc[None, :]

@@ -1,0 +1,85 @@
+"""What safety costs: the SDP's unfinished-but-finishable rate against its mean gap to the
+clairvoyant DP, for each lever (issue 13): the terminal penalty ``penalty_s`` of the expected
+cost, and the chance constraint ``reserve_sc_laps`` (energy held back for the worst plausible SC
+from here). One set of references, every point on the same scenarios.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+
+from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp import DPGrid
+from fe_strategy_ros.studies.montecarlo import (
+    MC_DISTRIBUTION,
+    dp_references,
+    run_strategist,
+    strategist_stats,
+)
+
+#: (lever, options) of the default sweep: penalty alone, then the reserve at the default penalty.
+DEFAULT_POINTS = (
+    [("penalty_s (no reserve)", {"penalty_s": p, "reserve_sc_laps": 0.0})
+     for p in (30.0, 100.0, 300.0, 1000.0)]
+    + [("reserve_sc_laps (penalty 100 s)", {"penalty_s": 100.0, "reserve_sc_laps": r})
+       for r in (2.0, 3.0, 4.0, 5.0, 6.0)]
+    + [("reserve_sc_laps (penalty 30 s)", {"penalty_s": 30.0, "reserve_sc_laps": r})
+       for r in (4.0, 6.0)])
+
+
+def dnf_class(scen: Scenario, laps: int) -> str:
+    """Why a finishable race was not finished, from its SC laps."""
+    mask = scen.sc_mask(laps)
+    late = int(mask[-8:].sum())
+    if late >= 4:
+        return "long SC in the last 8 laps (>= 4 SC laps there)"
+    if len(scen.sc_periods) >= 2 and mask.sum() >= 8:
+        return "several SC periods, >= 8 SC laps in all"
+    if late >= 1:
+        return "short SC in the last 8 laps"
+    return "other"
+
+
+def dnf_classes(scenarios: list[Scenario], unfinished: np.ndarray, laps: int) -> dict:
+    """Count of each :func:`dnf_class` among the unfinished races, with up to 3 examples."""
+    out: dict[str, dict] = {}
+    counts = Counter()
+    for i in np.flatnonzero(unfinished):
+        c = dnf_class(scenarios[i], laps)
+        counts[c] += 1
+        ex = out.setdefault(c, {"count": 0, "examples": []})
+        if len(ex["examples"]) < 3:
+            ex["examples"].append({"t0_c": scenarios[i].t0_c,
+                                   "sc_periods": [list(p) for p in scenarios[i].sc_periods]})
+    for c, n in counts.items():
+        out[c]["count"] = n
+    return out
+
+
+def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
+             grid: str | DPGrid = "paper", backend=None,
+             progress: Callable | None = None) -> dict:
+    """Rows (lever, options, unfinished rate, gaps) for every point, on one scenario draw."""
+    grid = DPGrid.parse(grid)
+    scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps)
+    ref_ok, ref_t = dp_references(track, scen, grid, backend, progress)
+    rows = []
+    for lever, opts in points:
+        sim = run_strategist(track, "sdp", dict(opts), scen, backend, progress, lever)
+        st = strategist_stats(sim, ref_ok, ref_t)
+        unfinished = ref_ok & ~sim["feasible"]
+        rows.append({
+            "lever": lever, "label": ", ".join(f"{k}={v:g}" for k, v in opts.items()),
+            **opts, "finishable": st["scenarios"], "unfinished": st["violations"],
+            "unfinished_pct": 100.0 * st["violations"] / max(st["scenarios"], 1),
+            "mean_gap_pct": st["mean_gap_pct"], "p95_gap_pct": st["p95_gap_pct"],
+            "worst_gap_pct": st["worst_gap_pct"],
+            "penalised_mean_gap_pct": st["penalised_mean_gap_pct"],
+            "dnf_classes": dnf_classes(scen, unfinished, track.laps)})
+    return {"track": track.name, "n": n, "seed": seed, "grid": grid.as_dict(),
+            "reference": "clairvoyant DP, mu_SC = 1", "impossible_for_anyone":
+            int((~ref_ok).sum()), "rows": rows}
