@@ -25,13 +25,15 @@ PAPER_DP_BE31_S = 45.2 * 60
 TARGETS_S = {"paper": 1.0, "fine": 10.0}
 
 #: Optional sections contributed by other modules: (module, function, label).
-SECTIONS = (("fe_strategy_ros.studies.bench", "bench_aecms", "A-ECMS / PSO"),
-            ("fe_strategy_ros.nodes.bench", "bench_ros", "ROS graph"))
+SECTIONS = (("fe_strategy_ros.studies.bench", "bench_aecms", "A-ECMS / PSO", "aecms"),
+            ("fe_strategy_ros.studies.bench", "bench_montecarlo", "Monte Carlo", "montecarlo"),
+            ("fe_strategy_ros.nodes.bench", "bench_ros", "ROS graph", "ros"))
 
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "bench", help="measure speed vs the paper's figures (DP, A-ECMS, PSO, ROS graph)",
+        "bench",
+        help="measure speed vs the paper's figures (DP, A-ECMS, PSO, Monte Carlo, ROS graph)",
         description="Times the DP on the paper and fine grids (the paper's DP case: T0 = 30 C, "
                     "SC laps 15-17), the A-ECMS/PSO and the ROS graph, and prints each against "
                     "the paper's figure as a ratio.",
@@ -40,7 +42,7 @@ def register(sub) -> None:
     p.add_argument("--repeats", type=int, default=3, help="DP repeats (median reported)")
     p.add_argument("--quick", action="store_true",
                    help="smaller PSO run, extrapolated (labelled as such)")
-    p.add_argument("--only", choices=["dp", "aecms", "ros"], default=None,
+    p.add_argument("--only", choices=["dp", "aecms", "montecarlo", "ros"], default=None,
                    help="run one section only")
     p.add_argument("--json", default=None, metavar="PATH", help="write the numbers as JSON")
     p.set_defaults(func=run)
@@ -112,13 +114,12 @@ def run(args) -> int:
         for name, r in pol.items():
             print(f"  {name:<9} build {r['build_s']:.2f} s, decision {r['decision_median_ms']:.2f} "
                   f"ms median")
-    for module, func, label in SECTIONS:
-        key = module.rsplit("_", 1)[-1]
+    for module, func, label, key in SECTIONS:
         if args.only not in (None, key):
             continue
         fn = getattr(importlib.import_module(module), func)
         print(f"{label}:")
-        section = fn(args.quick) if key == "aecms" else fn()
+        section = fn(args.quick) if key in ("aecms", "montecarlo") else fn()
         report[key] = section
         lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
         for line in lines:

@@ -82,3 +82,129 @@ if __name__ == "__main__":
     import sys
 
     print(json.dumps(bench_aecms(quick="--quick" in sys.argv), indent=2))
+
+
+def _noop(x):
+    return x
+
+
+def _corner_strategy(strat):
+    """The same strategist deciding with the former corner-gather lookahead (today's code)."""
+    from fe_strategy_ros.solvers.dp.forward import best_command
+
+    class Corner:
+        name = strat.name
+
+        def decide(self, track, obs):
+            return best_command(strat.tables, obs.lap - 1, obs.state, obs.sc_now, strat.refine)
+    return Corner()
+
+
+def _races_per_s(n: int, seconds: float) -> float:
+    return n / seconds if seconds > 0 else float("inf")
+
+
+def bench_backend_overhead(tasks: int = 200) -> dict:
+    """Per-task round trip of a no-op on each backend (local 2 processes, Dask 2 workers)."""
+    from fe_strategy_ros.studies.backend import DaskBackend, LocalBackend
+
+    out = {}
+    with LocalBackend(2) as b:
+        b.map(_noop, range(4))  # start the pool
+        t = time.perf_counter()
+        b.map(_noop, range(tasks))
+        out["local_2_processes_ms_per_task"] = (time.perf_counter() - t) / tasks * 1e3
+    try:
+        from distributed import LocalCluster
+    except ImportError:  # pragma: no cover - declared dependency
+        return out
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                           dashboard_address=None)
+    with cluster, DaskBackend(cluster.scheduler_address) as b:
+        b.map(_noop, range(4))
+        t = time.perf_counter()
+        b.map(_noop, range(tasks))
+        out["dask_2_workers_ms_per_task"] = (time.perf_counter() - t) / tasks * 1e3
+    return out
+
+
+def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: int = 0,
+                     n: int | None = None) -> dict:
+    """Monte Carlo races/s, today's code vs the batched one, in the same run (issue 13).
+
+    Today's code: one ``solve()`` per scenario (timed on a subset, in this process) and the
+    corner-gather lookahead for the DP strategists. New: references per SC family with shared
+    tails, separable lookahead, strategists in batches; end to end on 1 and 2 local workers.
+    """
+    from fe_strategy_ros.core.race import simulate
+    from fe_strategy_ros.core.scenarios import ScenarioBatch
+    from fe_strategy_ros.solvers.dp import DPGrid
+    from fe_strategy_ros.strategies import registry
+    from fe_strategy_ros.studies.backend import LocalBackend
+    from fe_strategy_ros.studies.montecarlo import (
+        MC_DISTRIBUTION,
+        dp_references,
+        dp_references_per_scenario,
+        run_montecarlo,
+    )
+
+    track = load_track(track_file or "marrakesh")
+    n = n or (60 if quick else 300)
+    grid = DPGrid.parse("paper")
+    scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps)
+    sub = scen[:: max(1, n // (8 if quick else 20))]
+    t = time.perf_counter()
+    old_ok, old_t = dp_references_per_scenario(track, sub, grid)
+    old_ref_s = (time.perf_counter() - t) / len(sub)
+    t = time.perf_counter()
+    new_ok, new_t = dp_references(track, scen, grid)
+    new_ref_s = (time.perf_counter() - t) / n
+    idx = [scen.index(s) for s in sub]
+    agree = np.nanmax(np.abs(new_t[idx] - old_t) / old_t) * 100 if np.isfinite(old_t).any() else 0
+    out = {"n": n, "track": track.name, "references": {
+        "today_s_per_race": old_ref_s, "batched_s_per_race_1_worker": new_ref_s,
+        "speedup": old_ref_s / new_ref_s, "max_diff_pct_vs_today": float(agree),
+        "feasibility_agrees": bool(np.array_equal(new_ok[idx], old_ok)),
+        "compared_on": len(sub)}, "strategists": {}}
+    batch = ScenarioBatch.from_scenarios(scen, track.laps)
+    for name in ("aecms", "dp_policy", "sdp"):
+        strat = registry.make_strategy(name, track)
+        row = {}
+        for label, s in (("new", strat), ("today", _corner_strategy(strat)
+                                            if hasattr(strat, "tables") else strat)):
+            t = time.perf_counter()
+            simulate(track, batch, s)
+            row[f"{label}_races_per_s"] = _races_per_s(n, time.perf_counter() - t)
+        out["strategists"][name] = row
+    for workers in (1, 2):
+        with LocalBackend(workers) as b:
+            rep = run_montecarlo(track, n, seed, ["aecms", "dp_policy", "sdp"], grid, backend=b)
+        out[f"end_to_end_{workers}_workers_races_per_s"] = rep["timing"]["races_per_s"]
+    st = out["strategists"]
+    today_s = old_ref_s + sum(1.0 / st[k]["today_races_per_s"] for k in st)
+    out["end_to_end_today_races_per_s_1_worker"] = 1.0 / today_s
+    out["target_races_per_s"] = 20.0
+    out["backend_overhead"] = bench_backend_overhead(50 if quick else 200)
+    out["lines"] = montecarlo_lines(out)
+    return out
+
+
+def montecarlo_lines(r: dict) -> list[str]:
+    ref, st = r["references"], r["strategists"]
+    lines = [f"N = {r['n']} random scenarios ({r['track']}); today's code = one DP per "
+             f"scenario + corner-gather lookahead (timed in this run)",
+             f"references: {1 / ref['today_s_per_race']:.1f} races/s today vs "
+             f"{1 / ref['batched_s_per_race_1_worker']:.1f} batched, one worker "
+             f"({ref['speedup']:.1f}x); max difference {ref['max_diff_pct_vs_today']:.5f} % on "
+             f"{ref['compared_on']} scenarios"]
+    for name, row in st.items():
+        lines.append(f"{name}: {row['today_races_per_s']:.0f} races/s today vs "
+                     f"{row['new_races_per_s']:.0f} now")
+    lines.append(f"end to end (3 strategists + references): today ~"
+                 f"{r['end_to_end_today_races_per_s_1_worker']:.1f} races/s on one worker; now "
+                 f"{r['end_to_end_1_workers_races_per_s']:.1f} (1 worker), "
+                 f"{r['end_to_end_2_workers_races_per_s']:.1f} (2 workers); target >= "
+                 f"{r['target_races_per_s']:g}")
+    lines.append("backend overhead per task: " + ", ".join(
+        f"{k} {v:.2f} ms" for k, v in r["backend_overhead"].items()))
+    return lines

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import pickle
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -131,6 +132,35 @@ def strategist_stats(sim: dict, ref_ok: np.ndarray, ref_time_s: np.ndarray) -> d
     }
 
 
+def dnf_class(scen: Scenario, laps: int) -> str:
+    """Why a finishable race was not finished, from its SC laps."""
+    mask = scen.sc_mask(laps)
+    late = int(mask[-8:].sum())
+    if late >= 4:
+        return "long SC in the last 8 laps (>= 4 SC laps there)"
+    if len(scen.sc_periods) >= 2 and mask.sum() >= 8:
+        return "several SC periods, >= 8 SC laps in all"
+    if late >= 1:
+        return "short SC in the last 8 laps"
+    return "other"
+
+
+def dnf_classes(scenarios: list[Scenario], unfinished: np.ndarray, laps: int) -> dict:
+    """Count of each :func:`dnf_class` among the unfinished races, with up to 3 examples."""
+    out: dict[str, dict] = {}
+    counts = Counter()
+    for i in np.flatnonzero(unfinished):
+        c = dnf_class(scenarios[i], laps)
+        counts[c] += 1
+        ex = out.setdefault(c, {"count": 0, "examples": []})
+        if len(ex["examples"]) < 3:
+            ex["examples"].append({"t0_c": scenarios[i].t0_c,
+                                   "sc_periods": [list(p) for p in scenarios[i].sc_periods]})
+    for c, n in counts.items():
+        out[c]["count"] = n
+    return out
+
+
 def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
                    grid: str | DPGrid = "paper", workers: int = 2,
                    strategy_options: dict[str, dict] | None = None,
@@ -168,7 +198,8 @@ def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
         for k, scen in sets.items():
             sim = run_strategist(track, name, options.get(name, {}), scen, backend,
                                  progress if k == "random" else None, name)
-            report["results"][name][k] = strategist_stats(sim, *refs[k])
+            st = report["results"][name][k] = strategist_stats(sim, *refs[k])
+            st["dnf_classes"] = dnf_classes(scen, refs[k][0] & ~sim["feasible"], track.laps)
         timing[f"{name}_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_start
     timing["races_per_s"] = (n + 12) / timing["total_s"]
@@ -208,6 +239,11 @@ def markdown_table(report: dict) -> str:
                 f"{r['mean_gap_pct']:.3f} (over {r['finished']}) | {r['p95_gap_pct']:.3f} | "
                 f"{r['worst_gap_pct']:.3f} | {r['violations']} | "
                 f"{r['fallback_or_corrected_laps']} |")
+    lines += ["", "Finishable races not finished (random set), by class of their SC laps:", ""]
+    for name in ranking(report, "random"):
+        cls = report["results"][name]["random"].get("dnf_classes", {})
+        text = "; ".join(f"{c}: {v['count']}" for c, v in cls.items()) or "none"
+        lines.append(f"- {name}: {text}")
     t = report.get("timing", {})
     if "total_s" in t:
         lines += ["", f"Wall time {t['total_s']:.0f} s ({t['races_per_s']:.1f} races/s, "

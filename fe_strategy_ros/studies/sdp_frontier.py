@@ -6,16 +6,15 @@ from here). One set of references, every point on the same scenarios.
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
 
-from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid
 from fe_strategy_ros.studies.montecarlo import (
     MC_DISTRIBUTION,
+    dnf_classes,
     dp_references,
     run_strategist,
     strategist_stats,
@@ -29,35 +28,6 @@ DEFAULT_POINTS = (
        for r in (2.0, 3.0, 4.0, 5.0, 6.0)]
     + [("reserve_sc_laps (penalty 30 s)", {"penalty_s": 30.0, "reserve_sc_laps": r})
        for r in (4.0, 6.0)])
-
-
-def dnf_class(scen: Scenario, laps: int) -> str:
-    """Why a finishable race was not finished, from its SC laps."""
-    mask = scen.sc_mask(laps)
-    late = int(mask[-8:].sum())
-    if late >= 4:
-        return "long SC in the last 8 laps (>= 4 SC laps there)"
-    if len(scen.sc_periods) >= 2 and mask.sum() >= 8:
-        return "several SC periods, >= 8 SC laps in all"
-    if late >= 1:
-        return "short SC in the last 8 laps"
-    return "other"
-
-
-def dnf_classes(scenarios: list[Scenario], unfinished: np.ndarray, laps: int) -> dict:
-    """Count of each :func:`dnf_class` among the unfinished races, with up to 3 examples."""
-    out: dict[str, dict] = {}
-    counts = Counter()
-    for i in np.flatnonzero(unfinished):
-        c = dnf_class(scenarios[i], laps)
-        counts[c] += 1
-        ex = out.setdefault(c, {"count": 0, "examples": []})
-        if len(ex["examples"]) < 3:
-            ex["examples"].append({"t0_c": scenarios[i].t0_c,
-                                   "sc_periods": [list(p) for p in scenarios[i].sc_periods]})
-    for c, n in counts.items():
-        out[c]["count"] = n
-    return out
 
 
 def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,

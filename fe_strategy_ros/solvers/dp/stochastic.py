@@ -63,6 +63,26 @@ class SCHazard:
         dur = dur[:np.flatnonzero(dur)[-1] + 1]  # drop impossible longest lengths
         return cls(np.minimum(mean_n * per_lap, 0.95), dur / dur.sum())
 
+    @classmethod
+    def conditional(cls, dist: ScenarioDistribution, laps: int) -> SCHazard:
+        """The generator's SC starts as the SDP uses them: P(start on lap j | lap j-1 green).
+
+        :meth:`from_distribution` uses the expected number of starts per lap as the hazard.
+        But an SC can only start after a green lap, and late in a race a fair share of races
+        are already behind an earlier SC, so the hazard that matches the generator is the
+        expected starts divided by P(lap j-1 green) = 1 - sum over earlier starts s of
+        E[starts at s] P(length > j-1-s). Late laps get a higher hazard (up to ~10 % more).
+        """
+        base = cls.from_distribution(dist, laps)
+        starts = base.start_p  # expected starts per lap (capped at 0.95)
+        surv = 1.0 - np.concatenate([[0.0], np.cumsum(base.duration_p)])  # P(length > m)
+        on_sc = np.zeros(laps)  # P(lap i runs behind the SC)
+        for s_lap in range(laps):
+            m = np.arange(laps - s_lap)
+            on_sc[s_lap:] += starts[s_lap] * surv[np.minimum(m, surv.size - 1)]
+        green_before = np.concatenate([[1.0], 1.0 - np.minimum(on_sc[:-1], 0.95)])
+        return cls(np.minimum(starts / green_before, 0.95), base.duration_p)
+
 
 @dataclass
 class StochasticTables(ValueTables):
