@@ -15,6 +15,7 @@ from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
@@ -58,23 +59,44 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
-#: SDP default chance constraint: hold back the extra energy of this many SC laps (fewer as
-#: the laps run out). 6 = the longest SC of the Monte Carlo statistics (issue 13 frontier:
-#: docs/results/sdp_frontier.csv).
-SDP_RESERVE_SC_LAPS = 6.0
+#: SDP defaults (issue 13 frontier, docs/beyond_paper.md, docs/results/sdp_frontier/): the SC
+#: statistics the Monte Carlo generator draws from (F1 2014-2019, periods of at most 6 laps),
+#: as a hazard conditional on a green lap; a DNF priced at 3000 s. On N = 1,000 (seed 2026)
+#: this left 1 of 985 finishable races unfinished at a 0.355 % mean gap; the former default
+#: (unconditional hazard of the untruncated statistics, 100 s) left 12 at 0.191 %.
+SDP_SC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)
+SDP_PENALTY_S = 3000.0
+HAZARD_MODELS = ("conditional", "expected_starts")
+
+
+def sdp_hazard(track: Track, model: str = "conditional",
+               dist: ScenarioDistribution | None = None) -> SCHazard:
+    """The SDP's SC model: ``conditional`` (P(start | green lap), :meth:`SCHazard.conditional`)
+    or ``expected_starts`` (expected starts per lap, the former default)."""
+    dist = dist or SDP_SC_DISTRIBUTION
+    if model == "conditional":
+        return SCHazard.conditional(dist, track.laps)
+    if model == "expected_starts":
+        return SCHazard.from_distribution(dist, track.laps)
+    raise ConfigError(f"hazard_model = {model!r}: expected one of {', '.join(HAZARD_MODELS)}")
 
 
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
-               temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, reserve_sc_laps: float = SDP_RESERVE_SC_LAPS,
-               **_) -> TablePolicyStrategy:
-    """Stochastic-DP policy; hazard defaults to the generator's SC statistics.
+               temp_floor_c: float | None = 5.0, refine: int = 4,
+               penalty_s: float = SDP_PENALTY_S, hazard: SCHazard | None = None,
+               hazard_model: str = "conditional", max_sc_laps: int | None = 6,
+               reserve_sc_laps: float = 0.0, **_) -> TablePolicyStrategy:
+    """Stochastic-DP policy (expected race time, a DNF costing ``penalty_s``).
 
-    ``reserve_sc_laps``: a chance constraint on finishing. Every command keeps enough energy
-    for an SC of min(laps left, ``reserve_sc_laps``) laps starting on the next lap (the
-    worst plausible SC from here), on top of the no-SC floor; 0 = expected cost only.
+    SC model: ``hazard``, else ``hazard_model`` on the generator's statistics with periods of
+    at most ``max_sc_laps`` laps (None: the untruncated F1 statistics, up to 8 laps).
+    ``reserve_sc_laps``: a chance constraint on finishing: every command also keeps the extra
+    energy of an SC of min(laps left, ``reserve_sc_laps``) laps starting on the next lap (the
+    worst plausible single SC from here) above the no-SC floor; 0 = off.
     """
-    hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
+    if hazard is None:
+        dist = ScenarioDistribution(max_duration_laps=max_sc_laps)
+        hazard = sdp_hazard(track, hazard_model, dist)
     tables = backward_stochastic(track, hazard, DPGrid.parse(grid), t_ref_c, temp_floor_c,
                                  penalty_s)
     tables.soc_reserve = sc_reserve(track, reserve_sc_laps)
