@@ -20,14 +20,21 @@ from fe_strategy_ros.studies.montecarlo import (
     strategist_stats,
 )
 
-#: (lever, options) of the default sweep: penalty alone, then the reserve at the default penalty.
+#: (lever, options) of the default sweep: the DNF price under the former SC model and under the
+#: default one, then the chance constraint (SC energy reserve) at a fixed price.
+_FORMER = {"hazard_model": "expected_starts", "max_sc_laps": None}
 DEFAULT_POINTS = (
-    [("penalty_s (no reserve)", {"penalty_s": p, "reserve_sc_laps": 0.0})
-     for p in (30.0, 100.0, 300.0, 1000.0)]
-    + [("reserve_sc_laps (penalty 100 s)", {"penalty_s": 100.0, "reserve_sc_laps": r})
-       for r in (2.0, 3.0, 4.0, 5.0, 6.0)]
-    + [("reserve_sc_laps (penalty 30 s)", {"penalty_s": 30.0, "reserve_sc_laps": r})
-       for r in (4.0, 6.0)])
+    [("penalty_s, former SC model (expected starts, <= 8 laps)",
+      {**_FORMER, "penalty_s": p, "reserve_sc_laps": 0.0}) for p in (30.0, 100.0, 300.0, 1000.0,
+                                                                      3000.0)]
+    + [("penalty_s, SC hazard given green, <= 6 laps (default)",
+        {"penalty_s": p, "reserve_sc_laps": 0.0}) for p in (100.0, 300.0, 1000.0, 3000.0)]
+    + [("reserve_sc_laps, default SC model, penalty 300 s",
+        {"penalty_s": 300.0, "reserve_sc_laps": r}) for r in (3.0, 6.0)])
+
+
+def _label(opts: dict) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in opts.items() if isinstance(v, int | float))
 
 
 def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
@@ -43,8 +50,8 @@ def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
         st = strategist_stats(sim, ref_ok, ref_t)
         unfinished = ref_ok & ~sim["feasible"]
         rows.append({
-            "lever": lever, "label": ", ".join(f"{k}={v:g}" for k, v in opts.items()),
-            **opts, "finishable": st["scenarios"], "unfinished": st["violations"],
+            "lever": lever, "label": _label(opts),
+            "hazard_model": "conditional", "max_sc_laps": 6, **opts, "finishable": st["scenarios"], "unfinished": st["violations"],
             "unfinished_pct": 100.0 * st["violations"] / max(st["scenarios"], 1),
             "mean_gap_pct": st["mean_gap_pct"], "p95_gap_pct": st["p95_gap_pct"],
             "worst_gap_pct": st["worst_gap_pct"],

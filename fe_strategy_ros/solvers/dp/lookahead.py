@@ -96,19 +96,23 @@ def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np
     floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
     t_allow = tables.boxes.temp_allow[k + 1]
     for am in (0, 1, 2):
+        rows = np.flatnonzero(ok[:, am])  # only races where this AM is allowed
+        if rows.size == 0:
+            continue
         d_soc, d_temp, t_lap = terms[am]
-        ph, us = attack.transition(rules, state.am_phase, state.am_used, np.full(nb, am),
-                                   np.zeros(nb, bool))
-        soc1 = state.soc[:, None] + d_soc[None, :]
-        t1 = state.battery_temp_c[:, None] + d_temp[None, :]
+        ph, us = attack.transition(rules, state.am_phase[rows], state.am_used[rows],
+                                   np.full(rows.size, am), np.zeros(rows.size, bool))
+        soc1 = state.soc[rows, None] + d_soc[None, :]
+        t1 = state.battery_temp_c[rows, None] + d_temp[None, :]
         v = successor_values(tables, k, tables.d_index(ph, us), soc1, t1)
         safe = (soc1 >= floor - 1e-12)[:, :, None] & (t1 <= t_allow + 1e-9)[:, None, :]
         total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
-        flat = total.reshape(nb, -1)
+        flat = total.reshape(rows.size, -1)
         idx = np.argmin(flat, axis=1)
-        val = flat[np.arange(nb), idx]
-        better = ok[:, am] & (val < best - 1e-12)
-        best = np.where(better, val, best)
-        ib, it = np.unravel_index(idx, t_lap.shape)
-        choice[better] = np.stack([be[ib], tm[it], np.full(nb, am)], axis=1)[better]
+        val = flat[np.arange(rows.size), idx]
+        better = val < best[rows] - 1e-12
+        sel = rows[better]
+        best[sel] = val[better]
+        ib, it = np.unravel_index(idx[better], t_lap.shape)
+        choice[sel] = np.stack([be[ib], tm[it], np.full(sel.size, am)], axis=1)
     return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
