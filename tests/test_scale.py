@@ -35,7 +35,8 @@ def _random_states(rng, n, lap):
 def test_fast_lookahead_is_the_corner_lookahead(kind):
     """Same commands as forward.best_command on states all over (and outside) the boxes."""
     if kind == "reference":
-        tables = backward(race_time_track(TRACK), Scenario(27.0, ((20, 4),)), DPGrid.parse("coarse"))
+        tables = backward(race_time_track(TRACK), Scenario(27.0, ((20, 4),)),
+                          DPGrid.parse("coarse"))
     else:
         tables = registry.make_strategy(kind, TRACK, grid="coarse").tables
     rng = np.random.default_rng(5)

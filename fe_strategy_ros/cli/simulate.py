@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from fe_strategy_ros.cli.args import (
+    add_force_arg,
     add_scenario_args,
     add_track_arg,
     per_lap_table,
+    policy_cost_guard,
     summary_line,
     track_and_scenario,
 )
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
-from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.strategies import registry
 
 
@@ -31,9 +35,21 @@ def register(sub) -> None:
                    help="parameter file for strategies that need one (A-ECMS tables)")
     p.add_argument("--no-safety-layer", action="store_true",
                    help="A-ECMS only: run the paper-faithful controller without the safety layer")
+    p.add_argument("--allow-track-mismatch", action="store_true",
+                   help="A-ECMS only: use tables calibrated for another track (a warning is "
+                        "printed and written to the JSON)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the race as JSON here")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    add_force_arg(p)
     p.set_defaults(func=run)
+
+
+def check_strategy_name(name: str, field: str = "--strategy") -> str:
+    names = registry.names()
+    if name not in names:
+        raise ConfigError(f"{field} = {name!r}: unknown strategy, expected one of "
+                          f"{', '.join(names)}")
+    return name
 
 
 def run(args) -> int:
@@ -41,10 +57,22 @@ def run(args) -> int:
     opts = {"params": args.params} if args.params else {}
     if args.no_safety_layer:
         opts["safety_layer"] = False
+    if args.allow_track_mismatch:
+        opts["allow_track_mismatch"] = True
+    check_strategy_name(args.strategy)
+    registry.builder(args.strategy).validate(opts)
+    policy_cost_guard(args.strategy, opts, track, args.force)
+    if args.json:
+        check_writable(args.json, "--json")
     strategy = registry.make_strategy(args.strategy, track, **opts)
     log = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy)
     race = log.race(0)
     race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods])
+    warnings = list(getattr(strategy, "warnings", []))
+    if warnings:
+        race["warnings"] = warnings
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(f"{track.name}: {scen.label()}, strategy {strategy.name}")
         print(per_lap_table(race))

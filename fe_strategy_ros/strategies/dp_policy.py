@@ -20,7 +20,7 @@ from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
-from fe_strategy_ros.strategies.registry import register
+from fe_strategy_ros.strategies.options import Builder, Option
 
 #: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
 POLICY_GRID = DPGrid(21, 210, 61, 7)
@@ -49,7 +49,7 @@ def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
 
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
               temp_floor_c: float | None = 5.0, refine: int = 4, reserve_sc_laps: float = 0.0,
-              **_) -> TablePolicyStrategy:
+              ) -> TablePolicyStrategy:
     """Deterministic DP for a no-SC future as a closed-loop policy.
 
     ``reserve_sc_laps`` keeps enough energy for that many SC laps above the no-SC floor.
@@ -84,12 +84,12 @@ def sdp_hazard(track: Track, model: str = "conditional",
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
                temp_floor_c: float | None = 5.0, refine: int = 4,
                penalty_s: float = SDP_PENALTY_S, hazard: SCHazard | None = None,
-               hazard_model: str = "conditional", max_sc_laps: int | None = 6,
-               reserve_sc_laps: float = 0.0, **_) -> TablePolicyStrategy:
+               hazard_model: str = "conditional", max_sc_laps: int = 6,
+               reserve_sc_laps: float = 0.0) -> TablePolicyStrategy:
     """Stochastic-DP policy (expected race time, a DNF costing ``penalty_s``).
 
     SC model: ``hazard``, else ``hazard_model`` on the generator's statistics with periods of
-    at most ``max_sc_laps`` laps (None: the untruncated F1 statistics, up to 8 laps).
+    at most ``max_sc_laps`` laps (10: the untruncated F1 statistics, up to 8 laps).
     ``reserve_sc_laps``: a chance constraint on finishing: every command also keeps the extra
     energy of an SC of min(laps left, ``reserve_sc_laps``) laps starting on the next lap (the
     worst plausible single SC from here) above the no-SC floor; 0 = off.
@@ -103,5 +103,27 @@ def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 
     return TablePolicyStrategy(tables, refine, "sdp")
 
 
-register("dp_policy", dp_policy)
-register("sdp", sdp_policy)
+_COMMON = (
+    Option("grid", "str", "21,210,61,7", "DP grid of the value tables: a preset (paper, fine, "
+           "coarse) or BE,SOC,T,TM point counts"),
+    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", -30.0, 80.0),
+    Option("temp_floor_c", "float", 5.0, "coldest battery temperature the tables cover [C]",
+           -30.0, 80.0),
+    Option("refine", "int", 4, "the lookahead searches a control set this many times finer",
+           1, 16),
+)
+DP_POLICY = Builder("dp_policy", _COMMON + (
+    Option("reserve_sc_laps", "float", 0.0, "energy held back for this many SC laps", 0.0,
+           100.0),
+), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future")
+SDP = Builder("sdp", _COMMON + (
+    Option("penalty_s", "float", SDP_PENALTY_S, "price of not finishing [s] (plus 50 s per "
+           "kWh or C of violation)", 0.0, 1e6),
+    Option("hazard_model", "str", "conditional", "SC model: P(SC start | green lap) "
+           "(conditional) or expected SC starts per lap (expected_starts, the former default)",
+           choices=HAZARD_MODELS),
+    Option("max_sc_laps", "int", 6, "longest SC period of the statistics the SDP plans for "
+           "(the Monte Carlo draws at most 6; 10 = untruncated F1 statistics)", 1, 10),
+    Option("reserve_sc_laps", "float", 0.0, "chance constraint: energy held back for an SC "
+           "of this many laps from the next lap on (fewer as laps run out)", 0.0, 100.0),
+), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)")

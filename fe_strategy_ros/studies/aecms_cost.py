@@ -16,7 +16,11 @@ import numpy as np
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
+from fe_strategy_ros.strategies.aecms.controller import (
+    N_BE_DEFAULT,
+    N_TM_DEFAULT,
+    CandidateGrid,
+)
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy, candidate_grid
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
@@ -49,8 +53,8 @@ class SwarmCost:
     """J_PSO for a swarm ``[P, 250]`` -> ``[P]`` seconds (12 paper races per particle)."""
 
     def __init__(self, track: Track, scenarios=None, safety_layer: bool = True,
-                 weighted: bool = False, chunk: int = 250, n_be: int = 33, n_tm: int = 31,
-                 breakpoints: dict | None = None, graded: bool = True):
+                 weighted: bool = False, chunk: int = 250, n_be: int = N_BE_DEFAULT,
+                 n_tm: int = N_TM_DEFAULT, breakpoints: dict | None = None, graded: bool = True):
         self.track = track
         self.scen = ScenarioBatch.from_scenarios(list(scenarios or paper_scenarios()),
                                                  track.laps)
@@ -100,24 +104,34 @@ def _chunk_costs(args) -> np.ndarray:
     return cost_fn.race_costs(x)
 
 
-def swarm_evaluator(cost_fn: SwarmCost, chunk: int, backend=None, progress=None):
+def swarm_evaluator(cost_fn: SwarmCost, chunk: int, backend=None, on_particles=None):
     """J_PSO of a swarm, its chunks of ``chunk`` particles spread over ``backend`` (see
     :mod:`fe_strategy_ros.studies.backend`; None = this process). The chunks are the same
-    whatever the backend, so the costs are bit-identical. ``progress(total=, desc=)`` makes a
-    bar per swarm (tqdm's signature)."""
+    whatever the backend, so the costs are bit-identical. ``on_particles(n)`` is called as
+    chunks of n particles finish."""
+    class _Bar:  # the backends' progress interface, forwarding to on_particles
+        def __init__(self, total=0, desc=""):
+            pass
+
+        def update(self, n=1):
+            on_particles(n)
+
+        def close(self):
+            pass
+
     def evaluate(x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
         parts = [x[i:i + chunk] for i in range(0, x.shape[0], chunk)]
         if backend is None:
             res = []
-            bar = progress(total=x.shape[0], desc="PSO") if progress else None
             for p in parts:
                 res.append(cost_fn.race_costs(p))
-                if bar is not None:
-                    bar.update(p.shape[0])
+                if on_particles is not None:
+                    on_particles(p.shape[0])
         else:
             res = backend.map(_chunk_costs, [(cost_fn, p) for p in parts],
-                              [p.shape[0] for p in parts], progress, "PSO")
+                              [p.shape[0] for p in parts], _Bar if on_particles else None,
+                              "PSO")
         return np.concatenate(res).mean(axis=1)
 
     evaluate.n_scenarios = cost_fn.n_scenarios

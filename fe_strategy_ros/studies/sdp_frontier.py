@@ -22,7 +22,7 @@ from fe_strategy_ros.studies.montecarlo import (
 
 #: (lever, options) of the default sweep: the DNF price under the former SC model and under the
 #: default one, then the chance constraint (SC energy reserve) at a fixed price.
-_FORMER = {"hazard_model": "expected_starts", "max_sc_laps": None}
+_FORMER = {"hazard_model": "expected_starts", "max_sc_laps": 10}
 DEFAULT_POINTS = (
     [("penalty_s, former SC model (expected starts, <= 8 laps)",
       {**_FORMER, "penalty_s": p, "reserve_sc_laps": 0.0}) for p in (30.0, 100.0, 300.0, 1000.0,
@@ -51,7 +51,8 @@ def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
         unfinished = ref_ok & ~sim["feasible"]
         rows.append({
             "lever": lever, "label": _label(opts),
-            "hazard_model": "conditional", "max_sc_laps": 6, **opts, "finishable": st["scenarios"], "unfinished": st["violations"],
+            "hazard_model": "conditional", "max_sc_laps": 6, **opts,
+            "finishable": st["scenarios"], "unfinished": st["violations"],
             "unfinished_pct": 100.0 * st["violations"] / max(st["scenarios"], 1),
             "mean_gap_pct": st["mean_gap_pct"], "p95_gap_pct": st["p95_gap_pct"],
             "worst_gap_pct": st["worst_gap_pct"],
