@@ -200,11 +200,14 @@ def plot_frontier(rows: list[dict], path, title: str) -> None:
         y = [r["unfinished_pct"] for r in pts]
         ax.plot(x, y, "o-", label=lever)
         for r in pts:
-            ax.annotate(r["label"], (r["mean_gap_pct"], r["unfinished_pct"]), fontsize=7,
+            short = f"{r['penalty_s']:g} s" + (f", R {r['reserve_sc_laps']:g}"
+                                               if r.get("reserve_sc_laps") else "")
+            ax.annotate(short, (r["mean_gap_pct"], r["unfinished_pct"]), fontsize=7,
                         textcoords="offset points", xytext=(4, 4))
     ax.axhline(0.1, color="grey", ls="--", lw=0.8)
     ax.axvline(0.2, color="grey", ls=":", lw=0.8)
-    ax.set_xlabel("mean gap to clairvoyant DP over the finished races [%]")
+    ax.set_xlabel("mean gap to clairvoyant DP, finished races [%]  (labels: penalty_s, "
+                  "R = reserve_sc_laps)", fontsize=9)
     ax.set_ylabel("finishable races not finished [%]")
     ax.set_yscale("symlog", linthresh=0.1)
     ax.set_title(title, fontsize=9)
