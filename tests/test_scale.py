@@ -155,3 +155,33 @@ def test_calibrate_many_tracks_writes_one_params_file_each(tmp_path):
     rc = main(["calibrate", "--tracks", "marrakesh,marrakesh", "--swarm", "3", "--iters", "1",
                "--out", str(tmp_path)])
     assert rc == 2
+
+
+def _slow_square(x):
+    import time
+
+    time.sleep(0.05)
+    return x * x
+
+
+class _CtrlCBar:
+    """A progress bar whose first update raises KeyboardInterrupt (Ctrl-C mid-run)."""
+
+    def __init__(self, total=0, desc=""):
+        pass
+
+    def update(self, n=1):
+        raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("kind", ["local", "dask"])
+def test_ctrl_c_cancels_and_the_backend_stays_usable(kind, request):
+    backend = (LocalBackend(2) if kind == "local"
+               else make_backend(request.getfixturevalue("dask_cluster")))
+    with backend:
+        with pytest.raises(KeyboardInterrupt):
+            backend.map(_slow_square, list(range(40)), progress=_CtrlCBar)
+        assert backend.map(_slow_square, [3, 4]) == [9, 16]

@@ -171,7 +171,7 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
         strat = registry.make_strategy(name, track)
         row = {}
         for label, s in (("new", strat), ("today", _corner_strategy(strat)
-                                            if hasattr(strat, "tables") else strat)):
+                                            if hasattr(strat, "refine") else strat)):
             t = time.perf_counter()
             simulate(track, batch, s)
             row[f"{label}_races_per_s"] = _races_per_s(n, time.perf_counter() - t)
