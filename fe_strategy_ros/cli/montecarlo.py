@@ -49,7 +49,11 @@ def register(sub) -> None:
 def run(args) -> int:
     from fe_strategy_ros.io.plots import plot_gaps
     from fe_strategy_ros.studies.backend import make_backend
-    from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
+    from fe_strategy_ros.studies.montecarlo import (
+        markdown_table,
+        reference_backward_passes,
+        run_montecarlo,
+    )
 
     track = load_track(args.track)
     names, opts = strategist_options(args.strategists, args.set, args.params, track)
@@ -57,7 +61,9 @@ def run(args) -> int:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, "--out", folder=True, members=OUTPUTS)
-    dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,
+    # references are batched by SC mask: one backward pass per distinct mask
+    dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                  runs=reference_backward_passes(track, args.n, args.seed),
                   parallel=args.workers, value=args.grid)
     with make_backend(args.cluster, args.workers) as backend:
         report = run_montecarlo(track, args.n, args.seed, names, grid, strategy_options=opts,

@@ -81,6 +81,13 @@ def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, backend
     return ok, rt
 
 
+def reference_backward_passes(track: Track, n: int, seed: int) -> int:
+    """About how many backward passes the references of a run need: one per distinct SC mask
+    (the same draw as :func:`run_montecarlo`), for the CLI's cost guard."""
+    scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps) + paper_scenarios()
+    return len({s.sc_mask(track.laps).tobytes() for s in scen})
+
+
 _BUILT: dict[str, object] = {}  # per process: strategists built once, reused by every task
 
 
