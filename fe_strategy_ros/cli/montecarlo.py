@@ -61,11 +61,11 @@ def run(args) -> int:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, "--out", folder=True, members=OUTPUTS)
-    # references are batched by SC mask: one backward pass per distinct mask
-    dp_cost_guard(track, paper_scenarios(), grid, args.force,
-                  runs=reference_backward_passes(track, args.n, args.seed),
-                  parallel=args.workers, value=args.grid)
     with make_backend(args.cluster, args.workers) as backend:
+        # references are batched by SC mask: one backward pass per distinct mask
+        dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                      runs=reference_backward_passes(track, args.n, args.seed),
+                      parallel=backend.workers, value=args.grid)
         report = run_montecarlo(track, args.n, args.seed, names, grid, strategy_options=opts,
                                 progress=tqdm_bar, backend=backend)
     md = markdown_table(report)
