@@ -188,9 +188,14 @@ def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     sets = {"random": MC_DISTRIBUTION.sample(rng, n, track.laps), "paper": paper_scenarios()}
+    if isinstance(backend, LocalBackend):  # build here: forked workers inherit the tables
+        for name in strategists:
+            build_cached(name, track, options.get(name, {}))
+    t_builds = time.perf_counter() - t_start
     refs = {k: dp_references(track, v, grid, backend, progress if k == "random" else None)
             for k, v in sets.items()}
-    timing = {"backend": backend.describe(), "dp_references_s": time.perf_counter() - t_start}
+    timing = {"backend": backend.describe(), "strategist_builds_s": t_builds,
+              "dp_references_s": time.perf_counter() - t_start - t_builds}
     report = {"track": track.name, "n": n, "seed": seed, "grid": grid.as_dict(),
               "reference": "clairvoyant DP, mu_SC = 1 (least race time knowing the SC laps)",
               "dnf_gap_pct": DNF_GAP_PCT,

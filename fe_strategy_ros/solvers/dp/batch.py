@@ -60,9 +60,15 @@ def family_grid(track: Track, scenario: Scenario, grid: DPGrid, family_size: int
     return replace(grid, n_temp=max(grid.n_temp, n_temp))
 
 
-def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256) -> list[RefTask]:
+#: Most SC masks (backward passes) in one task: tasks of similar cost balance the workers.
+MASKS_PER_TASK = 16
+
+
+def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
+               masks_per_task: int = MASKS_PER_TASK) -> list[RefTask]:
     """Scenarios by SC mask, masks by family (SC-lap count), sorted so that masks with equal
-    tails follow each other; cut into tasks of about ``chunk`` scenarios, biggest first."""
+    tails follow each other; cut into tasks of at most ``chunk`` scenarios and
+    ``masks_per_task`` masks, the costliest (most masks, then most scenarios) first."""
     by_mask: dict[bytes, list[int]] = {}
     for i, s in enumerate(scenarios):
         by_mask.setdefault(s.sc_mask(laps).tobytes(), []).append(i)
@@ -73,19 +79,21 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256) -> list[R
     for keys in families.values():
         keys.sort(key=lambda m: m[::-1])  # equal tails next to each other
         t0s = [scenarios[i].t0_c for m in keys for i in by_mask[m]]
-        size = sum(len(by_mask[m]) for m in keys)
-        cur: list[bytes] = []
-        for m in keys + [None]:
-            if m is None or (cur and sum(len(by_mask[c]) for c in cur) + len(by_mask[m]) > chunk):
+        size = len(t0s)
+        units = [by_mask[m][c:c + chunk] for m in keys for c in range(0, len(by_mask[m]), chunk)]
+        cur: list[list[int]] = []
+        for unit in units + [None]:
+            full = unit is None or (cur and (len(cur) >= masks_per_task or
+                                             sum(map(len, cur)) + len(unit) > chunk))
+            if full and cur:
                 tasks.append(RefTask(
-                    tuple(scenarios[by_mask[c][0]].sc_periods for c in cur),
-                    tuple(tuple(scenarios[i].t0_c for i in by_mask[c]) for c in cur),
-                    tuple(tuple(by_mask[c]) for c in cur), float(min(t0s)), float(max(t0s)),
-                    size))
+                    tuple(scenarios[u[0]].sc_periods for u in cur),
+                    tuple(tuple(scenarios[i].t0_c for i in u) for u in cur),
+                    tuple(tuple(u) for u in cur), float(min(t0s)), float(max(t0s)), size))
                 cur = []
-            if m is not None:
-                cur.append(m)
-    tasks.sort(key=lambda t: (-t.size, t.index[0][0]))
+            if unit is not None:
+                cur.append(unit)
+    tasks.sort(key=lambda t: (-len(t.index), -t.size, t.index[0][0]))
     return tasks
 
 
