@@ -23,7 +23,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- mcap and mcap-ros2-support have no rosdep key (rosdistro rosdep/python.yaml): they come
+  <!-- mcap, mcap-ros2-support and foxglove-sdk (websockets for the tests) have no rosdep key
+       (rosdistro rosdep/python.yaml): they come
        from pip, through setup.py install_requires / tools/requirements.txt. -->
 
   <test_depend>python3-pytest</test_depend>

@@ -37,9 +37,10 @@ setup(
         "matplotlib>=3.7",
         "tqdm>=4.65",
         "dask[distributed]>=2024.1",
+        "foxglove-sdk>=0.30",
     ],
     # colcon test runs pytest for an ament_python package whose test dependencies name it
-    extras_require={"test": ["pytest>=8", "rosbags>=0.11"]},
+    extras_require={"test": ["pytest>=8", "rosbags>=0.11", "websockets>=12"]},
     zip_safe=True,
     maintainer="FE Strategy Team",
     maintainer_email="team@fe-strategy.dev",
@@ -55,6 +56,7 @@ setup(
             "dp_policy_strategist = fe_strategy_ros.nodes.dp_strategist:main",
             "mcap_recorder = fe_strategy_ros.nodes.mcap_recorder:main",
             "strategist = fe_strategy_ros.nodes.strategist:main",
+            "foxglove_bridge = fe_strategy_ros.nodes.foxglove_bridge:main",
         ],
     },
 )

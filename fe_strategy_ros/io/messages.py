@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand
+from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand, StrategyReason
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
@@ -39,9 +39,10 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 COMMAND_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
-#: /clock as rclpy's TimeSource expects it (it subscribes best effort, depth 1).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
+#: /clock by ROS convention (rclcpp::ClockQoS, what rclpy's TimeSource subscribes with):
+#: keep last 1, best effort, volatile.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
 
 #: topic -> (message type, QoS its publisher offers). The recorder records these.
@@ -117,8 +118,45 @@ def msg_to_observation(track: Track, msg: CarState) -> Observation:
                        state=state, sc_now=f([bool(msg.safety_car_next_lap)]))
 
 
+#: StrategyReason fields (the keys of a strategy's ``explain`` dict, strategies.reasons)
+REASON_FIELDS = tuple(StrategyReason.get_fields_and_field_types())
+
+
+def reason_to_msg(reason: dict | None, i: int = 0) -> StrategyReason:
+    """StrategyReason of race ``i`` of an ``explain`` dict (None: every number NaN)."""
+    msg = StrategyReason()
+    for name, ftype in StrategyReason.get_fields_and_field_types().items():
+        value = None if reason is None else reason.get(name)
+        if value is not None and not isinstance(value, (str, int, float)):
+            value = np.asarray(value, dtype=object).reshape(-1)[i]  # batched explain output
+        if ftype == "string":
+            setattr(msg, name, "" if value is None else str(value))
+        elif ftype == "uint8":
+            v = float(value) if value is not None else float(StrategyReason.NO_RUNNER_UP)
+            setattr(msg, name, int(v) if math.isfinite(v) and 0 <= v <= 255 else 255)
+        else:
+            setattr(msg, name, float("nan") if value is None else float(value))
+    return msg
+
+
+def reason_from_msg(msg) -> dict:
+    """Plain dict of a StrategyReason (rclpy or mcap-ros2 decoded); NaN ("does not apply")
+    becomes None, as in ``RaceLog.race``."""
+    out = {}
+    for name, ftype in StrategyReason.get_fields_and_field_types().items():
+        value = getattr(msg, name)
+        if ftype == "string":
+            out[name] = str(value)
+        elif ftype == "uint8":
+            out[name] = int(value)
+        else:
+            out[name] = float(value) if math.isfinite(value) else None
+    return out
+
+
 def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: float,
-                   stamp_ns: int) -> StrategyCommand:
+                   stamp_ns: int, reason: dict | None = None) -> StrategyCommand:
+    """StrategyCommand for lap ``lap``; ``reason`` = the strategy's ``explain`` dict."""
     msg = StrategyCommand()
     msg.header.stamp = stamp_from_ns(stamp_ns)
     msg.header.frame_id = "race"
@@ -129,6 +167,7 @@ def command_to_msg(cmd: Command, lap: int, strategist: str, decision_time_s: flo
     msg.attack_mode = int(am) if math.isfinite(am) and 0 <= am <= 255 else 255
     msg.strategist = strategist
     msg.decision_time_s = float(decision_time_s)
+    msg.reason = reason_to_msg(reason)
     return msg
 
 
@@ -190,8 +229,9 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
             applied = plant.Command(np.array([race["be_lap_kwh"][k - 1]]),
                                     np.array([race["thermal_mode"][k - 1]]), am[k - 1:k])
             cmd_stamp = t0_ns + int(round(times[k - 1] * 1e9))
+            why = race["reasons"][k - 1] if race.get("reasons") else None
             out.append((STRATEGY_COMMAND, command_to_msg(
-                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp), cmd_stamp))
+                applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp, why), cmd_stamp))
         sc_next = bool(sc[k]) if k < n else False
         out.append((SAFETY_CAR, Bool(data=sc_next), stamp))
         out.append((CAR_STATE, state_to_msg(
@@ -210,9 +250,12 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     return out
 
 
-def race_from_messages(messages) -> dict:
-    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note)
-    from ``read_mcap_messages`` output. Raises ValueError if the recording is incomplete."""
+def race_from_messages(messages, require_result: bool = True) -> dict:
+    """Rebuild the ``simulate --json`` dict (+ fallback_laps, decision_time_s, command_note,
+    reasons) from ``read_mcap_messages`` output. Raises ValueError if the recording is
+    incomplete. ``require_result=False`` also takes a recording of car_state alone (e.g.
+    telemetry from elsewhere): race time from the last state, ``feasible`` None (unknown here),
+    no commands."""
     states, commands, result = {}, {}, None
     for topic, msg, _t in messages:
         name = topic.rsplit("/", 1)[-1]
@@ -222,21 +265,28 @@ def race_from_messages(messages) -> dict:
             commands[int(msg.lap)] = msg  # the last one for a lap is the one that counted
         elif name == "race_result":
             result = msg
-    if result is None:
-        raise ValueError("no race_result recorded")
-    n = int(result.total_laps)
+    if result is None and (require_result or not states):
+        raise ValueError("no race_result recorded" if states or require_result
+                         else "no car_state recorded")
+    n = int(result.total_laps) if result is not None else int(next(iter(states.values()))
+                                                                   .total_laps)
     missing = [k for k in range(n + 1) if k not in states]
     if missing:
         raise ValueError(f"car_state missing for laps {missing}")
     laps = [states[k] for k in range(1, n + 1)]
-    fallback = [int(x) for x in result.fallback_laps]
+    fallback = [int(x) for x in result.fallback_laps] if result is not None else []
     names = [str(cmd.strategist) for cmd in commands.values()]
+    if result is None:
+        total = {"race_time_s": float(states[n].race_time_s), "weighted_cost_s": float("nan"),
+                 "feasible": None, "infeasible_reason": ""}
+    else:
+        total = {"race_time_s": float(result.race_time_s),
+                 "weighted_cost_s": float(result.weighted_cost_s),
+                 "feasible": bool(result.feasible),
+                 "infeasible_reason": str(result.infeasible_reason)}
     return {
         "strategy": max(set(names), key=names.count) if names else "",
-        "race_time_s": float(result.race_time_s),
-        "weighted_cost_s": float(result.weighted_cost_s),
-        "feasible": bool(result.feasible),
-        "infeasible_reason": str(result.infeasible_reason),
+        **total,
         "be_lap_kwh": [float(s.last_be_lap_kwh) for s in laps],
         "thermal_mode": [float(s.last_thermal_mode) for s in laps],
         "attack_mode": [int(s.am_state) for s in laps],
@@ -249,6 +299,8 @@ def race_from_messages(messages) -> dict:
         "decision_time_s": [None if k in fallback or k not in commands
                             else float(commands[k].decision_time_s) for k in range(1, n + 1)],
         "command_note": [str(s.command_note) for s in laps],
+        "reasons": [reason_from_msg(commands[k].reason) if k in commands
+                    and hasattr(commands[k], "reason") else None for k in range(1, n + 1)],
         "t0_c": float(states[0].battery_temp_c),
     }
 
