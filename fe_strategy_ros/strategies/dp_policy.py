@@ -15,11 +15,8 @@ from fe_strategy_ros.core.plant import Command, lap_step, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
-<<<<<<< HEAD
 from fe_strategy_ros.core.validation import ConfigError
-=======
-from fe_strategy_ros.solvers.dp.forward import best_command, rank_commands
->>>>>>> main
+from fe_strategy_ros.solvers.dp.forward import rank_commands
 from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
@@ -143,7 +140,7 @@ def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 
 def clairvoyant_race(track: Track, scenario: Scenario, tables: ValueTables, refine: int = 4):
     """The clairvoyant DP's race (``solvers.dp.solve`` with ``keep_tables``) re-run as the
     one-lap lookahead on its own tables, with its reasons per lap: the same controls as the
-    DP's forward pass (the same ``best_command`` on the same states)."""
+    DP's forward pass (``best_command_fast`` picks the same commands as its ``best_command``)."""
     batch = ScenarioBatch.from_scenarios([scenario], track.laps)
     return simulate(track, batch, TablePolicyStrategy(tables, refine, "dp"), explain=True)
 
