@@ -185,3 +185,25 @@ def test_ctrl_c_cancels_and_the_backend_stays_usable(kind, request):
         with pytest.raises(KeyboardInterrupt):
             backend.map(_slow_square, list(range(40)), progress=_CtrlCBar)
         assert backend.map(_slow_square, [3, 4]) == [9, 16]
+
+
+def test_conditional_hazard_is_closer_to_the_generator_late_in_the_race():
+    """P(SC starts on lap j | lap j-1 green), laps 16-34, measured on the generator's own
+    draws: the conditional hazard (the SDP default) is closer than the expected-starts one."""
+    from fe_strategy_ros.solvers.dp.stochastic import SCHazard
+    from fe_strategy_ros.studies.montecarlo import MC_DISTRIBUTION
+
+    laps, lo, hi = TRACK.laps, 15, 34
+    scen = MC_DISTRIBUTION.sample(np.random.default_rng(0), 20000, laps)
+    masks = np.array([s.sc_mask(laps) for s in scen])
+    starts = np.zeros_like(masks)
+    for i, s in enumerate(scen):
+        for start, _ in s.sc_periods:
+            starts[i, start - 1] = True
+    green_before = ~masks[:, lo - 1:hi - 1]
+    measured = starts[:, lo:hi][green_before].sum() / green_before.sum()
+    w = green_before.sum(axis=0) / green_before.sum()
+    cond = float(SCHazard.conditional(MC_DISTRIBUTION, laps).start_p[lo:hi] @ w)
+    expected = float(SCHazard.from_distribution(MC_DISTRIBUTION, laps).start_p[lo:hi] @ w)
+    assert abs(cond - measured) < abs(expected - measured)
+    assert expected < cond < measured * 1.05
