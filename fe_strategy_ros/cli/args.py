@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track, load_track
 from fe_strategy_ros.core.validation import ConfigError
@@ -29,19 +31,43 @@ def add_track_arg(p: argparse.ArgumentParser) -> None:
                    help="track YAML, or a name in config/tracks/ (default: marrakesh)")
 
 
+def add_regulations_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--regulations", default=None, metavar="PRESET",
+                   help=f"race format ({', '.join(PRESETS)}; default: the track file's "
+                        f"regulations section, else paper); see docs/regulations.md")
+
+
+def track_with_regulations(args) -> Track:
+    """The track of ``--track``, with ``--regulations`` (when given) replacing its own."""
+    track = load_track(args.track)
+    name = getattr(args, "regulations", None)
+    if name is None:
+        return track
+    return track.with_changes(regulations=for_track(name, track.regulations))
+
+
+def scenario_laps(track: Track) -> int:
+    """Laps a scenario's periods may lie on: the longest race the regulations allow."""
+    return race_rules.horizon_laps(track, track.regulations)
+
+
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0, metavar="C",
                    help="initial battery temperature T0 [C] (default 30, the paper's DP case)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
+    p.add_argument("--fcy", type=parse_sc, action="append", default=[], metavar="START:LAPS",
+                   help="full-course-yellow period, repeatable (like --sc)")
 
 
 def track_and_scenario(args) -> tuple[Track, Scenario]:
-    track = load_track(args.track)
+    track = track_with_regulations(args)
     try:
-        scen = Scenario(float(args.t0), tuple(sorted(args.sc))).validate(track.laps)
+        scen = Scenario(float(args.t0), tuple(sorted(args.sc)),
+                        fcy_periods=tuple(sorted(getattr(args, "fcy", []) or [])))
+        scen = scen.validate(scenario_laps(track))
     except ConfigError as exc:
-        raise ConfigError(f"--sc/--t0: {exc}") from None
+        raise ConfigError(f"--sc/--fcy/--t0: {exc}") from None
     return track, scen
 
 
@@ -73,7 +99,11 @@ def reasons_table(race: dict) -> str:
 
 def summary_line(race: dict) -> str:
     status = "feasible" if race["feasible"] else f"INFEASIBLE ({race['infeasible_reason']})"
-    return (f"race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
+    regs = ""
+    if "laps_run" in race:
+        regs = (f"{race['laps_run']} laps ({race.get('regulations', 'paper')}), energy deducted "
+                f"{race.get('energy_deducted_kwh', 0.0):.2f} kWh, ")
+    return (f"{regs}race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
             f"final T {race['battery_temp_c'][-1]:.2f} C, {status}")
 
 

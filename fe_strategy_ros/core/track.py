@@ -11,6 +11,7 @@ import yaml
 
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.laptime import LapTimeTable
+from fe_strategy_ros.core.regulations import PRESETS, Regulations, regulations_from_dict
 from fe_strategy_ros.core.validation import (
     ConfigError,
     check_keys,
@@ -74,6 +75,7 @@ class Track:
     lap_time: LapTimeTable
     description: str = ""
     source: str = ""
+    regulations: Regulations = PRESETS["paper"]  # race format (issue 12); paper = Table 3
 
     @property
     def min_heating_c_per_lap(self) -> float:
@@ -103,7 +105,7 @@ def load_track(path: str | Path) -> Track:
 #: Top-level keys of a track file; ``reconstruction`` is informational (:func:`track_metadata`).
 TRACK_KEYS = ("name", "description", "source", "laps", "battery_kwh", "battery_temp_max_c",
               "temp_rise_c_per_lap", "thermal_base", "be_lap_kwh_range", "thermal_mode_range",
-              "attack_mode", "safety_car", "lap_time_table", "reconstruction")
+              "attack_mode", "safety_car", "lap_time_table", "reconstruction", "regulations")
 ATTACK_KEYS = ("soc_mult", "temp_mult", "time_mult", "max_activations", "max_laps", "min_laps",
                "first_lap")
 SAFETY_CAR_KEYS = ("lap_time_s", "cooling_c_per_lap", "drive_energy_kwh_per_lap",
@@ -167,6 +169,7 @@ def track_from_dict(d: Any) -> Track:
         thermal_mode_min=float(tm_range[0]), thermal_mode_max=float(tm_range[1]),
         attack=attack, safety_car=safety,
         lap_time=LapTimeTable(be_bp, tm_bp, times),
+        regulations=regulations_from_dict(d.get("regulations")),
     )
 
 
@@ -244,17 +247,30 @@ def track_to_dict(track: Track) -> dict[str, Any]:
             "thermal_mode": [round(float(x), 6) for x in lt.thermal_mode],
             "lap_time_s": [[round(float(x), 4) for x in row] for row in np.asarray(lt.lap_time_s)],
         },
+        **({} if track.regulations == PRESETS["paper"] else
+           {"regulations": regulations_to_dict(track.regulations)}),
     }
+
+
+def regulations_to_dict(regs: Regulations) -> dict[str, Any]:
+    """The preset a regulations value started from, plus every field that differs."""
+    base = PRESETS.get(regs.name.split("+")[0], PRESETS["paper"])
+    out: dict[str, Any] = {"preset": base.name}
+    for key, value in regs.as_dict().items():
+        if key != "name" and value != getattr(base, key):
+            out[key] = value
+    return out
 
 
 def track_fingerprint(track: Track) -> str:
     """sha256 (16 hex digits) of the track's model data: everything the plant reads, not the
-    name, description or source. Tables calibrated for a track record it."""
+    name, description, source or race format (``regulations``: the same car and track under
+    other rules). Tables calibrated for a track record it."""
     import hashlib
     import json
 
     data = {k: v for k, v in track_to_dict(track).items()
-            if k not in ("name", "description", "source")}
+            if k not in ("name", "description", "source", "regulations")}
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -32,6 +32,7 @@ class DPResult:
     attack_mode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     log: RaceLog | None = None
     tables: ValueTables | None = None
+    extra: dict = field(default_factory=dict)  # regulations: laps run, candidates tried
 
     @property
     def resim_gap_pct(self) -> float:
@@ -44,6 +45,7 @@ class DPResult:
         if self.feasible:
             out.update(race_time_s=self.race_time_s, weighted_cost_s=self.weighted_cost_s,
                        dp_value_s=self.value_s, resim_gap_pct=self.resim_gap_pct)
+        out.update(self.extra)
         return out
 
 
@@ -143,7 +145,9 @@ def forward(tables: ValueTables, refine: int = 1) -> tuple[np.ndarray, np.ndarra
     for k in range(n):
         sc_now = tables.sc[k:k + 1]
         cmd = best_command(tables, k, state, sc_now, refine)
-        res = lap_step(track, state, cmd, sc_now, tables.weights[k])
+        plan = tables.plan
+        neutral = None if plan is None else (plan.energy_kwh[k:k + 1], plan.time_s[k:k + 1])
+        res = lap_step(track, state, cmd, sc_now, tables.weights[k], neutral)
         state = res.state
         be[k], tm[k], am[k] = cmd.be_lap_kwh[0], cmd.thermal_mode[0], res.applied.attack_mode[0]
     return be, tm, am
@@ -171,6 +175,7 @@ def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
 
     The backward pass runs on ``grid``; the forward pass picks each lap's command from a
     control set ``refine`` times finer (``refine=1``: the grid's own controls, as DPM does).
+    The paper's rules; :func:`.regulated.solve` (the package's ``solve``) handles every preset.
     """
     grid = DPGrid.parse(grid)
     scenario.validate(track.laps)
