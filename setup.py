@@ -36,6 +36,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "matplotlib>=3.7",
         "tqdm>=4.65",
+        "dask[distributed]>=2024.1",
         "foxglove-sdk>=0.30",
     ],
     # colcon test runs pytest for an ament_python package whose test dependencies name it

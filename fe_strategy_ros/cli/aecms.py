@@ -7,7 +7,13 @@ import os
 import sys
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import add_force_arg, add_track_arg, float_arg, int_arg
+from fe_strategy_ros.cli.args import (
+    add_backend_args,
+    add_force_arg,
+    add_track_arg,
+    float_arg,
+    int_arg,
+)
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
@@ -67,7 +73,13 @@ def _register_calibrate(sub, fmt) -> None:
                    help="cost = mu_SC-weighted race cost (eq. 3) instead of race time")
     p.add_argument("--flat-penalty", action="store_true",
                    help="infeasible race = flat 1e5 s (paper) instead of 1e5 x (1 + violation)")
-    p.add_argument("--out", required=True, help="parameter file to write (.yaml)")
+    p.add_argument("--tracks", default=None, metavar="A,B,...",
+                   help="calibrate several tracks in one call (names or YAMLs), one after "
+                        "another, each swarm spread over the backend; --out is then a folder "
+                        "receiving aecms_<track>.yaml (+ history, png, checkpoint) per track")
+    add_backend_args(p, workers=1)
+    p.add_argument("--out", required=True, help="parameter file to write (.yaml); a folder "
+                                                "with --tracks")
     p.add_argument("--checkpoint", default=None,
                    help="checkpoint file, used exactly as given (default OUT.ckpt.npz)")
     p.add_argument("--resume", action="store_true",
@@ -114,11 +126,11 @@ GENERALISE_OUTPUTS = ("generalise.json", "generalise.md")
 PSO_S_PER_PARTICLE = 1.2e-3  # 12 races of one particle in a swarm batch (bench, 33 x 31)
 
 
-def _calibrate_paths(args) -> dict[str, Path]:
-    out = Path(args.out)
+def _calibrate_paths(out: str | Path, checkpoint: str | None) -> dict[str, Path]:
+    out = Path(out)
     stem = out.with_suffix("")
     paths = {"--out": out, "history": Path(f"{stem}.history.json"), "png": Path(f"{stem}.png"),
-             "--checkpoint": Path(args.checkpoint or f"{stem}.ckpt.npz")}
+             "--checkpoint": Path(checkpoint or f"{stem}.ckpt.npz")}
     for field, path in paths.items():
         check_writable(path, field)
     if paths["--checkpoint"].resolve() in {p.resolve() for k, p in paths.items()
@@ -139,21 +151,48 @@ def _calibrate_cost(cfg, force: bool, n_be: int = 33, n_tm: int = 31):
                  f"{cfg.swarm} x {cfg.iters} (chunk {cfg.chunk})")
 
 
+def _calibrate_targets(args) -> list[tuple[str, str]]:
+    """(track, params path) per track: ``--track`` -> ``--out``; ``--tracks`` -> a folder."""
+    if not args.tracks:
+        return [(args.track, args.out)]
+    names = [t.strip() for t in args.tracks.split(",") if t.strip()]
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"--tracks = {args.tracks!r}: expected distinct comma-separated "
+                          f"track names or YAML files")
+    if args.checkpoint:
+        raise ConfigError(f"--checkpoint = {args.checkpoint!r}: one file cannot hold several "
+                          f"tracks; with --tracks each track's checkpoint sits in --out")
+    return [(t, str(Path(args.out) / f"aecms_{Path(t).stem}.yaml")) for t in names]
+
+
 def run_calibrate(args) -> int:
     from fe_strategy_ros.solvers.pso import PsoConfig
     from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
-    from fe_strategy_ros.studies import calibrate as study
+    from fe_strategy_ros.studies.backend import make_backend
 
-    track = load_track(args.track)
     cfg = PsoConfig(swarm=args.swarm, iters=args.iters, inertia=args.inertia,
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
                     social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk).validate()
-    paths = _calibrate_paths(args)
+    targets = [(load_track(t), t, _calibrate_paths(out, args.checkpoint))  # all checked first
+               for t, out in _calibrate_targets(args)]
     est = _calibrate_cost(cfg, args.force, N_BE_DEFAULT, N_TM_DEFAULT)
+    with make_backend(args.cluster, args.workers) as backend:
+        pool = backend if (args.cluster or backend.workers > 1) else None
+        for track, track_file, paths in targets:
+            rc = _calibrate_one(args, cfg, est, track, track_file, paths, pool)
+            if rc:
+                return rc
+    return 0
+
+
+def _calibrate_one(args, cfg, est, track, track_file: str, paths: dict, backend) -> int:
+    from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
+    from fe_strategy_ros.studies import calibrate as study
+
     options = {"seed": args.seed, "safety_layer": not args.no_safety_layer,
                "weighted": args.weighted, "graded": not args.flat_penalty,
                "n_be": N_BE_DEFAULT, "n_tm": N_TM_DEFAULT, "s_t_max": args.s_t_max,
-               "track_file": args.track}
+               "track_file": track_file}
     ckpt = paths["--checkpoint"]
     state, bounds = None, None
     if args.resume:
@@ -162,7 +201,7 @@ def run_calibrate(args) -> int:
         if state.iteration > cfg.iters:
             raise ConfigError(f"--iters = {cfg.iters}: the checkpoint already has "
                               f"{state.iteration} iterations, expected >= {state.iteration}")
-    print(f"PSO swarm {cfg.swarm} x {cfg.iters} iterations: {est.label()}")
+    print(f"{track.name}: PSO swarm {cfg.swarm} x {cfg.iters} iterations: {est.label()}")
     saved = {"iteration": None}
     bar = _pso_bar(cfg, state, args.no_progress)
 
@@ -177,7 +216,8 @@ def run_calibrate(args) -> int:
 
     try:
         res = study.calibrate(track, cfg, options, state, bounds, save_checkpoint,
-                              on_particles=bar.update if bar is not None else None)
+                              on_particles=bar.update if bar is not None else None,
+                              backend=backend)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()
@@ -186,8 +226,8 @@ def run_calibrate(args) -> int:
     if bar is not None:
         bar.close()
     _write_calibration(paths, res)
-    print(f"best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; wrote "
-          f"{paths['--out']}, {paths['history']}, {paths['png']} (checkpoint {ckpt})")
+    print(f"{track.name}: best J_PSO {res['best_cost_s']:.3f} s in {res['wall_s']:.1f} s; "
+          f"wrote {paths['--out']}, {paths['history']}, {paths['png']} (checkpoint {ckpt})")
     return 0
 
 

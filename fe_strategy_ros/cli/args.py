@@ -199,3 +199,19 @@ def policy_cost_guard(name: str, options: dict, track: Track, force: bool) -> No
     grid = parse_grid(values["grid"], f"{name}.grid")
     est = cost.estimate(track, Scenario(values["t_ref_c"]), grid, values["temp_floor_c"])
     cost.check(est, force, f"{name}.grid", values["grid"])
+
+
+def add_backend_args(p: argparse.ArgumentParser, workers: int = 2) -> None:
+    """``--workers`` (local processes) and ``--cluster`` (a Dask scheduler address)."""
+    p.add_argument("--workers", type=require_positive, default=workers,
+                   help="local worker processes (ignored with --cluster)")
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
+                   help="run the tasks on this Dask distributed scheduler instead of local "
+                        "processes (docs/scale.md); results are identical")
+
+
+def tqdm_bar(total: int, desc: str = ""):
+    """Progress-bar factory for the studies' backends (``progress(total=, desc=)``)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="race", smoothing=0.1)

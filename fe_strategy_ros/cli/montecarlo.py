@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 
 from fe_strategy_ros.cli.args import (
+    add_backend_args,
     add_force_arg,
     add_track_arg,
     dp_cost_guard,
     int_arg,
     parse_grid,
     policy_cost_guard,
+    tqdm_bar,
 )
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
@@ -35,8 +37,7 @@ def register(sub) -> None:
                    help="comma-separated strategist names")
     p.add_argument("--params", default=None, help="A-ECMS parameter file (default: shipped)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
-    p.add_argument("--workers", type=int_arg(1, 256), default=2,
-                   help="processes for the DP references")
+    add_backend_args(p)
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. sdp.penalty_s=300 or "
                         "dp_policy.reserve_sc_laps=2")
@@ -46,10 +47,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
     from fe_strategy_ros.io.plots import plot_gaps
-    from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
+    from fe_strategy_ros.studies.backend import make_backend
+    from fe_strategy_ros.studies.montecarlo import (
+        markdown_table,
+        reference_backward_passes,
+        run_montecarlo,
+    )
 
     track = load_track(args.track)
     names, opts = strategist_options(args.strategists, args.set, args.params, track)
@@ -57,11 +61,13 @@ def run(args) -> int:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, "--out", folder=True, members=OUTPUTS)
-    dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=args.n + 12,
-                  parallel=args.workers, value=args.grid)
-    report = run_montecarlo(track, args.n, args.seed, names, grid, args.workers, opts,
-                            progress=lambda it, total: tqdm(it, total=total, desc="DP refs",
-                                                            unit="race"))
+    with make_backend(args.cluster, args.workers) as backend:
+        # references are batched by SC mask: one backward pass per distinct mask
+        dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                      runs=reference_backward_passes(track, args.n, args.seed),
+                      parallel=backend.workers, value=args.grid)
+        report = run_montecarlo(track, args.n, args.seed, names, grid, strategy_options=opts,
+                                progress=tqdm_bar, backend=backend)
     md = markdown_table(report)
     with output_set(out, OUTPUTS) as tmp:
         write_json(tmp["montecarlo.json"], report)

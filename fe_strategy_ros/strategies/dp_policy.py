@@ -15,8 +15,10 @@ from fe_strategy_ros.core.plant import Command, lap_step, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.forward import best_command, rank_commands
+from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.solvers.dp.forward import rank_commands
 from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
 from fe_strategy_ros.strategies import reasons
@@ -37,7 +39,7 @@ class TablePolicyStrategy:
             self.name = name
 
     def decide(self, track: Track, obs: Observation) -> Command:
-        return best_command(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
+        return best_command_fast(self.tables, obs.lap - 1, obs.state, obs.sc_now, self.refine)
 
     def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict:
         """Reasons (``strategies.reasons``): the (expected) weighted race time to the flag of
@@ -107,26 +109,61 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
+#: SDP defaults (issue 13 frontier, docs/beyond_paper.md, docs/results/sdp_frontier/): the SC
+#: statistics the Monte Carlo generator draws from (F1 2014-2019, periods of at most 6 laps),
+#: as a hazard conditional on a green lap; a DNF priced at 3000 s. On N = 1,000 (seed 2026)
+#: this left 1 of 985 finishable races unfinished at a 0.355 % mean gap; the former default
+#: (unconditional hazard of the untruncated statistics, 100 s) left 12 at 0.191 %.
+SDP_SC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)
+SDP_PENALTY_S = 3000.0
+HAZARD_MODELS = ("conditional", "expected_starts")
+
+
+def sdp_hazard(track: Track, model: str = "conditional",
+               dist: ScenarioDistribution | None = None) -> SCHazard:
+    """The SDP's SC model: ``conditional`` (P(start | green lap), :meth:`SCHazard.conditional`)
+    or ``expected_starts`` (expected starts per lap, the former default)."""
+    dist = dist or SDP_SC_DISTRIBUTION
+    if model == "conditional":
+        return SCHazard.conditional(dist, track.laps)
+    if model == "expected_starts":
+        return SCHazard.from_distribution(dist, track.laps)
+    raise ConfigError(f"hazard_model = {model!r}: expected one of {', '.join(HAZARD_MODELS)}")
+
+
 def sdp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
-               temp_floor_c: float | None = 5.0, refine: int = 4, penalty_s: float = 100.0,
-               hazard: SCHazard | None = None, regulations=None, sc_energy_kwh=None
+               temp_floor_c: float | None = 5.0, refine: int = 4,
+               penalty_s: float = SDP_PENALTY_S, hazard: SCHazard | None = None,
+               hazard_model: str = "conditional", max_sc_laps: int = 6,
+               reserve_sc_laps: float = 0.0, regulations=None, sc_energy_kwh=None
                ) -> TablePolicyStrategy:
-    """Stochastic-DP policy; hazard defaults to the generator's SC statistics. Under other
-    regulations than the paper's ``track`` is the planning track (its SC lap costs what a
-    neutralised lap costs under the rules, :func:`~fe_strategy_ros.core.race_rules.planning_track`;
-    ``sc_energy_kwh`` per lap, s7's cut-off included)."""
-    hazard = hazard or SCHazard.from_distribution(ScenarioDistribution(), track.laps)
+    """Stochastic-DP policy (expected race time, a DNF costing ``penalty_s``).
+
+    SC model: ``hazard``, else ``hazard_model`` on the generator's statistics with periods of
+    at most ``max_sc_laps`` laps (10: the untruncated F1 statistics, up to 8 laps).
+    ``reserve_sc_laps``: a chance constraint on finishing: every command also keeps the extra
+    energy of an SC of min(laps left, ``reserve_sc_laps``) laps starting on the next lap (the
+    worst plausible single SC from here) above the no-SC floor; 0 = off.
+    Under other regulations than the paper's ``track`` is the planning track (its SC lap costs
+    what a neutralised lap costs under the rules,
+    :func:`~fe_strategy_ros.core.race_rules.planning_track`; ``sc_energy_kwh`` per lap, s7's
+    cut-off included).
+    """
+    if hazard is None:
+        dist = ScenarioDistribution(max_duration_laps=max_sc_laps)
+        hazard = sdp_hazard(track, hazard_model, dist)
     grid = DPGrid.parse(grid)
     tables = backward_stochastic(track, hazard, grid, t_ref_c, temp_floor_c, penalty_s,
                                  soc_above_nodes=soc_headroom_nodes(track, grid, regulations),
                                  sc_energy_kwh=sc_energy_kwh)
+    tables.soc_reserve = sc_reserve(track, reserve_sc_laps)
     return TablePolicyStrategy(tables, refine, "sdp")
 
 
 def clairvoyant_race(track: Track, scenario: Scenario, tables: ValueTables, refine: int = 4):
     """The clairvoyant DP's race (``solvers.dp.solve`` with ``keep_tables``) re-run as the
     one-lap lookahead on its own tables, with its reasons per lap: the same controls as the
-    DP's forward pass (the same ``best_command`` on the same states)."""
+    DP's forward pass (``best_command_fast`` picks the same commands as its ``best_command``)."""
     batch = ScenarioBatch.from_scenarios([scenario], track.laps)
     return simulate(track, batch, TablePolicyStrategy(tables, refine, "dp"), explain=True)
 
@@ -145,6 +182,13 @@ DP_POLICY = Builder("dp_policy", _COMMON + (
            100.0),
 ), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future")
 SDP = Builder("sdp", _COMMON + (
-    Option("penalty_s", "float", 100.0, "price of not finishing [s] (plus 50 s per kWh or C "
-           "of violation)", 0.0, 1e6),
+    Option("penalty_s", "float", SDP_PENALTY_S, "price of not finishing [s] (plus 50 s per "
+           "kWh or C of violation)", 0.0, 1e6),
+    Option("hazard_model", "str", "conditional", "SC model: P(SC start | green lap) "
+           "(conditional) or expected SC starts per lap (expected_starts, the former default)",
+           choices=HAZARD_MODELS),
+    Option("max_sc_laps", "int", 6, "longest SC period of the statistics the SDP plans for "
+           "(the Monte Carlo draws at most 6; 10 = untruncated F1 statistics)", 1, 10),
+    Option("reserve_sc_laps", "float", 0.0, "chance constraint: energy held back for an SC "
+           "of this many laps from the next lap on (fewer as laps run out)", 0.0, 100.0),
 ), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)")

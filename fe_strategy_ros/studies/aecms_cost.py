@@ -97,3 +97,42 @@ class SwarmCost:
     def feasible_fraction(self, cost: np.ndarray) -> float:
         """Fraction of particles feasible in every scenario (one infeasible race adds 1e5 / n)."""
         return float(np.mean(np.asarray(cost) < INFEASIBLE_COST_S / self.n_scenarios))
+
+
+def _chunk_costs(args) -> np.ndarray:
+    cost_fn, x = args
+    return cost_fn.race_costs(x)
+
+
+def swarm_evaluator(cost_fn: SwarmCost, chunk: int, backend=None, on_particles=None):
+    """J_PSO of a swarm, its chunks of ``chunk`` particles spread over ``backend`` (see
+    :mod:`fe_strategy_ros.studies.backend`; None = this process). The chunks are the same
+    whatever the backend, so the costs are bit-identical. ``on_particles(n)`` is called as
+    chunks of n particles finish."""
+    class _Bar:  # the backends' progress interface, forwarding to on_particles
+        def __init__(self, total=0, desc=""):
+            pass
+
+        def update(self, n=1):
+            on_particles(n)
+
+        def close(self):
+            pass
+
+    def evaluate(x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        parts = [x[i:i + chunk] for i in range(0, x.shape[0], chunk)]
+        if backend is None:
+            res = []
+            for p in parts:
+                res.append(cost_fn.race_costs(p))
+                if on_particles is not None:
+                    on_particles(p.shape[0])
+        else:
+            res = backend.map(_chunk_costs, [(cost_fn, p) for p in parts],
+                              [p.shape[0] for p in parts], _Bar if on_particles else None,
+                              "PSO")
+        return np.concatenate(res).mean(axis=1)
+
+    evaluate.n_scenarios = cost_fn.n_scenarios
+    return evaluate

@@ -31,7 +31,12 @@ from fe_strategy_ros.strategies.aecms.params import (
     tables_from_parameters,
 )
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
-from fe_strategy_ros.studies.aecms_cost import INFEASIBLE_COST_S, SwarmCost, default_bounds
+from fe_strategy_ros.studies.aecms_cost import (
+    INFEASIBLE_COST_S,
+    SwarmCost,
+    default_bounds,
+    swarm_evaluator,
+)
 
 #: Hyperparameters a resumed run may change: more iterations, another batch size.
 RESUMABLE_CHANGES = ("iters", "chunk")
@@ -74,19 +79,13 @@ def load_checkpoint(path: Path, expected: dict) -> tuple[PsoState, np.ndarray, n
     return state, lo, hi
 
 
-def _evaluator(cost_fn: SwarmCost, chunk: int, on_particles: Callable[[int], None] | None):
-    """The swarm cost, calling ``on_particles(n)`` after every batch of n particles."""
-    if on_particles is None:
+def _evaluator(cost_fn: SwarmCost, chunk: int, on_particles: Callable[[int], None] | None,
+               backend=None):
+    """The swarm cost, calling ``on_particles(n)`` after every batch of n particles; the
+    batches run on ``backend`` (:mod:`.backend`; None = this process), same costs either way."""
+    if on_particles is None and backend is None:
         return cost_fn
-
-    def evaluate(x):
-        res = []
-        for lo_i in range(0, x.shape[0], chunk):
-            res.append(cost_fn.race_costs(x[lo_i:lo_i + chunk]))
-            on_particles(res[-1].shape[0])
-        return np.concatenate(res).mean(axis=1)
-
-    evaluate.n_scenarios = cost_fn.n_scenarios
+    evaluate = swarm_evaluator(cost_fn, chunk, backend, on_particles)
     evaluate.feasible_fraction = cost_fn.feasible_fraction
     return evaluate
 
@@ -94,13 +93,14 @@ def _evaluator(cost_fn: SwarmCost, chunk: int, on_particles: Callable[[int], Non
 def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | None = None,
               bounds: tuple | None = None, save_checkpoint: Callable | None = None,
               on_particles: Callable[[int], None] | None = None,
-              on_iteration: Callable[[PsoState], None] | None = None) -> dict:
+              on_iteration: Callable[[PsoState], None] | None = None, backend=None) -> dict:
     """Run the PSO from scratch (or on from ``state``, with its ``bounds``).
 
     ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file.
     ``save_checkpoint(state, lo, hi, meta)`` is called after every iteration. Returns the
     tables, the params-file text (already checked by the project's own loader) and the
     history; KeyboardInterrupt propagates (the last saved iteration is the caller's to report).
+    ``backend`` spreads each swarm's particle batches over its workers.
     """
     o = options
     cost_fn = SwarmCost(track, safety_layer=o["safety_layer"], weighted=o["weighted"],
@@ -116,7 +116,8 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
         if on_iteration is not None:
             on_iteration(st)
 
-    state = run_pso(rng, config, lo, hi, _evaluator(cost_fn, config.chunk, on_particles), state,
+    state = run_pso(rng, config, lo, hi,
+                    _evaluator(cost_fn, config.chunk, on_particles, backend), state,
                     after_iteration)
     wall = time.perf_counter() - t_start
     tables = EquivalenceTables.from_vectors(state.gbest_x)
