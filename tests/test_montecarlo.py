@@ -29,3 +29,24 @@ def test_cli_writes_json_markdown_and_png(tmp_path):
     assert rc == 0
     for name in ("montecarlo.json", "montecarlo.md", "montecarlo.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_several_tracks_in_one_call_each_get_their_report_and_bad_ones_stop_all(tmp_path):
+    """--tracks: one report per track in OUT/<track>/, the same as a one-track run; every track
+    is checked before any work (A-ECMS tables bound to Marrakesh refuse the street track)."""
+    import json
+
+    from fe_strategy_ros.cli.main import main
+
+    common = ["montecarlo", "--n", "6", "--seed", "3", "--strategists", "baseline,dp_policy",
+              "--grid", "coarse", "--workers", "1"]
+    assert main([*common, "--tracks", "marrakesh,synthetic_street",
+                 "--out", str(tmp_path / "many")]) == 0
+    assert main([*common, "--track", "synthetic_street", "--out", str(tmp_path / "one")]) == 0
+    many = json.loads((tmp_path / "many" / "synthetic_street" / "montecarlo.json").read_text())
+    one = json.loads((tmp_path / "one" / "montecarlo.json").read_text())
+    assert many["track"] == "synthetic_street" and many["results"] == one["results"]
+    assert (tmp_path / "many" / "marrakesh" / "montecarlo.md").is_file()
+    bad = ["montecarlo", "--n", "6", "--tracks", "marrakesh,synthetic_street",
+           "--out", str(tmp_path / "bad")]
+    assert main(bad) == 2 and not (tmp_path / "bad").exists()

@@ -13,6 +13,7 @@ from fe_strategy_ros.cli.args import (
     add_track_arg,
     float_arg,
     int_arg,
+    track_list,
 )
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
@@ -155,10 +156,7 @@ def _calibrate_targets(args) -> list[tuple[str, str]]:
     """(track, params path) per track: ``--track`` -> ``--out``; ``--tracks`` -> a folder."""
     if not args.tracks:
         return [(args.track, args.out)]
-    names = [t.strip() for t in args.tracks.split(",") if t.strip()]
-    if not names or len(set(names)) != len(names):
-        raise ConfigError(f"--tracks = {args.tracks!r}: expected distinct comma-separated "
-                          f"track names or YAML files")
+    names = track_list(args.tracks)
     if args.checkpoint:
         raise ConfigError(f"--checkpoint = {args.checkpoint!r}: one file cannot hold several "
                           f"tracks; with --tracks each track's checkpoint sits in --out")

@@ -31,6 +31,15 @@ def add_track_arg(p: argparse.ArgumentParser) -> None:
                    help="track YAML, or a name in config/tracks/ (default: marrakesh)")
 
 
+def track_list(text: str, field: str = "--tracks") -> list[str]:
+    """``a,b`` -> distinct track names or YAML paths (ConfigError naming ``field``)."""
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"{field} = {text!r}: expected distinct comma-separated track names "
+                          f"or YAML files")
+    return names
+
+
 def add_regulations_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--regulations", default=None, metavar="PRESET",
                    help=f"race format ({', '.join(PRESETS)}; default: the track file's "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
     add_backend_args,
@@ -13,6 +14,7 @@ from fe_strategy_ros.cli.args import (
     parse_grid,
     policy_cost_guard,
     tqdm_bar,
+    track_list,
 )
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
@@ -35,7 +37,13 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the scenario draw")
     p.add_argument("--strategists", default="aecms,dp_policy,sdp",
                    help="comma-separated strategist names")
-    p.add_argument("--params", default=None, help="A-ECMS parameter file (default: shipped)")
+    p.add_argument("--tracks", default=None, metavar="A,B,...",
+                   help="several tracks in one call (names or YAMLs): one report per track in "
+                        "OUT/<track>/; the same seed draws each track's scenarios")
+    p.add_argument("--params", default=None,
+                   help="A-ECMS parameter file (default: shipped); with --tracks, '{track}' in "
+                        "it is replaced by each track's name, e.g. cal/aecms_{track}.yaml (what "
+                        "calibrate --tracks writes)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
     add_backend_args(p)
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
@@ -47,35 +55,49 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from fe_strategy_ros.io.plots import plot_gaps
     from fe_strategy_ros.studies.backend import make_backend
-    from fe_strategy_ros.studies.montecarlo import (
-        markdown_table,
-        reference_backward_passes,
-        run_montecarlo,
-    )
 
-    track = load_track(args.track)
-    names, opts = strategist_options(args.strategists, args.set, args.params, track)
+    names = track_list(args.tracks) if args.tracks else [args.track]
+    plans = [_plan(args, name, len(names) > 1) for name in names]  # every input checked first
+    with make_backend(args.cluster, args.workers) as backend:
+        for plan in plans:
+            _run_track(args, plan, backend)
+    return 0
+
+
+def _plan(args, track_name: str, several: bool) -> dict:
+    """Everything one track's run needs, checked before any work."""
+    from fe_strategy_ros.studies.montecarlo import reference_backward_passes
+
+    track = load_track(track_name)
+    params = args.params.replace("{track}", track.name) if args.params else None
+    names, opts = strategist_options(args.strategists, args.set, params, track)
     for name in names:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out, "--out", folder=True, members=OUTPUTS)
-    with make_backend(args.cluster, args.workers) as backend:
-        # references are batched by SC mask: one backward pass per distinct mask
-        dp_cost_guard(track, paper_scenarios(), grid, args.force,
-                      runs=reference_backward_passes(track, args.n, args.seed),
-                      parallel=backend.workers, value=args.grid)
-        report = run_montecarlo(track, args.n, args.seed, names, grid, strategy_options=opts,
-                                progress=tqdm_bar, backend=backend)
+    out = Path(args.out) / track.name if several else Path(args.out)
+    out = check_writable(out, "--out", folder=True, members=OUTPUTS)
+    # references are batched by SC mask: one backward pass per distinct mask
+    dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                  runs=reference_backward_passes(track, args.n, args.seed),
+                  parallel=max(args.workers or 1, 1), value=args.grid)
+    return {"track": track, "names": names, "opts": opts, "grid": grid, "out": out}
+
+
+def _run_track(args, plan: dict, backend) -> None:
+    from fe_strategy_ros.io.plots import plot_gaps
+    from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
+
+    report = run_montecarlo(plan["track"], args.n, args.seed, plan["names"], plan["grid"],
+                            strategy_options=plan["opts"], progress=tqdm_bar, backend=backend)
     md = markdown_table(report)
+    out = plan["out"]
     with output_set(out, OUTPUTS) as tmp:
         write_json(tmp["montecarlo.json"], report)
         write_text(tmp["montecarlo.md"], md)
         plot_gaps(report, tmp["montecarlo.png"])
     print(md)
     print(f"wrote {out}/montecarlo.json, montecarlo.md, montecarlo.png")
-    return 0
 
 
 def strategist_options(strategists: str, sets: list[str], params: str | None, track):
