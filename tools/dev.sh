@@ -164,11 +164,13 @@ ensure_setup() {
     exec 9>&-
 }
 
-# Environment for every node, test and CI run (see shared notes on DDS discovery).
+# Environment for every node, test and CI run (see shared notes on DDS discovery). A user's own
+# ROS_* settings are kept; unset, discovery stays on loopback. The domain id is not chosen here:
+# the test run takes one per process (tests/conftest.py) and `race` claims a free one
+# (fe_strategy_ros.nodes.rosenv), so there is one allocator.
 ros_env() {
     venv_env
-    export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-    export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ( ($$ + RANDOM) % 100 ) + 1 ))}"
+    export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
     export ROS_LOG_DIR
     ROS_LOG_DIR="$(mktemp -d "${TMPDIR:-/tmp}/fe_strategy_ros_log.XXXXXX")"
     export PYTHONUNBUFFERED=1
@@ -195,7 +197,7 @@ run_tests() {
         printf "ERROR: ruff check failed (try 'bash tools/dev.sh run ruff check --fix .')\n" >&2
         return 1
     fi
-    say "python -m pytest -q tests $* (ROS_DOMAIN_ID=$ROS_DOMAIN_ID)"
+    say "python -m pytest -q tests $* (ROS_DOMAIN_ID ${ROS_DOMAIN_ID:-per test run, tests/conftest.py})"
     python -m pytest -q tests "$@" || rc=$?
     # Free Fast DDS shared-memory segments left by processes that were killed.
     fastdds shm clean >/dev/null 2>&1 || true
@@ -230,7 +232,7 @@ main() {
             local v
             for v in VIRTUAL_ENV PATH AMENT_PREFIX_PATH ROS_AUTOMATIC_DISCOVERY_RANGE ROS_DOMAIN_ID \
                 ROS_LOG_DIR PYTHONUNBUFFERED; do
-                printf 'export %s=%q\n' "$v" "${!v}"
+                if [[ -n "${!v:-}" ]]; then printf 'export %s=%q\n' "$v" "${!v}"; fi
             done
             ;;
         -h | --help | help)
