@@ -33,12 +33,12 @@ def timed_race(tmp_path, *extra, record="r.mcap"):
         rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
-                      "--time-scale", "600", "--command-timeout", "0.15", "--quiet",
+                      "--time-scale", "300", "--command-timeout", "0.15", "--quiet",
                       "--record", str(rec), "--json", str(js), *extra)
     return proc, rec, js
 
 
-def mid_race(tmp_path, proc, laps: int = 5, record: str = "r.mcap") -> dict[int, str]:
+def mid_race(tmp_path, proc, laps: int = 3, record: str = "r.mcap") -> dict[int, str]:
     """Wait until the recording holds a few laps; return the launcher's children."""
     wait_until(lambda: recorded_laps(tmp_path, record) >= laps or
                proc.poll() is not None, 90, "a few recorded laps")
