@@ -80,15 +80,22 @@ def test_interpolation_batched_tables_by_index():
     np.testing.assert_array_equal(EquivalenceTables.from_vectors(x).to_vectors(), x)
 
 
+def with_cross_term(track, cross_s: float):
+    """``track`` with a BE x TM cross term of ``cross_s`` s in its lap-time table (0: as is):
+    the table is then not separable and the controller takes its full-grid path."""
+    if not cross_s:
+        return track
+    lt = track.lap_time
+    be, tm = np.meshgrid(lt.be_lap_kwh, lt.thermal_mode, indexing="ij")
+    return track.with_changes(lap_time=LapTimeTable(
+        lt.be_lap_kwh, lt.thermal_mode, lt.lap_time_s + cross_s * (2.0 - be) * tm / 3.0))
+
+
 @pytest.mark.parametrize("cross_s", [0.0, 0.4])
 def test_minimiser_matches_eq6_brute_force(track, cross_s):
     """The controller's per-mode minimum is the eq.-6 minimum over the candidate grid, for a
     separable lap-time table (1-D fast path) and one with a BE x TM cross term (full grid)."""
-    if cross_s:
-        lt = track.lap_time
-        be, tm = np.meshgrid(lt.be_lap_kwh, lt.thermal_mode, indexing="ij")
-        track = track.with_changes(lap_time=LapTimeTable(
-            lt.be_lap_kwh, lt.thermal_mode, lt.lap_time_s + cross_s * (2.0 - be) * tm / 3.0))
+    track = with_cross_term(track, cross_s)
     grid = CandidateGrid.build(track, 33, 31)
     assert grid.separable == (cross_s == 0.0)
     rng = np.random.default_rng(5)

@@ -208,15 +208,11 @@ def test_capped_minimum_is_the_brute_force_minimum_over_the_allowed_candidates(c
     """minimise(..., caps) returns, per race and mode, the cheapest candidate whose depletion and
     heating are within the caps (both the separable fast path and the full-grid path), +inf
     where none is allowed; ``mode`` restricts the work to one mode."""
-    from fe_strategy_ros.core.laptime import LapTimeTable
+    from test_aecms import with_cross_term
+
     from fe_strategy_ros.strategies.aecms.controller import CandidateGrid
 
-    track = TRACK
-    if cross_s:
-        lt = track.lap_time
-        be, tm = np.meshgrid(lt.be_lap_kwh, lt.thermal_mode, indexing="ij")
-        track = track.with_changes(lap_time=LapTimeTable(
-            lt.be_lap_kwh, lt.thermal_mode, lt.lap_time_s + cross_s * (2.0 - be) * tm / 3.0))
+    track = with_cross_term(TRACK, cross_s)
     grid = CandidateGrid.build(track, 17, 13)
     assert grid.separable == (cross_s == 0.0)
     rng = np.random.default_rng(9)
