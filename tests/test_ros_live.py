@@ -33,6 +33,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+async def connect(port: int, timeout_s: float):
+    """A Foxglove WebSocket connection, retried until the server is up (or ``timeout_s``)."""
+    end = asyncio.get_running_loop().time() + timeout_s
+    while True:
+        try:
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+        except OSError:
+            if asyncio.get_running_loop().time() > end:
+                raise
+            await asyncio.sleep(0.1)
+
+
 async def resubscribe_unknown(ws, msg: dict, pending: dict[int, dict]) -> None:
     """The SDK server may answer a subscription sent right after an advertisement with
     "unknown channel" (seen under load): ask again, as a viewer reconnecting would."""
@@ -49,14 +61,7 @@ async def watch(port: int, timeout_s: float) -> dict:
     collect ``{topic: [payload, ...]}`` until the race result and the final state arrived."""
     loop = asyncio.get_running_loop()
     end = loop.time() + timeout_s
-    while True:
-        try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
-            break
-        except OSError:
-            if loop.time() > end:
-                raise
-            await asyncio.sleep(0.1)
+    ws = await connect(port, timeout_s)
     got = {"subprotocol": ws.subprotocol, "channels": {}, "data": {}}
     subs: dict[int, str] = {}
     pending: dict[int, dict] = {}
@@ -145,14 +150,7 @@ async def first_message_on(port: int, topic: str, timeout_s: float):
     subscribing once it is advertised."""
     loop = asyncio.get_running_loop()
     end = loop.time() + timeout_s
-    while True:
-        try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
-            break
-        except OSError:
-            if loop.time() > end:
-                raise
-            await asyncio.sleep(0.1)
+    ws = await connect(port, timeout_s)
     async with ws:
         channel, seen = None, set()
         while True:

@@ -21,10 +21,10 @@ from fe_strategy_ros.cli.args import (
     reasons_table,
     summary_line,
 )
+from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable, write_json
-from fe_strategy_ros.io.messages import sc_periods_of
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 
@@ -194,8 +194,9 @@ def run(args) -> int:
         return 2 if out.rejected else 1
     print(f"race {out.race_id} on ROS domain {out.domain_id}, root namespace {out.root}")
     for name, race in out.races.items():
-        race.update(sc_periods=sc_periods_of(race["safety_car"]), mcap=str(args.record),
-                    wall_time_s=out.wall_s, exit_codes=out.exit_codes, race_id=out.race_id,
+        race.update(sc_periods=[list(p) for p in periods_of(race["safety_car"])],
+                    mcap=str(args.record), wall_time_s=out.wall_s,
+                    exit_codes=out.exit_codes, race_id=out.race_id,
                     namespace=name)
         _print_car(args, name, race)
     print(f"graph wall time {out.wall_s:.2f} s; recording {args.record}")

@@ -219,3 +219,15 @@ def valencia_like_scenarios() -> list[Scenario]:
     """The Valencia-2021-like stress set: every pattern at each T0 (8 scenarios)."""
     return [Scenario(t0, sc, name=f"T0={t0:g}C {name}", fcy_periods=fcy)
             for name, sc, fcy in VALENCIA_PATTERNS for t0 in VALENCIA_T0_C]
+
+
+def periods_of(mask) -> tuple[tuple[int, int], ...]:
+    """((start_lap, laps), ...) of a per-lap SC (or FCY) mask, 1-based laps: the inverse of
+    ``Scenario.sc_mask``."""
+    out: list[list[int]] = []
+    for k, on in enumerate(mask, start=1):
+        if on and out and out[-1][0] + out[-1][1] == k:
+            out[-1][1] += 1
+        elif on:
+            out.append([k, 1])
+    return tuple((s, n) for s, n in out)

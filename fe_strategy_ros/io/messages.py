@@ -348,14 +348,3 @@ def _deductions_of(states) -> list[dict]:
             out.append({"after_lap": k, "kwh": kwh, "at_restart": True,
                         "why": "energy deducted at the restart (CarState.energy_deducted_kwh)"})
     return out
-
-
-def sc_periods_of(safety_car: list[bool]) -> list[list[int]]:
-    """[[start_lap, laps], ...] of a per-lap SC list."""
-    out: list[list[int]] = []
-    for k, on in enumerate(safety_car, start=1):
-        if on and out and out[-1][0] + out[-1][1] == k:
-            out[-1][1] += 1
-        elif on:
-            out.append([k, 1])
-    return out

@@ -16,23 +16,12 @@ import numpy as np
 
 from fe_strategy_ros.core.plant import end_of_race_check
 from fe_strategy_ros.core.race import simulate
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, periods_of
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.dp import DPGrid, solve
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.montecarlo import race_time_track
-
-
-def sc_periods(safety_car) -> tuple[tuple[int, int], ...]:
-    """((start_lap, laps), ...) of a per-lap SC list (1-based laps)."""
-    out: list[list[int]] = []
-    for k, on in enumerate(safety_car, start=1):
-        if on and out and out[-1][0] + out[-1][1] == k:
-            out[-1][1] += 1
-        elif on:
-            out.append([k, 1])
-    return tuple((s, n) for s, n in out)
 
 
 def conditions(track: Track, race: dict) -> Scenario:
@@ -42,7 +31,7 @@ def conditions(track: Track, race: dict) -> Scenario:
         raise ConfigError(f"track = {track.name}: has {track.laps} laps but the recording has "
                           f"{laps}; pass the race's track (--track)")
     return Scenario(float(race["battery_temp_c"][0]),
-                    sc_periods(race["safety_car"])).validate(track.laps)
+                    periods_of(race["safety_car"])).validate(track.laps)
 
 
 def with_feasibility(track: Track, race: dict) -> dict:
