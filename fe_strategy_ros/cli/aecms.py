@@ -10,10 +10,12 @@ from pathlib import Path
 from fe_strategy_ros.cli.args import (
     add_backend_args,
     add_force_arg,
+    add_regulations_arg,
     add_track_arg,
     float_arg,
     int_arg,
     track_list,
+    with_regulations,
 )
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
@@ -50,9 +52,12 @@ def _register_calibrate(sub, fmt) -> None:
         help="PSO calibration of the A-ECMS equivalence-factor tables (section 4.2)",
         description="Calibrate the 250 values of the s_SOC / s_T tables by particle swarm "
                     "optimisation over the 12 paper scenarios (Table 2 parameters by default). "
-                    "A checkpoint is saved atomically after every iteration; --resume "
-                    "continues from it.")
+                    "With --regulations (or a track file's regulations section) the races run "
+                    "under that race format and the tables are calibrated for it "
+                    "(docs/regulations.md). A checkpoint is saved atomically after every "
+                    "iteration; --resume continues from it.")
     add_track_arg(p)
+    add_regulations_arg(p)
     p.add_argument("--swarm", type=int_arg(1), default=5000, help="swarm size")
     p.add_argument("--iters", type=int_arg(1), default=25,
                    help="iterations (iteration 1 = the random initial swarm)")
@@ -77,7 +82,9 @@ def _register_calibrate(sub, fmt) -> None:
     p.add_argument("--tracks", default=None, metavar="A,B,...",
                    help="calibrate several tracks in one call (names or YAMLs), one after "
                         "another, each swarm spread over the backend; --out is then a folder "
-                        "receiving aecms_<track>.yaml (+ history, png, checkpoint) per track")
+                        "receiving aecms_<track>.yaml (aecms_<track>_<preset>.yaml under "
+                        "other regulations than the paper's; + history, png, checkpoint) per "
+                        "track, the names the strategist looks for in config/")
     add_backend_args(p, workers=1)
     p.add_argument("--out", required=True, help="parameter file to write (.yaml); a folder "
                                                 "with --tracks")
@@ -152,15 +159,23 @@ def _calibrate_cost(cfg, force: bool, n_be: int = 33, n_tm: int = 31):
                  f"{cfg.swarm} x {cfg.iters} (chunk {cfg.chunk})")
 
 
-def _calibrate_targets(args) -> list[tuple[str, str]]:
-    """(track, params path) per track: ``--track`` -> ``--out``; ``--tracks`` -> a folder."""
+def _calibrate_targets(args) -> list[tuple]:
+    """(track, track file, params path) per track: ``--track`` -> ``--out``; ``--tracks`` -> a
+    folder, one file per track named as :func:`~..core.resources.default_aecms_params` looks
+    for it."""
     if not args.tracks:
-        return [(args.track, args.out)]
+        return [(with_regulations(load_track(args.track), args), args.track, args.out)]
     names = track_list(args.tracks)
     if args.checkpoint:
         raise ConfigError(f"--checkpoint = {args.checkpoint!r}: one file cannot hold several "
                           f"tracks; with --tracks each track's checkpoint sits in --out")
-    return [(t, str(Path(args.out) / f"aecms_{Path(t).stem}.yaml")) for t in names]
+    out = []
+    for t in names:
+        track = with_regulations(load_track(t), args)
+        preset = track.regulations.name.split("+")[0]
+        suffix = "" if preset == "paper" else f"_{preset}"
+        out.append((track, t, str(Path(args.out) / f"aecms_{track.name}{suffix}.yaml")))
+    return out
 
 
 def run_calibrate(args) -> int:
@@ -171,8 +186,14 @@ def run_calibrate(args) -> int:
     cfg = PsoConfig(swarm=args.swarm, iters=args.iters, inertia=args.inertia,
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
                     social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk).validate()
-    targets = [(load_track(t), t, _calibrate_paths(out, args.checkpoint))  # all checked first
-               for t, out in _calibrate_targets(args)]
+    targets = [(track, t, _calibrate_paths(out, args.checkpoint))  # all checked first
+               for track, t, out in _calibrate_targets(args)]
+    for track, _t, _p in targets:
+        if args.weighted and not track.regulations.is_paper:
+            raise ConfigError(f"--weighted: the mu_SC-weighted cost is defined for the paper's "
+                              f"rules only, but {track.name} runs under "
+                              f"{track.regulations.name}; expected no --weighted or "
+                              f"--regulations paper")
     est = _calibrate_cost(cfg, args.force, N_BE_DEFAULT, N_TM_DEFAULT)
     with make_backend(args.cluster, args.workers) as backend:
         pool = backend if (args.cluster or backend.workers > 1) else None
@@ -190,7 +211,7 @@ def _calibrate_one(args, cfg, est, track, track_file: str, paths: dict, backend)
     options = {"seed": args.seed, "safety_layer": not args.no_safety_layer,
                "weighted": args.weighted, "graded": not args.flat_penalty,
                "n_be": N_BE_DEFAULT, "n_tm": N_TM_DEFAULT, "s_t_max": args.s_t_max,
-               "track_file": track_file}
+               "track_file": track_file, "regulations": track.regulations}
     ckpt = paths["--checkpoint"]
     state, bounds = None, None
     if args.resume:
@@ -199,7 +220,8 @@ def _calibrate_one(args, cfg, est, track, track_file: str, paths: dict, backend)
         if state.iteration > cfg.iters:
             raise ConfigError(f"--iters = {cfg.iters}: the checkpoint already has "
                               f"{state.iteration} iterations, expected >= {state.iteration}")
-    print(f"{track.name}: PSO swarm {cfg.swarm} x {cfg.iters} iterations: {est.label()}")
+    print(f"{track.name} ({track.regulations.name}): PSO swarm {cfg.swarm} x {cfg.iters} "
+          f"iterations: {est.label()}")
     saved = {"iteration": None}
     bar = _pso_bar(cfg, state, args.no_progress)
 

@@ -48,7 +48,11 @@ def add_regulations_arg(p: argparse.ArgumentParser) -> None:
 
 def track_with_regulations(args) -> Track:
     """The track of ``--track``, with ``--regulations`` (when given) replacing its own."""
-    track = load_track(args.track)
+    return with_regulations(load_track(args.track), args)
+
+
+def with_regulations(track: Track, args) -> Track:
+    """``track`` with ``--regulations`` (when given) replacing its own."""
     name = getattr(args, "regulations", None)
     if name is None:
         return track

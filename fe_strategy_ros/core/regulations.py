@@ -86,6 +86,16 @@ class Regulations:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def fingerprint(self) -> str:
+        """sha256 (16 hex digits) of the rules themselves, not their name or note: tables
+        calibrated under a format record it (``s6`` on a track and that track's ``s6+custom``
+        with the same values are the same rules)."""
+        import hashlib
+        import json
+
+        data = {k: v for k, v in self.as_dict().items() if k not in ("name", "note")}
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
 
 PRESETS: dict[str, Regulations] = {
     "paper": Regulations(

@@ -15,7 +15,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from fe_strategy_ros.core import attack, plant
+from fe_strategy_ros.core import attack, plant, race_rules
 from fe_strategy_ros.core.plant import Command, CommandFlag, PlantState
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.regulations import RuleEvent
@@ -109,6 +109,19 @@ def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: boo
     msg.command_note = note
     msg.race_finished = state.lap >= total
     return msg
+
+
+def state_mismatch(track: Track, msg: CarState) -> str:
+    """Why a CarState cannot be from a race on ``track`` ("" if it can): another race format,
+    or, under a fixed distance, another number of laps."""
+    regs = track.regulations
+    if msg.regulations and msg.regulations != regs.name:
+        return (f"CarState is from a race under {msg.regulations!r} but track {track.name} runs "
+                f"under {regs.name!r}")
+    if regs.length_rule == "fixed_laps" and msg.total_laps != race_rules.base_laps(track, regs):
+        return (f"CarState has {msg.total_laps} laps but track {track.name} has "
+                f"{race_rules.base_laps(track, regs)}")
+    return ""
 
 
 def msg_to_observation(track: Track, msg: CarState) -> Observation:

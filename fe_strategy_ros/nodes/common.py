@@ -41,6 +41,7 @@ from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for t
     msg_to_observation,
     stamp_from_ns,
     stamp_to_ns,
+    state_mismatch,
     state_to_msg,
 )
 from fe_strategy_ros.nodes.lifecycle import StopFlag

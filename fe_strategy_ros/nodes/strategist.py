@@ -114,8 +114,9 @@ class StrategistNode(Node):
         return {k: v for k, v in values.items() if v is not None}
 
     def build_strategy(self, values: dict):
-        """The core strategy for these option values (ConfigError if invalid)."""
-        return self.builder.make(self.track, **values)
+        """The core strategy for these option values (ConfigError if invalid), made as offline:
+        under the track's regulations (in its planning frame where the distance is not fixed)."""
+        return registry.make_strategy(self.builder.name, self.track, **values)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         names = {o.name for o in self.builder.options}
@@ -143,9 +144,9 @@ class StrategistNode(Node):
         if key == self._last_key:  # the plant's republished grid state
             return
         self._last_key = key
-        if msg.total_laps != self.track.laps:
-            self.get_logger().error(f"CarState has {msg.total_laps} laps but track "
-                                    f"{self.track.name} has {self.track.laps}: wrong track?")
+        why = c.state_mismatch(self.track, msg)
+        if why:
+            self.get_logger().error(f"{why}: wrong track?")
             self.wrong_track_states += 1
         obs = c.msg_to_observation(self.track, msg)
         cmd = self.strategy.decide(self.track, obs)

@@ -51,14 +51,15 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     """
     b = builder(name)
     regs = regulations or track.regulations
+    accepted = inspect.signature(b.build).parameters
     if regs.is_paper:
-        return b.make(track, **options)
+        extra = {"regulations": regs} if "regulations" in accepted else {}
+        return b.build(track, **b.validate(options), **extra)
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
     context = {"regulations": regs, "binding_track": track,
                "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs)}
-    accepted = inspect.signature(b.build).parameters
     extra = {k: v for k, v in context.items() if k in accepted}
     inner = b.build(plan, **b.validate(options), **extra)
     wrapped = PlanningFrameStrategy(inner, plan)

@@ -7,7 +7,9 @@ tables are indexed by lap). Under a timed or extended race the distance is only 
 strategist the lap of its planning track that leaves as many laps to go
 (:func:`~fe_strategy_ros.core.race_rules.planning_track`: the nominal distance, and the SC lap
 energy the rules cost on average). Races of a batch on different planning laps are decided in
-groups. Attack-mode rules are still checked by the plant on the real lap.
+groups; a strategist whose decisions depend on which race of the batch it is (A-ECMS with one
+table pair per PSO particle) gives the group's view through ``for_races(idx, batch)``.
+Attack-mode rules are still checked by the plant on the real lap.
 """
 
 from __future__ import annotations
@@ -49,7 +51,9 @@ class PlanningFrameStrategy:
             idx = np.flatnonzero(mapped == m)
             sub = Observation(int(m), self.plan_track.laps, take_state(obs.state, idx, int(m) - 1),
                               sc_now[idx])
-            cmd = self.inner.decide(self.plan_track, sub)
+            inner = (self.inner.for_races(idx, b) if hasattr(self.inner, "for_races")
+                     else self.inner)
+            cmd = inner.decide(self.plan_track, sub)
             be[idx] = np.broadcast_to(np.asarray(cmd.be_lap_kwh, float), idx.shape)
             tm[idx] = np.broadcast_to(np.asarray(cmd.thermal_mode, float), idx.shape)
             am[idx] = np.broadcast_to(np.asarray(cmd.attack_mode), idx.shape)

@@ -7,13 +7,22 @@ violation = max(0, -SOC(N)) + max(0, T(N) - T_max) / (T_max - T(0)), so every in
 still costs more than any feasible one, but a swarm that starts entirely infeasible (the
 paper-faithful run without the safety layer) gets a direction instead of a flat 1e5 everywhere;
 ``graded=False`` is the paper's flat value. Particles are evaluated in chunks to bound memory.
+
+Under other regulations than the paper's (issue 12, docs/regulations.md) the races run under
+those rules, with the strategist in its planning frame (:class:`~..strategies.regulated.
+PlanningFrameStrategy`, the tables indexed by the planning track's laps). A timed race is won
+on distance, so a race run with fewer laps than the clairvoyant DP's (its lexicographic optimum:
+most laps, then least time) costs ``LAP_DOWN_S`` = 1000 s per lap down on top of its race time:
+more than any time difference between two races of the same laps, less than an infeasible race.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.scenarios import ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.aecms.controller import (
@@ -22,9 +31,27 @@ from fe_strategy_ros.strategies.aecms.controller import (
     CandidateGrid,
 )
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy, candidate_grid
-from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
+from fe_strategy_ros.strategies.aecms.tables import LAP_BREAKPOINTS, EquivalenceTables
+from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
 INFEASIBLE_COST_S = 1e5
+LAP_DOWN_S = 1000.0
+
+
+def lap_breakpoints(laps: int) -> np.ndarray:
+    """The tables' lap breakpoints for a race of ``laps`` laps: the paper's for 35 laps, else
+    five spread evenly from lap 1 to the last."""
+    if laps == int(LAP_BREAKPOINTS[-1]):
+        return np.asarray(LAP_BREAKPOINTS, dtype=float)
+    return np.linspace(1.0, float(laps), len(LAP_BREAKPOINTS))
+
+
+def reference_laps(track: Track, scenarios, regs: Regulations) -> np.ndarray:
+    """Laps of each scenario's clairvoyant DP race under ``regs`` (paper grid)."""
+    from fe_strategy_ros.solvers.dp import solve
+
+    return np.array([int(solve(track, s, "paper", regulations=regs).log.laps_run[0])
+                     for s in scenarios], dtype=np.int64)
 
 
 def default_bounds(track: Track, grid: CandidateGrid | None = None, n_per_table: int = 125,
@@ -50,20 +77,32 @@ def default_bounds(track: Track, grid: CandidateGrid | None = None, n_per_table:
 
 
 class SwarmCost:
-    """J_PSO for a swarm ``[P, 250]`` -> ``[P]`` seconds (12 paper races per particle)."""
+    """J_PSO for a swarm ``[P, 250]`` -> ``[P]`` seconds (12 paper races per particle), under
+    ``regulations`` (default: the track's)."""
 
     def __init__(self, track: Track, scenarios=None, safety_layer: bool = True,
                  weighted: bool = False, chunk: int = 250, n_be: int = N_BE_DEFAULT,
-                 n_tm: int = N_TM_DEFAULT, breakpoints: dict | None = None, graded: bool = True):
+                 n_tm: int = N_TM_DEFAULT, breakpoints: dict | None = None, graded: bool = True,
+                 regulations: Regulations | None = None):
         self.track = track
-        self.scen = ScenarioBatch.from_scenarios(list(scenarios or paper_scenarios()),
-                                                 track.laps)
+        self.regs = regulations or track.regulations
+        self.plan = race_rules.planning_track(track, self.regs)
+        scen = list(scenarios or paper_scenarios())
+        self.scen = ScenarioBatch.from_scenarios(scen, race_rules.horizon_laps(track, self.regs))
+        if weighted and not self.regs.is_paper:
+            raise ValueError("the mu_SC-weighted cost is the paper's rules' only")
+        self.ref_laps = None if self.regs.is_paper else reference_laps(track, scen, self.regs)
         self.safety_layer = safety_layer
         self.weighted = weighted
         self.chunk = max(1, int(chunk))
         self.n_be, self.n_tm = n_be, n_tm
-        self.breakpoints = breakpoints or {}
+        self.breakpoints = breakpoints or {"lap_bp": lap_breakpoints(self.plan.laps)}
         self.graded = graded
+
+    def strategy(self, tables: EquivalenceTables):
+        """The A-ECMS strategist of these tables, in the planning frame under the rules."""
+        inner = AecmsStrategy(self.plan, tables, self.safety_layer, self.n_be, self.n_tm)
+        return inner if self.regs.is_paper else PlanningFrameStrategy(inner, self.plan)
 
     @property
     def n_scenarios(self) -> int:
@@ -76,9 +115,11 @@ class SwarmCost:
         for lo in range(0, x.shape[0], self.chunk):
             hi = min(x.shape[0], lo + self.chunk)
             tabs = EquivalenceTables.from_vectors(x[lo:hi], **self.breakpoints)
-            strat = AecmsStrategy(self.track, tabs, self.safety_layer, self.n_be, self.n_tm)
-            log = simulate(self.track, self.scen.repeat(hi - lo), strat)
+            log = simulate(self.track, self.scen.repeat(hi - lo), self.strategy(tabs),
+                           regulations=self.regs)
             cost = log.weighted_cost_s if self.weighted else log.race_time_s
+            if self.ref_laps is not None:
+                cost = cost + LAP_DOWN_S * (np.tile(self.ref_laps, hi - lo) - log.laps_run)
             penalty = np.full(cost.shape, INFEASIBLE_COST_S)
             if self.graded:
                 t0 = np.tile(self.scen.t0_c, hi - lo)

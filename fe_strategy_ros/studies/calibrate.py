@@ -33,6 +33,7 @@ from fe_strategy_ros.strategies.aecms.params import (
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 from fe_strategy_ros.studies.aecms_cost import (
     INFEASIBLE_COST_S,
+    LAP_DOWN_S,
     SwarmCost,
     default_bounds,
     swarm_evaluator,
@@ -96,16 +97,20 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
               on_iteration: Callable[[PsoState], None] | None = None, backend=None) -> dict:
     """Run the PSO from scratch (or on from ``state``, with its ``bounds``).
 
-    ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file.
+    ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file and
+    regulations (a preset name or :class:`~..core.regulations.Regulations`; default the
+    track's: the races of the cost run under them, issue 12).
     ``save_checkpoint(state, lo, hi, meta)`` is called after every iteration. Returns the
     tables, the params-file text (already checked by the project's own loader) and the
     history; KeyboardInterrupt propagates (the last saved iteration is the caller's to report).
     ``backend`` spreads each swarm's particle batches over its workers.
     """
-    o = options
+    o = {**options, "regulations": _regulations(track, options)}
     cost_fn = SwarmCost(track, safety_layer=o["safety_layer"], weighted=o["weighted"],
-                        chunk=config.chunk, n_be=o["n_be"], n_tm=o["n_tm"], graded=o["graded"])
-    lo, hi = bounds if bounds is not None else default_bounds(track, s_t_max=o["s_t_max"])
+                        chunk=config.chunk, n_be=o["n_be"], n_tm=o["n_tm"], graded=o["graded"],
+                        regulations=o["regulations"])
+    lo, hi = bounds if bounds is not None else default_bounds(cost_fn.plan,
+                                                              s_t_max=o["s_t_max"])
     meta = {"fingerprint": fingerprint(track, config, _fp_options(o)), **_fp_options(o)}
     rng = np.random.default_rng(o["seed"])
     t_start = time.perf_counter()
@@ -120,11 +125,11 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
                     _evaluator(cost_fn, config.chunk, on_particles, backend), state,
                     after_iteration)
     wall = time.perf_counter() - t_start
-    tables = EquivalenceTables.from_vectors(state.gbest_x)
+    tables = EquivalenceTables.from_vectors(state.gbest_x, **cost_fn.breakpoints)
     race_costs = cost_fn.race_costs(state.gbest_x[None])[0]
     text = params_yaml(tables, safety_layer=True, track=track,
                        header=_header(track, config, o, state, wall), n_be=o["n_be"],
-                       n_tm=o["n_tm"])
+                       n_tm=o["n_tm"], regulations=o["regulations"])
     check_params_text(text, tables)
     history = {"config": asdict(config), "meta": meta, "best_cost_s": state.gbest_cost,
                "wall_s_this_run": wall, "race_costs_s": race_costs.tolist(),
@@ -136,9 +141,23 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
             "iterations": state.iteration}
 
 
+def _regulations(track: Track, options: dict):
+    from fe_strategy_ros.core.regulations import for_track
+
+    regs = options.get("regulations")
+    return for_track(regs, track.regulations) if isinstance(regs, str) else (
+        regs or track.regulations)
+
+
 def _fp_options(o: dict) -> dict:
-    return {k: o[k] for k in ("seed", "safety_layer", "weighted", "graded", "n_be", "n_tm",
-                              "s_t_max")}
+    out = {k: o[k] for k in ("seed", "safety_layer", "weighted", "graded", "n_be", "n_tm",
+                             "s_t_max")}
+    regs = o.get("regulations")
+    if regs is not None and not isinstance(regs, str):
+        regs = regs.name
+    if regs not in (None, "paper"):  # checkpoints of the paper's rules keep their fingerprint
+        out["regulations"] = regs
+    return out
 
 
 def check_params_text(text: str, tables: EquivalenceTables) -> None:
@@ -161,6 +180,10 @@ def _header(track: Track, config: PsoConfig, o: dict, state: PsoState, wall: flo
              + (" --weighted" if o["weighted"] else "")
              + ("" if o["graded"] else " --flat-penalty"))
     what = "weighted cost" if o["weighted"] else "race time"
+    regs = o["regulations"]
+    if not regs.is_paper:
+        flags += f" --regulations {regs.name}"
+        what += f" under {regs.name} (+{LAP_DOWN_S:g} s per lap down on the DP)"
     graded = " x (1 + violation)" if o["graded"] else ""
     return "\n".join([
         "A-ECMS equivalence-factor tables (Anselma 2022, section 4), calibrated by PSO",

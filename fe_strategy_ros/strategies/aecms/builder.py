@@ -5,12 +5,16 @@ The option names are the params file's keys, so ``--ros-args --params-file P.yam
 ``make_strategy("aecms", track, params="P.yaml")`` mean the same thing. Tables carry the track
 they were calibrated for (``calibrated_track``, ``calibrated_track_fingerprint``): using them on
 another track is refused unless ``allow_track_mismatch`` is set, which is then reported in the
-strategy's ``warnings``.
+strategy's ``warnings``. They also name the race format they were calibrated under
+(``calibrated_regulations``, issue 12): without a params file the shipped tables of the track and
+format are used (:func:`~fe_strategy_ros.core.resources.default_aecms_params`), and tables run
+under another format than their own are reported in ``warnings``.
 """
 
 from __future__ import annotations
 
 from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.regulations import PRESETS, Regulations
 from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.strategies.aecms.params import (
@@ -42,20 +46,27 @@ OPTIONS = (
            "this many laps (default: the params file's value, 0)", 0, 1000),
     Option("calibrated_track", "str", None, "track the tables were calibrated for"),
     Option("calibrated_track_fingerprint", "str", None, "fingerprint of that track's data"),
+    Option("calibrated_regulations", "str", None, "race format the tables were calibrated "
+           "under (empty: paper)"),
+    Option("calibrated_regulations_fingerprint", "str", None, "fingerprint of those rules"),
     Option("allow_track_mismatch", "bool", False, "use tables calibrated for another track "
            "(reported as a warning)"),
 )
 
 
 def build(track: Track, params: str, allow_track_mismatch: bool,
-          binding_track: Track | None = None, **values) -> AecmsStrategy:
+          binding_track: Track | None = None, regulations: Regulations | None = None,
+          **values) -> AecmsStrategy:
     """The strategist for ``track`` (options as in :data:`OPTIONS`, already validated).
     ``binding_track``: the track the tables must have been calibrated for, when ``track`` is
-    only its planning track under other regulations (issue 12); default ``track``."""
+    only its planning track under other ``regulations`` (issue 12); default ``track``."""
     given = {k: v for k, v in values.items() if v is not None}
     tables_given = [k for k in TABLE_KEYS if k in given]
+    bound = binding_track or track
+    regs = regulations or bound.regulations
     if params or not tables_given:
-        mapping = read_params_mapping(params or resources.default_aecms_params())
+        mapping = read_params_mapping(params or resources.default_aecms_params(bound.name,
+                                                                               regs.name))
         mapping.update(given)
     elif len(tables_given) != len(TABLE_KEYS):
         missing = [k for k in TABLE_KEYS if k not in given]
@@ -65,7 +76,7 @@ def build(track: Track, params: str, allow_track_mismatch: bool,
         mapping = given
     tables = tables_from_parameters(mapping)
     opts = options_from_parameters(mapping)
-    warnings = check_binding(binding_track or track, opts, allow_track_mismatch)
+    warnings = check_binding(bound, opts, allow_track_mismatch) + check_regulations(regs, opts)
     strat = AecmsStrategy(track, tables, safety_layer=opts["safety_layer"], n_be=opts["n_be"],
                           n_tm=opts["n_tm"], sc_reserve_laps=opts["sc_reserve_laps"])
     strat.warnings = warnings
@@ -89,6 +100,20 @@ def check_binding(track: Track, opts: dict, allow: bool) -> list[str]:
                           f"allow the mismatch explicitly (allow_track_mismatch / "
                           f"--allow-track-mismatch)")
     return [f"track mismatch allowed: {why}"]
+
+
+def check_regulations(regs: Regulations, opts: dict) -> list[str]:
+    """A warning when the tables were calibrated under other rules than ``regs`` (compared by
+    :meth:`~..core.regulations.Regulations.fingerprint`; tables that record none are the
+    paper's)."""
+    have = opts.get("calibrated_regulations") or "paper"
+    fp = opts.get("calibrated_regulations_fingerprint") or PRESETS["paper"].fingerprint()
+    if fp == regs.fingerprint():
+        return []
+    return [f"aecms.calibrated_regulations = {have!r}: the tables were calibrated under "
+            f"{have} (fingerprint {fp}), running under {regs.name} ({regs.fingerprint()}); "
+            f"calibrate for it: 'fe-strategy calibrate --regulations "
+            f"{regs.name.split('+')[0]} ...'"]
 
 
 BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables")

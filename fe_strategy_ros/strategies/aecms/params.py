@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError, check_keys, number, read_yaml, vector
 from fe_strategy_ros.strategies.aecms.controller import N_BE_DEFAULT, N_TM_DEFAULT
@@ -43,7 +44,8 @@ S_RANGE = "[0, 1)"
 #: ``track_file``: written by older versions, ignored).
 PARAM_KEYS = (*TABLE_KEYS, "safety_layer", "candidate_be_points", "candidate_tm_points",
               "safety_sc_reserve_laps", "calibrated_track", "calibrated_track_fingerprint",
-              "use_sim_time", "track_file")
+              "calibrated_regulations", "calibrated_regulations_fingerprint", "use_sim_time",
+              "track_file")
 
 
 def _s_table(value: Any, field: str, shape: tuple[int, int, int]) -> np.ndarray:
@@ -91,7 +93,8 @@ def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
     """The non-table options, validated, with defaults."""
     out: dict[str, Any] = {"safety_layer": True, "n_be": N_BE_DEFAULT, "n_tm": N_TM_DEFAULT,
                            "sc_reserve_laps": 0, "calibrated_track": "",
-                           "calibrated_track_fingerprint": ""}
+                           "calibrated_track_fingerprint": "", "calibrated_regulations": "",
+                           "calibrated_regulations_fingerprint": ""}
     if "safety_layer" in mapping:
         v = mapping["safety_layer"]
         if not isinstance(v, bool):
@@ -102,7 +105,8 @@ def options_from_parameters(mapping: Mapping[str, Any]) -> dict[str, Any]:
                               ("safety_sc_reserve_laps", "sc_reserve_laps", 0, 1000)):
         if key in mapping:
             out[name] = number(mapping[key], key, lo, hi, integer=True)
-    for key in ("calibrated_track", "calibrated_track_fingerprint"):
+    for key in ("calibrated_track", "calibrated_track_fingerprint", "calibrated_regulations",
+                "calibrated_regulations_fingerprint"):
         if key in mapping:
             if not isinstance(mapping[key], str):
                 raise ConfigError(f"{key} = {mapping[key]!r}: expected a string")
@@ -150,8 +154,10 @@ def _floats(values) -> str:
 
 def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
                     track: Track | None = None, n_be: int = N_BE_DEFAULT,
-                    n_tm: int = N_TM_DEFAULT, sc_reserve_laps: int = 0) -> dict[str, Any]:
-    """The ``ros__parameters`` mapping (plain Python types) of a table pair."""
+                    n_tm: int = N_TM_DEFAULT, sc_reserve_laps: int = 0,
+                    regulations: Regulations | None = None) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping (plain Python types) of a table pair; ``regulations``:
+    the race format the tables were calibrated under (issue 12; None: not recorded)."""
     if tables.n_tables != 1:
         raise ValueError("a parameter file holds exactly one table pair")
     return {
@@ -166,6 +172,8 @@ def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
         "calibrated_track": track.name if track else "",
         "calibrated_track_fingerprint": track_fingerprint(track) if track else "",
         "safety_sc_reserve_laps": int(sc_reserve_laps),
+        "calibrated_regulations": regulations.name if regulations else "",
+        "calibrated_regulations_fingerprint": regulations.fingerprint() if regulations else "",
     }
 
 
@@ -173,10 +181,11 @@ def params_yaml(tables: EquivalenceTables, safety_layer: bool = True,
                 track: Track | None = None, header: str = "",
                     node_key: str = NODE_KEY,
                 n_be: int = N_BE_DEFAULT, n_tm: int = N_TM_DEFAULT,
-                sc_reserve_laps: int = 0) -> str:
+                sc_reserve_laps: int = 0, regulations: Regulations | None = None) -> str:
     """The params YAML text (``header`` lines become ``#`` comments), keyed ``/**/<node>`` so
-    it binds under any namespace; ``track`` binds the tables to the track they are for."""
-    d = parameters_dict(tables, safety_layer, track, n_be, n_tm, sc_reserve_laps)
+    it binds under any namespace; ``track`` binds the tables to the track they are for,
+    ``regulations`` names the race format they were calibrated under."""
+    d = parameters_dict(tables, safety_layer, track, n_be, n_tm, sc_reserve_laps, regulations)
     lines = [f"# {h}".rstrip() for h in header.strip().splitlines()] if header else []
     lines += [
         "# s_soc, s_t: 125 values each, C order over (soc, temp, lap): "
@@ -194,6 +203,9 @@ def params_yaml(tables: EquivalenceTables, safety_layer: bool = True,
         f"    calibrated_track: {json.dumps(d['calibrated_track'])}",
         f"    calibrated_track_fingerprint: {json.dumps(d['calibrated_track_fingerprint'])}",
     ]
+    for key in ("calibrated_regulations", "calibrated_regulations_fingerprint"):
+        if d[key]:
+            lines.append(f"    {key}: {json.dumps(d[key])}")
     if d["safety_sc_reserve_laps"] > 0:
         lines.append(f"    safety_sc_reserve_laps: {d['safety_sc_reserve_laps']}")
     return "\n".join(lines) + "\n"

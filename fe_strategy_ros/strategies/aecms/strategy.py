@@ -19,6 +19,8 @@ command; we send AM = 0 with the safest command.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from fe_strategy_ros.core import attack
@@ -75,6 +77,13 @@ class AecmsStrategy:
         if batch % p:
             raise ValueError(f"{batch} races cannot be split evenly over {p} tables")
         return np.arange(batch) // (batch // p)
+
+    def for_races(self, idx: np.ndarray, batch: int) -> AecmsStrategy:
+        """This strategist for the races ``idx`` of a batch of ``batch`` races: each keeps its
+        own table pair (what :class:`~..regulated.PlanningFrameStrategy` decides in groups)."""
+        sub = copy.copy(self)
+        sub.table_index = self._index(batch)[np.asarray(idx)]
+        return sub
 
     def decide(self, track: Track, obs: Observation) -> Command:
         return self._choose(track, obs, self._score(track, obs))
