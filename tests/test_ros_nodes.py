@@ -83,6 +83,9 @@ def test_generic_strategist_answers_once_per_state_and_ignores_finished_races():
         probe.pub.publish(msg)
         spin_until(ex, lambda: probe.commands, 10, "a command")
         probe.pub.publish(msg)  # the plant's republished grid state: no second answer
+        # spun on its own: with a depth-1 queue the next publish would replace it unread
+        spin_time(ex, 0.3)
+        assert len(probe.commands) == 1
         finished = grid_state_msg(30.0)
         finished.race_finished, finished.lap_completed = True, 35
         probe.pub.publish(finished)
