@@ -10,6 +10,7 @@ from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.io.bag import read_mcap_messages
+from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
 from fe_strategy_ros.nodes.rosenv import fresh_domain_id
 from fe_strategy_ros.strategies import registry
@@ -17,17 +18,20 @@ from fe_strategy_ros.strategies import registry
 pytestmark = pytest.mark.ros
 
 
-def test_timed_s6_race_through_the_graph_equals_the_offline_regulated_race(tmp_path):
+@pytest.mark.parametrize("strategist", ["baseline", "aecms"])
+def test_timed_s6_race_through_the_graph_equals_the_offline_regulated_race(tmp_path, strategist):
+    """The strategist node decides in the planning frame exactly as offline (A-ECMS with the
+    track's shipped s6 tables), and no timed-race state is taken for a wrong track."""
     track = load_track("valencia_synthetic")
     assert track.regulations.name.startswith("s6")
     periods = [(8, 3), (20, 2)]
-    out = run_race(RaceConfig(track="valencia_synthetic", strategist="baseline", t0_c=26.0,
+    out = run_race(RaceConfig(track="valencia_synthetic", strategist=strategist, t0_c=26.0,
                               sc_periods=periods, record=tmp_path / "r.mcap",
                               logs_dir=tmp_path / "logs", domain_id=fresh_domain_id()))
     assert out.ok, (out.errors, out.exit_codes)
     scen = Scenario(26.0, tuple(periods))
     offline = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps),
-                       registry.make_strategy("baseline", track)).race(0)
+                       registry.make_strategy(strategist, track)).race(0)
     race = out.race
     assert len(race["lap_time_s"]) == offline["laps_run"] != track.laps
     assert abs(race["race_time_s"] - offline["race_time_s"]) <= 1e-9
@@ -39,3 +43,22 @@ def test_timed_s6_race_through_the_graph_equals_the_offline_regulated_race(tmp_p
     assert last.energy_deducted_kwh == pytest.approx(offline["energy_deducted_kwh"], abs=1e-9)
     assert offline["energy_deducted_kwh"] > 0
     assert {s.regulations for s in states} == {track.regulations.name}
+    assert all(c.state_mismatch(track, s) == "" for s in states)
+    logs = [f for f in (tmp_path / "logs").rglob("*") if f.is_file()]
+    assert logs and not any("wrong track" in f.read_text(errors="replace") for f in logs)
+
+
+def test_a_state_from_other_rules_or_another_distance_is_named():
+    from fe_strategy_ros.core.regulations import PRESETS
+    from fe_strategy_ros.io.messages import CarState
+
+    paper = load_track("marrakesh")
+    msg = CarState(total_laps=35, regulations="paper")
+    assert c.state_mismatch(paper, msg) == ""
+    msg.total_laps = 30
+    assert "30 laps" in c.state_mismatch(paper, msg)
+    timed = paper.with_changes(regulations=PRESETS["s6"])
+    msg.regulations = "s6"
+    assert c.state_mismatch(timed, msg) == ""  # a timed race's distance is only an estimate
+    msg.regulations = "s8"
+    assert "'s8'" in c.state_mismatch(timed, msg)

@@ -188,7 +188,7 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
             raise ConfigError(f"t0_c = {t0!r}: expected a number in [-30, 80]")
         Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
         node = strategist_node(car.strategist)
-        strat_p = _strategist_params(car, base, node)
+        strat_p = _strategist_params(car, base, node, track)
     except ConfigError as exc:
         raise ConfigError(f"{where}{exc}") from None
     ns = cfg.root_ns + (f"/{car.name.strip('/')}" if car.name.strip("/") else "")
@@ -225,12 +225,12 @@ def strategist_node(name: str) -> tuple[str, str, str]:
     return GENERIC_STRATEGIST
 
 
-def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str]) -> dict:
+def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str], track) -> dict:
     s_node = node[0]
     strat_p = _section(base, s_node)
     tables = car.strategist_params
-    if tables is None and car.strategist == "aecms":
-        tables = resources.default_aecms_params()
+    if tables is None and car.strategist == "aecms":  # the shipped tables of track and format
+        tables = resources.default_aecms_params(track.name, track.regulations.name)
     if tables is not None:
         if s_node == GENERIC_STRATEGIST[0]:
             _read_mapping(tables, "strategist params file")

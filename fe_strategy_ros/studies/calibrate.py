@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError, check_keys, load_yaml_text
@@ -142,8 +143,6 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
 
 
 def _regulations(track: Track, options: dict):
-    from fe_strategy_ros.core.regulations import for_track
-
     regs = options.get("regulations")
     return for_track(regs, track.regulations) if isinstance(regs, str) else (
         regs or track.regulations)
@@ -181,8 +180,9 @@ def _header(track: Track, config: PsoConfig, o: dict, state: PsoState, wall: flo
              + ("" if o["graded"] else " --flat-penalty"))
     what = "weighted cost" if o["weighted"] else "race time"
     regs = o["regulations"]
+    if regs.fingerprint() != PRESETS["paper"].fingerprint():  # e.g. the paper's on valencia
+        flags = f" --track {o['track_file']} --regulations {regs.name.split('+')[0]}" + flags
     if not regs.is_paper:
-        flags += f" --regulations {regs.name}"
         what += f" under {regs.name} (+{LAP_DOWN_S:g} s per lap down on the DP)"
     graded = " x (1 + violation)" if o["graded"] else ""
     return "\n".join([
