@@ -87,7 +87,6 @@ class StateBoxes:
     h_temp: float
     n_temp: int
     energy_min_kwh: np.ndarray  # least energy needed for laps k+1..N
-    heat_min_c: np.ndarray  # least heating (negative = cooling) on lap k+1
     soc_floor: np.ndarray | None = None  # feasibility boundary when the box is extended
     temp_allow: np.ndarray | None = None
 
@@ -153,5 +152,4 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
         h_temp = max((track.battery_temp_max_c - temp_floor) / (grid.n_temp - 1), 1e-3)
         bottom = min(temp_floor, temp_floor_c) - scm.cooling_c_per_lap * sc.sum()
         n_temp = int(np.ceil((temp_top.max() - bottom) / h_temp - 1e-9)) + 1
-    return StateBoxes(soc_lo, h_soc, n_soc, temp_top, h_temp, max(n_temp, 2),
-                      energy_to_go, heat_min)
+    return StateBoxes(soc_lo, h_soc, n_soc, temp_top, h_temp, max(n_temp, 2), energy_to_go)
