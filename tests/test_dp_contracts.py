@@ -452,3 +452,43 @@ def test_infeasibility_names_each_end_constraint_at_its_boundary():
     track, scen = tiny_track(battery_kwh=need), Scenario(top + 0.1, scen_sc)
     why = infeasibility(track, scen, backward(track, scen, TINY_GRID))
     assert "T(N) <= 58 C is impossible" in why and "SOC" not in why
+
+
+# -- helpers the SDP, the policies and the reports use ------------------------------------------
+def test_grid_label_and_dict_round_trip():
+    assert DPGrid.parse("paper").label() == "paper (BE 21, SOC 210, T 31, TM 7)"
+    assert DPGrid(3, 17, 7, 2).label() == "custom (BE 3, SOC 17, T 7, TM 2)"
+    for grid in (*GRID_PRESETS.values(), TINY_GRID):
+        assert DPGrid(**grid.as_dict()) == grid
+
+
+def test_extended_boxes_keep_the_nodes_and_the_feasibility_boundary():
+    boxes = state_boxes(tiny_track(), Scenario(55.0, ((2, 2),)), TINY_GRID)
+    ext = boxes.extended(2, 3)
+    assert (ext.n_soc, ext.n_temp) == (boxes.n_soc + 2, boxes.n_temp + 3)
+    for k in range(5):
+        soc = boxes.soc_lo[k] + boxes.h_soc * np.arange(boxes.n_soc)
+        temp = boxes.temp_top[k] - boxes.h_temp * np.arange(boxes.n_temp)
+        assert np.allclose(boxes.soc_nodes(k), soc) and np.allclose(boxes.temp_nodes(k), temp)
+        assert np.allclose(ext.soc_nodes(k)[2:], soc) and np.allclose(ext.temp_nodes(k)[3:], temp)
+        assert ext.soc_nodes(k)[0] == pytest.approx(soc[0] - 2 * boxes.h_soc)
+    assert np.array_equal(ext.soc_floor, boxes.soc_lo)
+    assert np.array_equal(ext.temp_allow, boxes.temp_top)
+    assert np.array_equal(ext.energy_min_kwh, boxes.energy_min_kwh)
+
+
+def test_summary_reports_the_result():
+    track = curved_track()
+    r = solve(track, Scenario(55.0, ((3, 1),)), TINY_GRID, refine=2)
+    out = r.summary()
+    assert out["feasible"] is True and out["grid"] == TINY_GRID.as_dict()
+    assert (out["race_time_s"], out["weighted_cost_s"], out["dp_value_s"]) == \
+        (r.race_time_s, r.weighted_cost_s, r.value_s)
+    assert out["resim_gap_pct"] == pytest.approx(
+        abs(r.value_s - r.weighted_cost_s) / r.weighted_cost_s * 100)
+    assert out["compute_time_s"] == r.compute_time_s and out["infeasible_reason"] == r.reason
+    bad = solve(track.with_changes(battery_kwh=4.0), Scenario(55.0), TINY_GRID).summary()
+    assert bad["feasible"] is False and "SOC(N) > 0" in bad["infeasible_reason"]
+    assert "race_time_s" not in bad
+    r.extra["laps_run"] = 4
+    assert r.summary()["laps_run"] == 4
