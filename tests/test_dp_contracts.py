@@ -449,9 +449,15 @@ def test_infeasibility_names_each_end_constraint_at_its_boundary():
     assert 0.0 < r.compute_time_s <= wall
     assert "SOC(N) > 0 is impossible" in r.reason and "T(N)" not in r.reason
     assert r.reason == infeasibility(track, scen, r.tables)
+    assert "needs at least 4.00 kWh" in r.reason  # the least energy of the whole race
+    assert solve(track, scen, TINY_GRID).tables is None  # not kept unless asked
     track, scen = tiny_track(battery_kwh=need), Scenario(top + 0.1, scen_sc)
     why = infeasibility(track, scen, backward(track, scen, TINY_GRID))
     assert "T(N) <= 58 C is impossible" in why and "SOC" not in why
+    assert "ends at 58.10 C" in why  # T0 + the least heating: 3 x 0.5 - 0.5 C
+    track = tiny_track(battery_kwh=need - 0.1)  # both fail: both named, in that order
+    why = infeasibility(track, scen, backward(track, scen, TINY_GRID))
+    assert why.index("SOC(N) > 0 is impossible") < why.index("; T(N) <= 58 C is impossible")
 
 
 # -- helpers the SDP, the policies and the reports use ------------------------------------------
