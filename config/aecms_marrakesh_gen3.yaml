@@ -6,6 +6,7 @@
 # calibrated with safety layer: on
 # date: 2026-12-14 13:31 UTC; wall time this run 143.8 s
 # track: marrakesh (marrakesh, data sha256 217a4a130784a2dd)
+# safety_sc_reserve_laps: 5, chosen after calibration: the smallest reserve (0..6) with no unfinished finishable race on 60 random training races (seed 1, not a reported set): python tools/aecms_reserve_sweep.py, docs/results/aecms_presets/reserve_sweep_marrakesh.json
 # s_soc, s_t: 125 values each, C order over (soc, temp, lap): index = 25 * i_soc + 5 * i_temp + i_lap
 /**/aecms_strategist:
   ros__parameters:
@@ -21,3 +22,4 @@
     calibrated_track_fingerprint: "217a4a130784a2dd"
     calibrated_regulations: "gen3"
     calibrated_regulations_fingerprint: "20c65cd0efcda239"
+    safety_sc_reserve_laps: 5

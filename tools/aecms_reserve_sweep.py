@@ -1,0 +1,71 @@
+"""The A-ECMS safety layer's SC reserve per track and race format (docs/regulations.md).
+
+Usage: bash tools/dev.sh run python tools/aecms_reserve_sweep.py TRACK N SEED PRESETS
+e.g.   ... marrakesh 60 1 s6,s7,s8,gen3
+
+For each preset, runs the shipped A-ECMS tables of TRACK with safety_sc_reserve_laps = 0..6 on
+N random scenarios drawn with SEED (a training set: seed 1, not the reported sets, which are
+seed 0 and the Valencia-like set) against the clairvoyant DP, and prints per reserve: races the
+DP finishes that A-ECMS does not, races the DP finishes, races finished a lap down, and the mean
+gap over the races finished on the DP's laps. The shipped params take the smallest reserve with
+no unfinished finishable race (0 where none helps). Writes
+docs/results/aecms_presets/reserve_sweep_TRACK.json.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.regulations import for_track
+from fe_strategy_ros.core.scenarios import ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.io.files import write_json
+from fe_strategy_ros.solvers.dp import solve
+from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.studies import regulations as study
+
+RESERVES = range(0, 7)
+
+
+def sweep(track, regs, scens) -> list[dict]:
+    ref = study.race_time_track(track)
+    dps = [solve(ref, s, "paper", regulations=regs) for s in scens]
+    ok = np.array([d.feasible for d in dps])
+    laps = np.array([d.log.laps_run[0] if d.feasible else 0 for d in dps])
+    t_dp = np.array([d.race_time_s if d.feasible else np.nan for d in dps])
+    batch = ScenarioBatch.from_scenarios(scens, race_rules.horizon_laps(ref, regs))
+    rows = []
+    for r in RESERVES:
+        strat = registry.make_strategy("aecms", track, regulations=regs, safety_sc_reserve_laps=r)
+        log = simulate(ref, batch, strat, regulations=regs)
+        fin = log.feasible
+        same = fin & ok & (log.laps_run == laps)
+        rows.append({"reserve": r, "unfinished_of_finishable": int((ok & ~fin).sum()),
+                     "finishable": int(ok.sum()),
+                     "laps_down": int((fin & ok & (log.laps_run < laps)).sum()),
+                     "mean_gap_pct": float(((log.race_time_s[same] / t_dp[same]) - 1).mean()
+                                           * 100), "warnings": strat.warnings})
+    return rows
+
+
+def main(argv: list[str]) -> None:
+    name, n, seed, presets = argv[0], int(argv[1]), int(argv[2]), argv[3].split(",")
+    track = load_track(name)
+    scens = study.random_scenarios(track, n, np.random.default_rng(seed))
+    out = {}
+    for p in presets:
+        out[p] = sweep(track, for_track(p, track.regulations), scens)
+        for row in out[p]:
+            print(name, p, *(row[k] for k in ("reserve", "unfinished_of_finishable",
+                                              "finishable", "laps_down")),
+                  f"{row['mean_gap_pct']:.3f}", flush=True)
+    cmd = " ".join(["python tools/aecms_reserve_sweep.py", *argv])
+    write_json(Path("docs/results/aecms_presets") / f"reserve_sweep_{name}.json",
+               {"command": cmd, "presets": out})
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
