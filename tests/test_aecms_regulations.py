@@ -164,3 +164,27 @@ def test_every_shipped_table_is_bound_to_its_track_and_format():
         strat = registry.make_strategy("aecms", track, regulations=regs, params=str(f))
         assert strat.warnings == [], (f.name, strat.warnings)
         assert json.dumps(node["lap_breakpoints"])  # readable
+
+
+def test_reasons_under_a_timed_race_are_the_inner_strategists_in_its_planning_frame():
+    """A strategist node under s6 still says why (issue 11): the planning-frame wrapper hands
+    ``explain`` the observation its inner strategist decided on."""
+    from fe_strategy_ros.core.plant import initial_state
+    from fe_strategy_ros.core.race import Observation
+
+    track = load_track("valencia_synthetic")
+    strat = registry.make_strategy("aecms", track)
+    assert isinstance(strat, PlanningFrameStrategy)
+    st = initial_state(track, np.array([26.0]))
+    obs = Observation(lap=1, total_laps=np.array([29]), state=st, sc_now=np.array([False]))
+    cmd = strat.decide(track, obs)
+    why = strat.explain(track, obs, cmd)
+    (_idx, inner, sub), = strat._groups(obs)
+    assert sub.lap == strat.plan_track.laps - 29 + 1 != obs.lap
+    np.testing.assert_equal(why, inner.explain(strat.plan_track, sub, cmd))
+    assert np.isfinite(why["s_soc"]) and why["note"]
+    two = Observation(lap=1, total_laps=np.array([29, 30]),
+                      state=initial_state(track, np.array([26.0, 26.0])),
+                      sc_now=np.array([False, False]))
+    with pytest.raises(ValueError, match="different planning laps"):
+        strat.explain(track, two)

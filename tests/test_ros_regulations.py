@@ -44,6 +44,9 @@ def test_timed_s6_race_through_the_graph_equals_the_offline_regulated_race(tmp_p
     assert offline["energy_deducted_kwh"] > 0
     assert {s.regulations for s in states} == {track.regulations.name}
     assert all(c.state_mismatch(track, s) == "" for s in states)
+    commands = [m for t, m, _ in read_mcap_messages(tmp_path / "r.mcap")
+                if t == "/strategy_command"]
+    assert commands and all(m.reason.note for m in commands)  # reasons in the planning frame
     logs = [f for f in (tmp_path / "logs").rglob("*") if f.is_file()]
     assert logs and not any("wrong track" in f.read_text(errors="replace") for f in logs)
 

@@ -42,19 +42,36 @@ class PlanningFrameStrategy:
         left = np.broadcast_to(np.asarray(obs.total_laps) - obs.lap + 1, (obs.state.batch,))
         return np.clip(n - left + 1, 1, n).astype(np.int64)
 
-    def decide(self, track: Track, obs: Observation) -> Command:
+    def _groups(self, obs: Observation):
+        """Per planning lap: the races on it, the strategist for them and their observation."""
         b = obs.state.batch
         mapped = self.planning_lap(obs)
         sc_now = np.broadcast_to(np.asarray(obs.sc_now, dtype=bool), (b,))
-        be, tm, am = np.zeros(b), np.zeros(b), np.zeros(b, dtype=np.int64)
         for m in np.unique(mapped):
             idx = np.flatnonzero(mapped == m)
             sub = Observation(int(m), self.plan_track.laps, take_state(obs.state, idx, int(m) - 1),
                               sc_now[idx])
             inner = (self.inner.for_races(idx, b) if hasattr(self.inner, "for_races")
                      else self.inner)
+            yield idx, inner, sub
+
+    def decide(self, track: Track, obs: Observation) -> Command:
+        b = obs.state.batch
+        be, tm, am = np.zeros(b), np.zeros(b), np.zeros(b, dtype=np.int64)
+        for idx, inner, sub in self._groups(obs):
             cmd = inner.decide(self.plan_track, sub)
             be[idx] = np.broadcast_to(np.asarray(cmd.be_lap_kwh, float), idx.shape)
             tm[idx] = np.broadcast_to(np.asarray(cmd.thermal_mode, float), idx.shape)
             am[idx] = np.broadcast_to(np.asarray(cmd.attack_mode), idx.shape)
         return Command(be, tm, am)
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
+        """The inner strategist's reasons (issue 11), given in its planning frame (its lap is the
+        planning lap); races on one planning lap only, e.g. the one race of a strategist node."""
+        groups = list(self._groups(obs))
+        if len(groups) != 1:
+            raise ValueError("explain: the races are on different planning laps; explain them "
+                             "one planning lap at a time")
+        _idx, inner, sub = groups[0]
+        why = getattr(inner, "explain", None)
+        return why(self.plan_track, sub, cmd) if why else None
