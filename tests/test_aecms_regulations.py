@@ -135,6 +135,8 @@ def test_weighted_cost_is_refused_under_other_rules(capsys):
 
 
 def test_shipped_tables_are_found_per_track_and_format(monkeypatch, tmp_path):
+    val = load_track("valencia_synthetic").regulations
+    assert (val.name, val.preset) == ("s6+custom", "s6")
     for name in ("aecms_marrakesh.yaml", "aecms_marrakesh_s6.yaml",
                  "aecms_valencia_synthetic.yaml"):
         (tmp_path / name).write_text("x")
@@ -142,7 +144,7 @@ def test_shipped_tables_are_found_per_track_and_format(monkeypatch, tmp_path):
     assert resources.default_aecms_params("marrakesh", "s6").name == "aecms_marrakesh_s6.yaml"
     assert resources.default_aecms_params("marrakesh", "s7").name == "aecms_marrakesh.yaml"
     assert resources.default_aecms_params("marrakesh", "paper").name == "aecms_marrakesh.yaml"
-    assert resources.default_aecms_params("valencia_synthetic", "s6+custom").name == \
+    assert resources.default_aecms_params("valencia_synthetic", val.preset).name == \
         "aecms_valencia_synthetic.yaml"
     assert resources.default_aecms_params("synthetic_street", "paper").name == \
         "aecms_marrakesh.yaml"

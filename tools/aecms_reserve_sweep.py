@@ -17,37 +17,23 @@ from pathlib import Path
 
 import numpy as np
 
-from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.regulations import for_track
-from fe_strategy_ros.core.scenarios import ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.io.files import write_json
-from fe_strategy_ros.solvers.dp import solve
-from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies import regulations as study
 
 RESERVES = range(0, 7)
 
 
 def sweep(track, regs, scens) -> list[dict]:
-    ref = study.race_time_track(track)
-    dps = [solve(ref, s, "paper", regulations=regs) for s in scens]
-    ok = np.array([d.feasible for d in dps])
-    laps = np.array([d.log.laps_run[0] if d.feasible else 0 for d in dps])
-    t_dp = np.array([d.race_time_s if d.feasible else np.nan for d in dps])
-    batch = ScenarioBatch.from_scenarios(scens, race_rules.horizon_laps(ref, regs))
+    """Per reserve: the study's summary of A-ECMS (races, unfinished, laps down, gaps)."""
+    dps = study.dp_references(track, regs, scens)
     rows = []
     for r in RESERVES:
-        strat = registry.make_strategy("aecms", track, regulations=regs, safety_sc_reserve_laps=r)
-        log = simulate(ref, batch, strat, regulations=regs)
-        fin = log.feasible
-        same = fin & ok & (log.laps_run == laps)
-        rows.append({"reserve": r, "unfinished_of_finishable": int((ok & ~fin).sum()),
-                     "finishable": int(ok.sum()),
-                     "laps_down": int((fin & ok & (log.laps_run < laps)).sum()),
-                     "mean_gap_pct": float(((log.race_time_s[same] / t_dp[same]) - 1).mean()
-                                           * 100), "warnings": strat.warnings})
+        rep = study.run_preset(track, regs, scens, ["aecms"],
+                               options={"aecms": {"safety_sc_reserve_laps": r}}, dps=dps)
+        rows.append({"reserve": r, **rep["summary"]["aecms"],
+                     "warnings": rep["warnings"]["aecms"]})
     return rows
 
 
@@ -59,8 +45,8 @@ def main(argv: list[str]) -> None:
     for p in presets:
         out[p] = sweep(track, for_track(p, track.regulations), scens)
         for row in out[p]:
-            print(name, p, *(row[k] for k in ("reserve", "unfinished_of_finishable",
-                                              "finishable", "laps_down")),
+            print(name, p, *(row[k] for k in ("reserve", "violations", "dp_finishable",
+                                              "laps_down")),
                   f"{row['mean_gap_pct']:.3f}", flush=True)
     cmd = " ".join(["python tools/aecms_reserve_sweep.py", *argv])
     write_json(Path("docs/results/aecms_presets") / f"reserve_sweep_{name}.json",

@@ -172,7 +172,7 @@ def _calibrate_targets(args) -> list[tuple]:
     out = []
     for t in names:
         track = with_regulations(load_track(t), args)
-        preset = track.regulations.name.split("+")[0]
+        preset = track.regulations.preset
         suffix = "" if preset == "paper" else f"_{preset}"
         out.append((track, t, str(Path(args.out) / f"aecms_{track.name}{suffix}.yaml")))
     return out

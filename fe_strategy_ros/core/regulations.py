@@ -83,6 +83,11 @@ class Regulations:
                 and self.extra_time_s_per_min == 0.0 and self.laps is None
                 and self.deduction_kwh_per_min is None)
 
+    @property
+    def preset(self) -> str:
+        """The preset these rules started from (``s6+custom`` -> ``s6``)."""
+        return self.name.split("+")[0]
+
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 

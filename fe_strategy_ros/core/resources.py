@@ -45,12 +45,12 @@ def tracks_dir() -> Path:
     return config_path("tracks")
 
 
-def default_aecms_params(track: str = "marrakesh", regulations: str = "paper") -> Path:
+def default_aecms_params(track: str = "marrakesh", preset: str = "paper") -> Path:
     """The shipped A-ECMS tables for a track and race format (issue 12):
-    ``aecms_<track>_<preset>.yaml`` (``<preset>``: the regulations' preset, ``s6+custom`` ->
-    ``s6``), else the track's paper-rules tables ``aecms_<track>.yaml``, else Marrakesh's
-    (which the strategist then refuses on another track, naming the calibrate command)."""
-    preset = regulations.split("+")[0]
+    ``aecms_<track>_<preset>.yaml`` (``preset``: the regulations' preset,
+    ``Regulations.preset``), else the track's paper-rules tables ``aecms_<track>.yaml``, else
+    Marrakesh's (which the strategist then refuses on another track, naming the calibrate
+    command)."""
     names = ([] if preset == "paper" else [f"aecms_{track}_{preset}.yaml"]) + \
         [f"aecms_{track}.yaml", "aecms_marrakesh.yaml"]
     for name in names:

@@ -254,7 +254,7 @@ def track_to_dict(track: Track) -> dict[str, Any]:
 
 def regulations_to_dict(regs: Regulations) -> dict[str, Any]:
     """The preset a regulations value started from, plus every field that differs."""
-    base = PRESETS.get(regs.name.split("+")[0], PRESETS["paper"])
+    base = PRESETS.get(regs.preset, PRESETS["paper"])
     out: dict[str, Any] = {"preset": base.name}
     for key, value in regs.as_dict().items():
         if key != "name" and value != getattr(base, key):

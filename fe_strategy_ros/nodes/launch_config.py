@@ -230,7 +230,7 @@ def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str], t
     strat_p = _section(base, s_node)
     tables = car.strategist_params
     if tables is None and car.strategist == "aecms":  # the shipped tables of track and format
-        tables = resources.default_aecms_params(track.name, track.regulations.name)
+        tables = resources.default_aecms_params(track.name, track.regulations.preset)
     if tables is not None:
         if s_node == GENERIC_STRATEGIST[0]:
             _read_mapping(tables, "strategist params file")

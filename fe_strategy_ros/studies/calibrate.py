@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fe_strategy_ros.core.regulations import PRESETS, for_track
+from fe_strategy_ros.core.regulations import PRESETS
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import Track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError, check_keys, load_yaml_text
@@ -99,14 +99,14 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
     """Run the PSO from scratch (or on from ``state``, with its ``bounds``).
 
     ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file and
-    regulations (a preset name or :class:`~..core.regulations.Regulations`; default the
-    track's: the races of the cost run under them, issue 12).
+    regulations (:class:`~..core.regulations.Regulations`; default the track's: the races of
+    the cost run under them, issue 12).
     ``save_checkpoint(state, lo, hi, meta)`` is called after every iteration. Returns the
     tables, the params-file text (already checked by the project's own loader) and the
     history; KeyboardInterrupt propagates (the last saved iteration is the caller's to report).
     ``backend`` spreads each swarm's particle batches over its workers.
     """
-    o = {**options, "regulations": _regulations(track, options)}
+    o = {**options, "regulations": options.get("regulations") or track.regulations}
     cost_fn = SwarmCost(track, safety_layer=o["safety_layer"], weighted=o["weighted"],
                         chunk=config.chunk, n_be=o["n_be"], n_tm=o["n_tm"], graded=o["graded"],
                         regulations=o["regulations"])
@@ -142,20 +142,12 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
             "iterations": state.iteration}
 
 
-def _regulations(track: Track, options: dict):
-    regs = options.get("regulations")
-    return for_track(regs, track.regulations) if isinstance(regs, str) else (
-        regs or track.regulations)
-
-
 def _fp_options(o: dict) -> dict:
     out = {k: o[k] for k in ("seed", "safety_layer", "weighted", "graded", "n_be", "n_tm",
                              "s_t_max")}
     regs = o.get("regulations")
-    if regs is not None and not isinstance(regs, str):
-        regs = regs.name
-    if regs not in (None, "paper"):  # checkpoints of the paper's rules keep their fingerprint
-        out["regulations"] = regs
+    if regs is not None and regs.name != "paper":  # the paper's checkpoints keep theirs
+        out["regulations"] = regs.name
     return out
 
 
@@ -181,7 +173,7 @@ def _header(track: Track, config: PsoConfig, o: dict, state: PsoState, wall: flo
     what = "weighted cost" if o["weighted"] else "race time"
     regs = o["regulations"]
     if regs.fingerprint() != PRESETS["paper"].fingerprint():  # e.g. the paper's on valencia
-        flags = f" --track {o['track_file']} --regulations {regs.name.split('+')[0]}" + flags
+        flags = f" --track {o['track_file']} --regulations {regs.preset}" + flags
     if not regs.is_paper:
         what += f" under {regs.name} (+{LAP_DOWN_S:g} s per lap down on the DP)"
     graded = " x (1 + violation)" if o["graded"] else ""

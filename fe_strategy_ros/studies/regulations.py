@@ -38,13 +38,21 @@ def random_scenarios(track: Track, n: int, rng: np.random.Generator) -> list[Sce
     return RANDOM_DISTRIBUTION.sample(rng, n, track.laps)
 
 
-def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
-               strategists=STRATEGISTS, grid: str = "paper", options: dict | None = None,
-               progress=None) -> dict:
-    """DP reference and every strategist on ``scenarios`` under ``regs``."""
+def dp_references(track: Track, regs: Regulations, scenarios: list[Scenario],
+                  grid: str = "paper", progress=None) -> list:
+    """The clairvoyant DP (mu_SC = 1) of each scenario under ``regs``: the reference."""
     ref = race_time_track(track)
     it = progress(scenarios) if progress else scenarios
-    dps = [solve(ref, s, grid, regulations=regs) for s in it]
+    return [solve(ref, s, grid, regulations=regs) for s in it]
+
+
+def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
+               strategists=STRATEGISTS, grid: str = "paper", options: dict | None = None,
+               progress=None, dps: list | None = None) -> dict:
+    """DP reference and every strategist on ``scenarios`` under ``regs`` (``dps``: the
+    :func:`dp_references` already solved, e.g. to run strategists with several options)."""
+    ref = race_time_track(track)
+    dps = dps or dp_references(track, regs, scenarios, grid, progress)
     batch = ScenarioBatch.from_scenarios(scenarios, race_rules.horizon_laps(ref, regs))
     logs, warnings = {}, {}
     for name in strategists:  # built for the track as it is (mu_SC plays no part in them)

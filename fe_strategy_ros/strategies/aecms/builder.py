@@ -66,7 +66,7 @@ def build(track: Track, params: str, allow_track_mismatch: bool,
     regs = regulations or bound.regulations
     if params or not tables_given:
         mapping = read_params_mapping(params or resources.default_aecms_params(bound.name,
-                                                                               regs.name))
+                                                                               regs.preset))
         mapping.update(given)
     elif len(tables_given) != len(TABLE_KEYS):
         missing = [k for k in TABLE_KEYS if k not in given]
@@ -113,7 +113,7 @@ def check_regulations(regs: Regulations, opts: dict) -> list[str]:
     return [f"aecms.calibrated_regulations = {have!r}: the tables were calibrated under "
             f"{have} (fingerprint {fp}), running under {regs.name} ({regs.fingerprint()}); "
             f"calibrate for it: 'fe-strategy calibrate --regulations "
-            f"{regs.name.split('+')[0]} ...'"]
+            f"{regs.preset} ...'"]
 
 
 BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables")
