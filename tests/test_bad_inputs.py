@@ -176,6 +176,9 @@ CLI_CASES = [
     ("calibrate --swarm 5000 --iters 1000 --out {out}/c.yaml", "--force"),
     ("calibrate --swarm 3", "--out"),
     ("calibrate --out {out}/c.yaml --track nosuch", "track"),
+    ("calibrate --out {out}/c.yaml --regulations s9", "'s9'"),
+    ("calibrate --out {out} --tracks marrakesh --regulations s9", "'s9'"),
+    ("calibrate --out {out}/c.yaml --regulations s6 --weighted", "--weighted"),
     # table3 / figures / generalise
     ("table3 --params /nonexistent.yaml --out {out}", "parameter file"),
     ("table3 --params {unkparams} --out {out}", "sc_reserve"),
@@ -312,6 +315,8 @@ PARAM_CASES = [
     ("candidate_tm_points", 2.5, "candidate_tm_points"),
     ("safety_sc_reserve_laps", -1, "safety_sc_reserve_laps"),
     ("calibrated_track", 5, "calibrated_track"), ("nosuch_key", 1, "nosuch_key"),
+    ("calibrated_regulations", 6, "calibrated_regulations"),
+    ("calibrated_regulations_fingerprint", [1], "calibrated_regulations_fingerprint"),
 ]
 
 
