@@ -44,6 +44,9 @@ from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.common import run_node
 
 PACINGS = ("lockstep", "timed")
+#: With a reader taken as dead, the share of ``ack_timeout_s`` the plant still waits per lap
+#: for the live readers (the recorder) to acknowledge the previous sample.
+DEAD_READER_WAIT = 0.5
 
 
 class PlantSimulator(Node):
@@ -202,12 +205,14 @@ class PlantSimulator(Node):
         # Depth-1 latched topics: make sure every matched reader has the previous sample
         # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
         # does not ack in time is taken as dead (DDS drops it only after its lease, ~20 s):
-        # until its subscriber count changes, the plant waits only a tenth as long on that
-        # topic (enough for the live readers on one machine, e.g. the recorder).
+        # until its subscriber count changes, the plant waits only DEAD_READER_WAIT as long on
+        # that topic. A tenth was too short for the recorder on a loaded 2-core machine (it
+        # missed the laps right after a strategist was killed); half still bounds the slow-down.
         for pub in (self.pub_sc, self.pub_state):
             n = pub.get_subscription_count()
             if self._ack_skip.get(pub.topic_name) == n:
-                pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s") / 10))
+                pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s")
+                                                   * DEAD_READER_WAIT))
                 continue
             if pub.wait_for_all_acked(Duration(seconds=self.param("ack_timeout_s"))):
                 self._ack_skip.pop(pub.topic_name, None)
