@@ -44,8 +44,8 @@ from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.common import run_node
 
 PACINGS = ("lockstep", "timed")
-#: With a reader taken as dead, the share of ``ack_timeout_s`` the plant still waits per lap
-#: for the live readers (the recorder) to acknowledge the previous sample.
+#: Share of ``ack_timeout_s`` still waited per lap for the live readers (the recorder) while a
+#: reader taken as dead is matched (a tenth was too short on a loaded 2-core machine).
 DEAD_READER_WAIT = 0.5
 
 
@@ -205,9 +205,7 @@ class PlantSimulator(Node):
         # Depth-1 latched topics: make sure every matched reader has the previous sample
         # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
         # does not ack in time is taken as dead (DDS drops it only after its lease, ~20 s):
-        # until its subscriber count changes, the plant waits only DEAD_READER_WAIT as long on
-        # that topic. A tenth was too short for the recorder on a loaded 2-core machine (it
-        # missed the laps right after a strategist was killed); half still bounds the slow-down.
+        # until its subscriber count changes, the plant waits only DEAD_READER_WAIT as long.
         for pub in (self.pub_sc, self.pub_state):
             n = pub.get_subscription_count()
             if self._ack_skip.get(pub.topic_name) == n:
