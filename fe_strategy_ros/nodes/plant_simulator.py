@@ -44,8 +44,7 @@ from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.common import run_node
 
 PACINGS = ("lockstep", "timed")
-#: Share of ``ack_timeout_s`` still waited per lap for the live readers (the recorder) while a
-#: reader taken as dead is matched (a tenth was too short on a loaded 2-core machine).
+#: Share of ack_timeout_s waited for live readers while a dead one is matched (docs/ros_graph.md)
 DEAD_READER_WAIT = 0.5
 
 
@@ -202,10 +201,9 @@ class PlantSimulator(Node):
                              energy_deducted_kwh=self.session.deducted_kwh)
         msg.race_finished = done
         self._last_msg = msg
-        # Depth-1 latched topics: make sure every matched reader has the previous sample
-        # before it is replaced (a slow recorder would otherwise miss a lap). A reader that
-        # does not ack in time is taken as dead (DDS drops it only after its lease, ~20 s):
-        # until its subscriber count changes, the plant waits only DEAD_READER_WAIT as long.
+        # Depth-1 latched topics: every matched reader must have the previous sample before it
+        # is replaced (a slow recorder would miss a lap). A reader that does not ack in time is
+        # taken as dead (DDS drops it after its ~20 s lease): then wait DEAD_READER_WAIT x.
         for pub in (self.pub_sc, self.pub_state):
             n = pub.get_subscription_count()
             if self._ack_skip.get(pub.topic_name) == n:
