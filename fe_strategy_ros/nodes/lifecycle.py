@@ -10,7 +10,9 @@ Node side (:class:`StopFlag`): handlers that only *record* the signal, then the 
 unblocked (a pending one is taken at once). The spin loop polls the flag; nothing is shut down
 under the executor's feet, so no "failed to initialize wait set: the given context is not
 valid". While the node is being built (``interruptible``) a signal raises KeyboardInterrupt so a
-long start (a DP solve) ends at once.
+long start (a DP solve) ends at once - but never inside the import machinery: a signal taken in
+one of importlib's weakref callbacks would print "Exception ignored ... KeyboardInterrupt" and be
+lost, so there the raise is retried every ``RETRY_S`` (SIGALRM) until Python is out of it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import os
 import signal
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+RETRY_S = 0.01
 _PR_SET_PDEATHSIG = 1
 
 
@@ -58,15 +61,26 @@ class StopFlag:
         """Ignore the stop signals for the process's last steps: Python restores the default
         handlers while it finalises, and a signal then, taken by a DDS thread, would kill the
         process (-2, -15) instead of letting it exit with its code."""
-        for sig in STOP_SIGNALS:
+        signal.setitimer(signal.ITIMER_REAL, 0)  # a pending interrupt retry, if any
+        for sig in (*STOP_SIGNALS, signal.SIGALRM):
             signal.signal(sig, signal.SIG_IGN)
 
-    def _handler(self, signum, _frame) -> None:
+    def _handler(self, signum, frame) -> None:
         first = self.signum is None
         self.signum = self.signum or signum
-        if first and self.interruptible:
-            self.interruptible = False
-            raise KeyboardInterrupt(f"signal {signum}")
+        if first:
+            self._interrupt(frame)
+
+    def _interrupt(self, frame) -> None:
+        """Raise KeyboardInterrupt if still ``interruptible``; in importlib, retry shortly."""
+        if not self.interruptible:
+            return
+        if in_import_machinery(frame):
+            signal.signal(signal.SIGALRM, lambda _s, f: self._interrupt(f))
+            signal.setitimer(signal.ITIMER_REAL, RETRY_S)
+            return
+        self.interruptible = False
+        raise KeyboardInterrupt(f"signal {self.signum}")
 
     @property
     def stop(self) -> bool:
@@ -74,6 +88,15 @@ class StopFlag:
         if self.signum is None and self.parent_pid and os.getppid() != self.parent_pid:
             self.signum = signal.SIGTERM
         return self.signum is not None
+
+
+def in_import_machinery(frame) -> bool:
+    """Is ``frame``, or a frame it was called from, importlib's own code?"""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _parent_to_watch() -> int | None:
