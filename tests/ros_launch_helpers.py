@@ -59,10 +59,17 @@ wait_until = wait_for  # one polling helper for all the ROS tests (ros_helpers)
 
 
 def node_pid(launcher: subprocess.Popen, name: str, timeout: float = 60.0) -> int:
-    """The pid of the launcher's child whose command line names ``name``."""
+    """The pid of the launcher's child that runs the executable (or module) ``name``.
+
+    Only the program part of the command line is matched: a child forked but not yet exec'd
+    still shows the launcher's own command line (``race --strategist ...``), which named
+    "strategist" and once made a test freeze the recorder instead of the strategist."""
+    def runs(cmd: str) -> bool:
+        return any(Path(a).name == name or a.endswith("." + name) for a in cmd.split()[:3])
+
     def find():
         for pid, cmd in children(launcher.pid).items():
-            if name in cmd:
+            if runs(cmd):
                 return pid
         return None
     return wait_until(find, timeout, f"{name} to start")
