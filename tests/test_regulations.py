@@ -246,3 +246,28 @@ def test_dp_slows_down_where_the_clock_binds_and_beats_every_strategist(track, r
             assert log.laps_run[0] <= 33 and res.race_time_s <= log.race_time_s[0] + 1e-6
     if regs == "s7":
         assert res.log.deduction_kwh[0].sum() == 0.0  # the period ended after the cut-off
+
+
+def test_timed_distance_estimate_follows_the_leaders_green_pace(track):
+    """Laps left = remaining clock / mean green lap so far (+1); nominal before the first lap.
+
+    A car 5 s a lap faster than nominal runs more laps than the nominal pace says: the estimate
+    must say so as soon as its laps show it, not when the clock expires."""
+    regs = preset("s6")
+    rules = race_rules.RuleState(track, regs, 2)
+    nominal_s = race_rules.nominal_lap_time_s(track)
+    first = rules.laps_left_estimate()
+    assert (first == race_rules.timed_laps(regs.race_duration_s, nominal_s, regs.extra_laps)).all()
+    fast_s, sc_s = nominal_s - 5.0, track.safety_car.lap_time_s
+    lap_s = np.array([fast_s, fast_s])
+    for lap in range(1, 6):  # race 1 runs lap 3 neutralised: it is not a green lap
+        neutral = np.array([False, lap == 3])
+        times = np.where(neutral, sc_s, lap_s)
+        rules.after_lap(lap, times, neutral, np.zeros(2, bool), np.zeros(2, bool))
+    np.testing.assert_allclose(rules.green_pace_s(), [fast_s, fast_s])
+    left = rules.laps_left_estimate()
+    clock = np.array([5 * fast_s, 4 * fast_s + sc_s])
+    want = np.ceil((regs.race_duration_s - clock) / fast_s - 1e-9) + regs.extra_laps
+    np.testing.assert_array_equal(left, want)
+    nominal_view = np.ceil((regs.race_duration_s - clock) / nominal_s - 1e-9) + regs.extra_laps
+    assert (left > nominal_view).any()  # the test can tell the two estimates apart

@@ -12,7 +12,9 @@ races have taken the flag. Model choices (docs/regulations.md):
 * Timed race: when the leader's clock passes the duration (plus Extra Time) at the end of a
   lap, ``extra_laps`` more laps are run (45 min + 1 lap).
 * The strategists' view of the distance (``laps_left_estimate``) is what is known so far: for a
-  timed race, the remaining time divided by the track's nominal green lap, plus the extra laps.
+  timed race, the remaining time divided by the leader's green pace, plus the extra laps. The
+  pace is the mean of the green laps run so far (what a timing screen shows), the track's
+  nominal green lap before the first one.
 """
 
 from __future__ import annotations
@@ -168,6 +170,7 @@ class RuleState:
         self.laps_run = np.zeros(batch, dtype=np.int64)
         self.rate = deduction_rate(track, regs)
         self.nominal_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
+        self.green_s, self.green_laps = z, np.zeros(batch, dtype=np.int64)
         self.base = base_laps(track, regs)
 
     def laps_left_estimate(self) -> np.ndarray:
@@ -179,9 +182,15 @@ class RuleState:
             left = self.base + self.added_laps - self.laps_run
         else:
             remaining = r.race_duration_s + self._extra_s() - self.clock_s
-            more = np.ceil(np.maximum(remaining, 0.0) / self.nominal_s - _EPS) + r.extra_laps
+            more = np.ceil(np.maximum(remaining, 0.0) / self.green_pace_s() - _EPS) \
+                + r.extra_laps
             left = np.where(self.final_lap > 0, self.final_lap - self.laps_run, more)
         return np.maximum(left, 1).astype(np.int64)
+
+    def green_pace_s(self) -> np.ndarray:
+        """The leader's green lap as seen so far: the mean of the green laps run, else nominal."""
+        run = self.green_laps > 0
+        return np.where(run, self.green_s / np.maximum(self.green_laps, 1), self.nominal_s)
 
     def _extra_s(self) -> np.ndarray:
         """Extra Time earned so far: closed periods plus the full minutes of the running one."""
@@ -202,6 +211,9 @@ class RuleState:
         start = self.clock_s
         self.clock_s = np.where(active, self.clock_s + lt, self.clock_s)
         self.laps_run = np.where(active, lap, self.laps_run)
+        green = active & ~neutral
+        self.green_s = np.where(green, self.green_s + lt, self.green_s)
+        self.green_laps = self.green_laps + green
         events = np.zeros(self.b, dtype=np.int64)
         if r.energy_rule == "per_neutralised_lap":
             events |= np.where(neutral, RuleEvent.SC_LAP_ENERGY, 0)
