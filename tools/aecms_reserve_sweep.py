@@ -8,10 +8,12 @@ N random scenarios drawn with SEED (a training set: seed 1, not the reported set
 seed 0 and the Valencia-like set) against the clairvoyant DP, and prints per reserve: races the
 DP finishes that A-ECMS does not, races the DP finishes, races finished a lap down, and the mean
 gap over the races finished on the DP's laps. The shipped params take the smallest reserve with
-no unfinished finishable race (0 where none helps). Writes
-docs/results/aecms_presets/reserve_sweep_TRACK.json.
+the fewest unfinished finishable races (0 where none helps). Writes
+docs/results/aecms_presets/reserve_sweep_TRACK.json: the presets swept replace theirs, the
+others are kept, each with the command that made it.
 """
 
+import json
 import sys
 from pathlib import Path
 
@@ -49,8 +51,12 @@ def main(argv: list[str]) -> None:
                                               "laps_down")),
                   f"{row['mean_gap_pct']:.3f}", flush=True)
     cmd = " ".join(["python tools/aecms_reserve_sweep.py", *argv])
-    write_json(Path("docs/results/aecms_presets") / f"reserve_sweep_{name}.json",
-               {"command": cmd, "presets": out})
+    path = Path("docs/results/aecms_presets") / f"reserve_sweep_{name}.json"
+    old = json.loads(path.read_text()) if path.exists() else {}
+    before = old.get("commands") or {p: old.get("command") for p in old.get("presets", {})}
+    presets = {**old.get("presets", {}), **out}
+    commands = {**before, **{p: cmd for p in out}}
+    write_json(path, {"commands": {p: commands.get(p) for p in presets}, "presets": presets})
 
 
 if __name__ == "__main__":
