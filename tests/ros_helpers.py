@@ -113,6 +113,20 @@ def private_rclpy(domain_id: int):
         rclpy.try_shutdown(context=ctx)
 
 
+def settle(node, gone: tuple[str, ...], timeout: float = 10.0) -> None:
+    """Before an in-process node is destroyed: wait until the nodes ``gone`` (of processes that
+    have exited) have left this node's graph. Destroying a participant while Fast DDS is still
+    removing a departed peer's endpoints can deadlock in C (CI hung 8 min in
+    ``rcl_node_fini`` -> ``DomainParticipant::set_listener`` while a discovery thread, in
+    ``removeReaderProxyData``, waited on the participant's mutex), out of pytest-timeout's reach."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        names = {n for n, _ns in node.get_node_names_and_namespaces()}
+        if not names & set(gone):
+            return
+        time.sleep(0.05)
+
+
 def spin_until(executor, predicate, timeout: float, what: str):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

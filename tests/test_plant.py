@@ -187,3 +187,17 @@ def test_open_loop_replay_reproduces_a_simulation(track):
     r = simulate(track, b, OpenLoopStrategy(a.be_lap_kwh, a.thermal_mode, a.attack_mode))
     assert r.race_time_s[0] == a.race_time_s[0]
     assert a.race_time_s[0] == pytest.approx(a.lap_time_s[0].sum())
+
+
+def test_sc_cooling_is_floored_at_t0_minus_the_documented_bound():
+    """A very cold start under a long SC (issue 10): the battery cools at most the documented
+    bound below T0."""
+    track = load_track("marrakesh")
+    scen = Scenario(-30.0, ((1, 20),))
+    n = track.laps
+    log = simulate(track, ScenarioBatch.from_scenarios([scen], n),
+                   OpenLoopStrategy(np.full(n, 1.2), np.full(n, 3.0), np.zeros(n, int)))
+    temps = log.race(0)["battery_temp_c"]
+    bound = track.safety_car.max_cooling_below_t0_c
+    assert min(temps) == pytest.approx(-30.0 - bound)  # 20 x 0.952 C would reach -49 C
+    assert min(temps) > -30.0 - 20 * track.safety_car.cooling_c_per_lap

@@ -16,6 +16,7 @@ from ros_helpers import (
     Graph,
     aecms_params_file,
     private_rclpy,
+    settle,
     spin_until,
     wait_for,
 )
@@ -91,10 +92,11 @@ def test_strategist_killed_mid_race_fallback_then_takeover(tmp_path):
             spin_until(ex, lambda: w.last_lap >= killed_at + 3, 10, "more fallback laps")
             g.start(GENERIC, pf, name="strategist_restarted")
             spin_until(ex, lambda: plant.poll() is not None, 60, "the plant to finish")
+            assert wait_for(lambda: recorder.poll() is not None, 10, "recorder exit") is not None
+            settle(w, ("plant_simulator", "mcap_recorder"))
             ex.shutdown()
             w.destroy_node()
         assert plant.returncode == 0, g.log(plant)
-        assert wait_for(lambda: recorder.poll() is not None, 10, "recorder exit") is not None
         assert recorder.returncode == 0, g.log(recorder)
         race = race_from_mcap(rec)
         fb = race["fallback_laps"]
@@ -125,9 +127,10 @@ def test_bad_commands_are_clamped_flagged_and_noted(tmp_path):
             w = Watcher(ctx, script)
             ex.add_node(w)
             spin_until(ex, lambda: w.last_lap >= 35, 40, "the race to finish")
+            assert wait_for(lambda: plant.poll() is not None, 10, "plant exit") is not None
+            settle(w, ("plant_simulator",))
             ex.shutdown()
             w.destroy_node()
-        assert wait_for(lambda: plant.poll() is not None, 10, "plant exit") is not None
         assert plant.returncode == 0, g.log(plant)
         s = w.states
         assert s[1].command_flags & F.FLAG_NAN_REPLACED and "non-finite" in s[1].command_note
