@@ -155,6 +155,22 @@ def test_cli_simulate_s6_reports_laps_and_deductions(tmp_path):
     assert main(["simulate", "--regulations", "s9", "--quiet"]) == 2
 
 
+def test_cli_dp_under_s6_and_with_fcy_writes_its_set_and_bag(tmp_path):
+    """`dp --regulations s6` crashed (KeyError 'reasons': the per-lap reasons were asked of the
+    fixed-lap loop under any rules); reasons stay the paper loop's, the race and bag do not."""
+    from fe_strategy_ros.io.bag import race_from_mcap
+
+    out = tmp_path / "D"
+    assert main(["dp", "--regulations", "s6", "--sc", "10:3", "--quiet", "--out", str(out)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["laps_run"] == 34 and result["energy_deducted_kwh"] == 5.0
+    bag = race_from_mcap(out / "race")
+    assert len(bag["lap_time_s"]) == 34
+    assert bag["race_time_s"] == pytest.approx(result["race_time_s"], abs=1e-9)
+    assert main(["dp", "--fcy", "10:2", "--grid", "coarse", "--quiet",
+                 "--out", str(tmp_path / "F")]) == 0
+
+
 def test_car_state_carries_laps_remaining_and_energy_deducted(track):
     from fe_strategy_ros.io.messages import CAR_STATE, race_to_messages
 

@@ -10,6 +10,7 @@ from fe_strategy_ros.cli.main import main
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track, track_fingerprint
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io import messages
 from fe_strategy_ros.io.bag import (
     BagWriter,
@@ -143,3 +144,39 @@ def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
     assert g["max_lap_time_diff_vs_offline_s"] <= 1e-9
     assert g["race_time_s"] == pytest.approx(rep["replay"]["race_time_s"], abs=1e-9)
     assert np.isfinite(rep["time_won_s"])
+
+
+def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
+    """A valencia_synthetic (s6, 45 min + 1 lap) recording was refused ("has 30 laps but the
+    recording has 29"): the replay and its bound now run under the recorded rules."""
+    track = load_track("valencia_synthetic")
+    scen = Scenario(30.0, ((10, 3),))
+    batch = ScenarioBatch.from_scenarios([scen], 40)
+    race = simulate(track, batch, registry.make_strategy("baseline", track)).race(0)
+    assert race["laps_run"] < track.laps  # the SC shortened the timed race
+    path = tmp_path / "timed.mcap"
+    write_race_mcap(path, track, race, strategist="baseline", track_file="valencia_synthetic")
+    rep = _report(tmp_path / "out", path, "--strategist", "baseline")
+    assert rep["regulations"] == track.regulations.name and rep["time_won_s"] == 0.0
+    assert rep["recorded"]["laps_run"] == rep["replay"]["laps_run"] == race["laps_run"]
+    assert rep["dp"]["feasible"] and rep["dp"]["laps_run"] >= race["laps_run"]
+    assert study.rules_of(track, {"regulations": "s8"}).extra_time_s_per_min > 0
+    with pytest.raises(ConfigError, match="regulations = 's9'"):
+        study.rules_of(track, {"regulations": "s9"})
+
+
+def test_races_of_different_lengths_are_compared_on_distance():
+    """A timed race can end on another lap: per-lap rows say so and no time is 'won'."""
+    def race(laps, lap_s, feasible=True):
+        return {"lap_time_s": [lap_s] * laps, "be_lap_kwh": [1.5] * laps,
+                "thermal_mode": [0.0] * laps, "attack_mode": [0] * laps,
+                "safety_car": [False] * laps, "soc": [1.0] * (laps + 1),
+                "battery_temp_c": [30.0] * (laps + 1), "race_time_s": laps * lap_s,
+                "feasible": feasible, "infeasible_reason": "", "strategy": f"s{laps}"}
+    short, long_ = race(29, 95.0), race(30, 93.0)
+    rows = study.per_lap(short, long_)
+    assert len(rows) == 30 and rows[-1]["recorded_lap_time_s"] is None
+    assert rows[-1]["replay_gain_s"] is None and rows[0]["replay_gain_s"] == 2.0
+    rep = study.compare(TRACK, SCEN, short, long_, race(30, 92.0))
+    assert rep["time_won_s"] is None and "wins on distance" in rep["verdict"]
+    assert rep["recorded"]["laps_vs_bound"] == -1 and "gap_to_bound_s" in rep["replay"]

@@ -118,7 +118,8 @@ def run_dp(args) -> int:
     result = {"track": track.name, "t0_c": scen.t0_c,
               "sc_periods": [list(p) for p in scen.sc_periods], **res.summary()}
     race = res.log.race(0)
-    race["reasons"] = clairvoyant_race(track, scen, res.tables).race(0)["reasons"]
+    if track.regulations.is_paper and not scen.fcy_periods:  # reasons: the fixed-lap loop's
+        race["reasons"] = clairvoyant_race(track, scen, res.tables).race(0)["reasons"]
     result.update({k: v for k, v in race.items() if k not in result})
     if not args.quiet:
         print(per_lap_table(race))

@@ -82,10 +82,15 @@ def run(args) -> int:
     out = check_writable(args.out, "--out", folder=True)
     opts = options_of(args)
     track, track_file, recorded = load_recording(args.bag, args.track)
-    scen = study.conditions(track, recorded)
+    regs = study.rules_of(track, recorded)
+    scen = study.conditions(track, recorded, regs)
     registry.builder(args.strategist).validate(opts)  # bad options: exit 2 before any work
-    replayed = study.replay_offline(track, scen, args.strategist, opts)
-    dp = study.bound(track, scen, args.grid)
+    if args.graph and regs != track.regulations:
+        raise ConfigError(f"--graph: the recording ran under {regs.name}, the track file "
+                          f"under {track.regulations.name}; the graph runs the track file's "
+                          f"rules: pass a track file with the race's regulations (--track)")
+    replayed = study.replay_offline(track, scen, args.strategist, opts, regs)
+    dp = study.bound(track, scen, args.grid, regs)
     out.mkdir(parents=True, exist_ok=True)
     report = study.compare(track, scen, recorded, replayed, dp)
     report["bag"] = str(args.bag)
@@ -121,8 +126,10 @@ def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict) 
         for err in res.errors:
             print(f"fe-strategy replay: error: {err}", file=sys.stderr)
         return {"ok": False, "errors": res.errors}
-    diff = max(abs(a - b) for a, b in zip(res.race["lap_time_s"], offline["lap_time_s"],
-                                          strict=True))
+    graph_laps, offline_laps = res.race["lap_time_s"], offline["lap_time_s"]
+    diff = max(abs(a - b) for a, b in zip(graph_laps, offline_laps, strict=False))
+    if len(graph_laps) != len(offline_laps):
+        diff = float("inf")  # not the same race: never reported as a small difference
     return {"ok": res.ok, "errors": res.errors, "race_time_s": res.race["race_time_s"],
             "feasible": res.race["feasible"], "mcap": str(out / "replay_graph.mcap"),
             "max_lap_time_diff_vs_offline_s": diff}
@@ -148,10 +155,11 @@ def lap_table(report: dict) -> str:
     for r in report["laps"]:
         cells = [f"{r['lap']:>3} {'SC' if r['safety_car'] else '':>2}"]
         for t in ("recorded", "replay"):
-            cells.append(f"{r[t + '_be_lap_kwh']:6.3f} {r[t + '_thermal_mode']:5.2f} "
+            cells.append(f"{'(not run)':<33}" if r[t + "_lap_time_s"] is None else
+                         f"{r[t + '_be_lap_kwh']:6.3f} {r[t + '_thermal_mode']:5.2f} "
                          f"{r[t + '_attack_mode']:>2d} {r[t + '_lap_time_s']:8.3f} "
                          f"{r[t + '_soc']:6.3f}")
-        cells.append(f"{r['replay_gain_s']:8.3f}")
+        cells.append("" if r["replay_gain_s"] is None else f"{r['replay_gain_s']:8.3f}")
         lines.append(" | ".join(cells))
     return "\n".join(lines)
 
@@ -160,16 +168,17 @@ def markdown(report: dict) -> str:
     lines = [f"# What-if replay: {report['track']}, T0 = {report['t0_c']:g} C, SC "
              f"{report['sc_periods'] or 'none'}", "", report["verdict"], "",
              f"Bound: {report['bound']}.", "",
-             "| race | strategist | race time s | finished | gap to bound s | gap % |",
-             "|---|---|---|---|---|---|"]
+             "| race | strategist | laps | race time s | finished | gap to bound s | gap % |",
+             "|---|---|---|---|---|---|---|"]
     for tag in ("recorded", "replay"):
         r = report[tag]
-        lines.append(f"| {tag} | {r['strategy']} | {r['race_time_s']:.3f} | {r['feasible']} | "
+        lines.append(f"| {tag} | {r['strategy']} | {r['laps_run']} | {r['race_time_s']:.3f} | "
+                     f"{r['feasible']} | "
                      f"{r.get('gap_to_bound_s', float('nan')):.3f} | "
                      f"{r.get('gap_to_bound_pct', float('nan')):.3f} |")
     dp = report["dp"]
-    lines.append(f"| bound | {dp['strategy']} | {dp['race_time_s']:.3f} | {dp['feasible']} | "
-                 f"0 | 0 |")
+    lines.append(f"| bound | {dp['strategy']} | {dp['laps_run']} | "
+                 f"{dp['race_time_s']:.3f} | {dp['feasible']} | 0 | 0 |")
     lines += ["", "```", lap_table(report), "```", ""]
     return "\n".join(lines)
 
@@ -178,9 +187,11 @@ def print_summary(report: dict) -> None:
     for tag in ("recorded", "replay"):
         r = report[tag]
         gap = (f", {r['gap_to_bound_s']:+.3f} s ({r['gap_to_bound_pct']:+.3f} %) vs bound"
-               if "gap_to_bound_s" in r else "")
+               if "gap_to_bound_s" in r else
+               f", {r['laps_vs_bound']:+d} laps vs bound" if "laps_vs_bound" in r else "")
         status = "finished" if r["feasible"] else f"DID NOT FINISH ({r['infeasible_reason']})"
-        print(f"{tag:>8}: {r['strategy'] or '?'}: {r['race_time_s']:.3f} s, {status}{gap}")
+        print(f"{tag:>8}: {r['strategy'] or '?'}: {r['laps_run']} laps, {r['race_time_s']:.3f} s, "
+              f"{status}{gap}")
     dp = report["dp"]
     print("   bound: clairvoyant DP (mu_SC = 1): "
           + (f"{dp['race_time_s']:.3f} s" if dp["feasible"] else dp["infeasible_reason"]))

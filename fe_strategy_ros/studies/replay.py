@@ -8,14 +8,20 @@ eq. 3 with mu_SC = 1 (:func:`.montecarlo.race_time_track`), the least race time 
 knowing the SC laps in advance could reach on the DP grid. Time won is measured against the
 recorded race; each race's gap against that bound. A race that does not finish is reported as
 such, never dropped: its time is not compared as if it had.
+
+Under the rules the race was run with (CarState ``regulations``: the track's own, or a preset
+applied to it): the replay and the bound run them too, so a timed race may end on another lap.
+Races of different lengths are not compared on time (a timed race is won on distance).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.plant import end_of_race_check
 from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.regulations import PRESETS, Regulations, for_track
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, periods_of
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
@@ -24,14 +30,31 @@ from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.montecarlo import race_time_track
 
 
-def conditions(track: Track, race: dict) -> Scenario:
+def rules_of(track: Track, race: dict) -> Regulations:
+    """The rules the recorded race ran under: the track's, or a preset on this track."""
+    name = race.get("regulations") or "paper"
+    if name == track.regulations.name:
+        return track.regulations
+    if name in PRESETS:
+        return for_track(name, track.regulations)
+    raise ConfigError(f"regulations = {name!r}: the recording's race format is neither this "
+                      f"track's ({track.regulations.name}) nor a preset "
+                      f"({', '.join(PRESETS)}); pass the race's track (--track)")
+
+
+def conditions(track: Track, race: dict, regs: Regulations | None = None) -> Scenario:
     """The recorded race's scenario: T0 and its SC laps (ConfigError if not this track's)."""
+    regs = regs or track.regulations
     laps = len(race["lap_time_s"])
-    if laps != track.laps:
+    if regs.length_rule == "fixed_laps" and laps != race_rules.base_laps(track, regs):
         raise ConfigError(f"track = {track.name}: has {track.laps} laps but the recording has "
                           f"{laps}; pass the race's track (--track)")
+    if laps > race_rules.horizon_laps(track, regs):
+        raise ConfigError(f"track = {track.name}: at most {race_rules.horizon_laps(track, regs)}"
+                          f" laps under {regs.name}, but the recording has {laps}; pass the "
+                          f"race's track (--track)")
     return Scenario(float(race["battery_temp_c"][0]),
-                    periods_of(race["safety_car"])).validate(track.laps)
+                    periods_of(race["safety_car"])).validate(laps)
 
 
 def with_feasibility(track: Track, race: dict) -> dict:
@@ -43,17 +66,19 @@ def with_feasibility(track: Track, race: dict) -> dict:
 
 
 def replay_offline(track: Track, scenario: Scenario, strategist: str,
-                   options: dict | None = None) -> dict:
-    """The race under ``strategist`` (core.race.simulate), with its reasons per lap."""
-    strategy = registry.make_strategy(strategist, track, **(options or {}))
-    log = simulate(track, ScenarioBatch.from_scenarios([scenario], track.laps), strategy,
-                   explain=True)
-    return log.race(0)
+                   options: dict | None = None, regs: Regulations | None = None) -> dict:
+    """The race under ``strategist`` (core.race.simulate), with its reasons per lap (the
+    paper's rules: the fixed-lap loop keeps them)."""
+    regs = regs or track.regulations
+    strategy = registry.make_strategy(strategist, track, regulations=regs, **(options or {}))
+    batch = ScenarioBatch.from_scenarios([scenario], race_rules.horizon_laps(track, regs))
+    return simulate(track, batch, strategy, explain=True, regulations=regs).race(0)
 
 
-def bound(track: Track, scenario: Scenario, grid: str | DPGrid = "paper") -> dict:
+def bound(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
+          regs: Regulations | None = None) -> dict:
     """The clairvoyant DP (mu_SC = 1) of the conditions: the race dict, or why there is none."""
-    res = solve(race_time_track(track), scenario, grid)
+    res = solve(race_time_track(track), scenario, grid, regulations=regs or track.regulations)
     if not res.feasible:
         return {"strategy": "dp (clairvoyant, mu_SC = 1)", "feasible": False,
                 "infeasible_reason": res.reason, "race_time_s": float("nan")}
@@ -64,27 +89,35 @@ def bound(track: Track, scenario: Scenario, grid: str | DPGrid = "paper") -> dic
 
 def _summary(race: dict, ref: dict) -> dict:
     out = {"strategy": race.get("strategy", ""), "race_time_s": race["race_time_s"],
+           "laps_run": len(race["lap_time_s"]),
            "feasible": race["feasible"], "infeasible_reason": race.get("infeasible_reason", "")}
-    if race["feasible"] and ref["feasible"]:
+    if race["feasible"] and ref["feasible"] and out["laps_run"] == len(ref["lap_time_s"]):
         out["gap_to_bound_s"] = race["race_time_s"] - ref["race_time_s"]
         out["gap_to_bound_pct"] = out["gap_to_bound_s"] / ref["race_time_s"] * 100.0
+    elif race["feasible"] and ref["feasible"]:  # a timed race: fewer laps than the bound
+        out["laps_vs_bound"] = out["laps_run"] - len(ref["lap_time_s"])
     return out
 
 
+_LAP_KEYS = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s")
+
+
 def per_lap(recorded: dict, replayed: dict) -> list[dict]:
-    """One row per lap: both races' controls and states, and the replay's cumulative gain."""
-    gain = np.cumsum(recorded["lap_time_s"]) - np.cumsum(replayed["lap_time_s"])
+    """One row per lap: both races' controls and states, and the replay's cumulative gain
+    (laps one race did not run are None: a timed race may end on another lap)."""
+    n_rec, n_rep = len(recorded["lap_time_s"]), len(replayed["lap_time_s"])
+    gain = np.cumsum(recorded["lap_time_s"][:n_rep]) - np.cumsum(replayed["lap_time_s"][:n_rec])
     rows = []
-    for k in range(len(recorded["lap_time_s"])):
-        row = {"lap": k + 1, "safety_car": bool(recorded["safety_car"][k])}
-        for tag, race in (("recorded", recorded), ("replay", replayed)):
-            row.update({f"{tag}_be_lap_kwh": race["be_lap_kwh"][k],
-                        f"{tag}_thermal_mode": race["thermal_mode"][k],
-                        f"{tag}_attack_mode": int(race["attack_mode"][k]),
-                        f"{tag}_lap_time_s": race["lap_time_s"][k],
-                        f"{tag}_soc": race["soc"][k + 1],
-                        f"{tag}_battery_temp_c": race["battery_temp_c"][k + 1]})
-        row["replay_gain_s"] = float(gain[k])
+    for k in range(max(n_rec, n_rep)):
+        sc = recorded["safety_car"] if k < n_rec else replayed["safety_car"]
+        row = {"lap": k + 1, "safety_car": bool(sc[k])}
+        for tag, race, n in (("recorded", recorded, n_rec), ("replay", replayed, n_rep)):
+            for key in _LAP_KEYS:
+                v = race[key][k] if k < n else None
+                row[f"{tag}_{key}"] = int(v) if key == "attack_mode" and v is not None else v
+            row[f"{tag}_soc"] = race["soc"][k + 1] if k < n else None
+            row[f"{tag}_battery_temp_c"] = race["battery_temp_c"][k + 1] if k < n else None
+        row["replay_gain_s"] = float(gain[k]) if k < len(gain) else None
         rows.append(row)
     return rows
 
@@ -94,14 +127,17 @@ def compare(track: Track, scenario: Scenario, recorded: dict, replayed: dict,
     """The side-by-side report (JSON-ready)."""
     recorded = with_feasibility(track, recorded)
     both = recorded["feasible"] and replayed["feasible"]
-    won = recorded["race_time_s"] - replayed["race_time_s"] if both else None
+    same_laps = len(recorded["lap_time_s"]) == len(replayed["lap_time_s"])
+    won = recorded["race_time_s"] - replayed["race_time_s"] if both and same_laps else None
     return {
         "track": track.name, "t0_c": scenario.t0_c,
         "sc_periods": [list(p) for p in scenario.sc_periods],
+        "regulations": recorded.get("regulations") or "paper",
         "bound": "clairvoyant DP of these conditions, mu_SC = 1 (least race time knowing the "
-                 "SC laps in advance)",
+                 "SC laps in advance), under the same rules",
         "recorded": _summary(recorded, dp), "replay": _summary(replayed, dp),
-        "dp": {k: dp[k] for k in ("strategy", "race_time_s", "feasible", "infeasible_reason")},
+        "dp": {**{k: dp[k] for k in ("strategy", "race_time_s", "feasible", "infeasible_reason")},
+               "laps_run": len(dp["lap_time_s"]) if dp["feasible"] else None},
         "time_won_s": won,
         "verdict": verdict(recorded, replayed, won),
         "laps": per_lap(recorded, replayed),
@@ -111,9 +147,13 @@ def compare(track: Track, scenario: Scenario, recorded: dict, replayed: dict,
 def verdict(recorded: dict, replayed: dict, won: float | None) -> str:
     """One honest line: who was faster, by how much, or who did not finish."""
     a, b = recorded.get("strategy") or "recorded", replayed.get("strategy") or "replay"
-    if won is None:
-        unfinished = [n for n, r in ((a, recorded), (b, replayed)) if not r["feasible"]]
+    unfinished = [n for n, r in ((a, recorded), (b, replayed)) if not r["feasible"]]
+    if won is None and unfinished:
         return f"not comparable on time: {' and '.join(unfinished)} did not finish"
+    if won is None:
+        n_a, n_b = len(recorded["lap_time_s"]), len(replayed["lap_time_s"])
+        return (f"{b} runs {n_b} laps, {a} {n_a}: {b} {'wins' if n_b > n_a else 'loses'} on "
+                f"distance (a timed race is won on laps, not compared on time)")
     if abs(won) < 1e-9:
         return f"{b} drives the same race time as {a}"
     return (f"{b} {'wins' if won > 0 else 'loses'} {abs(won):.3f} s against {a} "
