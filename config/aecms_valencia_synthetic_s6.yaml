@@ -6,7 +6,7 @@
 # calibrated with safety layer: on
 # date: 2026-12-14 13:20 UTC; wall time this run 137.0 s
 # track: valencia_synthetic (valencia_synthetic, data sha256 183e5b948f175673)
-# safety_sc_reserve_laps: 3, chosen after calibration: the smallest reserve (0..6) with the fewest unfinished finishable races on 60 random training races (seed 1, not a reported set): 1 of 60 at 3-6, none reaches 0 (re-swept under the green-pace distance estimate; under the nominal one it was 6, with 0): python tools/aecms_reserve_sweep.py, docs/results/aecms_presets/reserve_sweep_valencia_synthetic.json
+# safety_sc_reserve_laps: 5, chosen after calibration: the smallest reserve (0..6) with the fewest unfinished finishable races on 60 random training races (seed 1, not a reported set): 0 of 60 at 5 and 6 (31 and 30 a lap down), 1 at 3 and 4 (re-swept under the fastest-green-lap distance estimate; under the nominal one it was 6): python tools/aecms_reserve_sweep.py, docs/results/aecms_presets/reserve_sweep_valencia_synthetic.json
 # s_soc, s_t: 125 values each, C order over (soc, temp, lap): index = 25 * i_soc + 5 * i_temp + i_lap
 /**/aecms_strategist:
   ros__parameters:
@@ -22,4 +22,4 @@
     calibrated_track_fingerprint: "183e5b948f175673"
     calibrated_regulations: "s6"
     calibrated_regulations_fingerprint: "fa2e0a12a276bbef"
-    safety_sc_reserve_laps: 3
+    safety_sc_reserve_laps: 5

@@ -264,26 +264,28 @@ def test_dp_slows_down_where_the_clock_binds_and_beats_every_strategist(track, r
         assert res.log.deduction_kwh[0].sum() == 0.0  # the period ended after the cut-off
 
 
-def test_timed_distance_estimate_follows_the_leaders_green_pace(track):
-    """Laps left = remaining clock / mean green lap so far (+1); nominal before the first lap.
+def test_timed_distance_estimate_counts_on_the_fastest_green_lap(track):
+    """Laps left = remaining clock / fastest green lap so far, capped at the nominal lap (+1).
 
-    A car 5 s a lap faster than nominal runs more laps than the nominal pace says: the estimate
-    must say so as soon as its laps show it, not when the clock expires."""
+    A car that has lapped 5 s faster than nominal may do so again and run more laps than the
+    nominal pace says: the estimate must keep that lap in view (the SDP ran out of energy on the
+    lap it had not counted); a car slower than nominal is counted at the nominal lap."""
     regs = preset("s6")
-    rules = race_rules.RuleState(track, regs, 2)
+    rules = race_rules.RuleState(track, regs, 3)
     nominal_s = race_rules.nominal_lap_time_s(track)
     first = rules.laps_left_estimate()
     assert (first == race_rules.timed_laps(regs.race_duration_s, nominal_s, regs.extra_laps)).all()
-    fast_s, sc_s = nominal_s - 5.0, track.safety_car.lap_time_s
-    lap_s = np.array([fast_s, fast_s])
-    for lap in range(1, 6):  # race 1 runs lap 3 neutralised: it is not a green lap
-        neutral = np.array([False, lap == 3])
-        times = np.where(neutral, sc_s, lap_s)
-        rules.after_lap(lap, times, neutral, np.zeros(2, bool), np.zeros(2, bool))
-    np.testing.assert_allclose(rules.green_pace_s(), [fast_s, fast_s])
-    left = rules.laps_left_estimate()
-    clock = np.array([5 * fast_s, 4 * fast_s + sc_s])
-    want = np.ceil((regs.race_duration_s - clock) / fast_s - 1e-9) + regs.extra_laps
-    np.testing.assert_array_equal(left, want)
-    nominal_view = np.ceil((regs.race_duration_s - clock) / nominal_s - 1e-9) + regs.extra_laps
-    assert (left > nominal_view).any()  # the test can tell the two estimates apart
+    fast_s, slow_s, sc_s = nominal_s - 5.0, nominal_s + 3.0, track.safety_car.lap_time_s
+    clock = np.zeros(3)
+    for lap in range(1, 6):  # race 0 alternates fast and slow laps, race 1 has an SC lap 3,
+        neutral = np.array([False, lap == 3, False])  # race 2 is always slow
+        times = np.array([fast_s if lap % 2 else slow_s, sc_s if lap == 3 else fast_s, slow_s])
+        clock += times
+        rules.after_lap(lap, times, neutral, np.zeros(3, bool), np.zeros(3, bool))
+    np.testing.assert_allclose(rules.green_pace_s(), [fast_s, fast_s, nominal_s])
+    pace = np.array([fast_s, fast_s, nominal_s])
+    want = np.ceil((regs.race_duration_s - clock) / pace - 1e-9) + regs.extra_laps
+    np.testing.assert_array_equal(rules.laps_left_estimate(), want)
+    mean_s = (3 * fast_s + 2 * slow_s) / 5
+    mean_view = np.ceil((regs.race_duration_s - clock[0]) / mean_s - 1e-9) + regs.extra_laps
+    assert want[0] > mean_view  # the test tells the fastest lap from the mean

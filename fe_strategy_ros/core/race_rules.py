@@ -13,8 +13,9 @@ races have taken the flag. Model choices (docs/regulations.md):
   lap, ``extra_laps`` more laps are run (45 min + 1 lap).
 * The strategists' view of the distance (``laps_left_estimate``) is what is known so far: for a
   timed race, the remaining time divided by the leader's green pace, plus the extra laps. The
-  pace is the mean of the green laps run so far (what a timing screen shows), the track's
-  nominal green lap before the first one.
+  pace is conservative: the fastest green lap run so far, never slower than the track's nominal
+  green lap (the nominal lap before the first one). A car that can still lap that fast may run
+  the extra lap, so the strategist keeps energy for it.
 """
 
 from __future__ import annotations
@@ -170,7 +171,7 @@ class RuleState:
         self.laps_run = np.zeros(batch, dtype=np.int64)
         self.rate = deduction_rate(track, regs)
         self.nominal_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
-        self.green_s, self.green_laps = z, np.zeros(batch, dtype=np.int64)
+        self.fastest_s = np.full(batch, np.inf)  # fastest green lap so far
         self.base = base_laps(track, regs)
 
     def laps_left_estimate(self) -> np.ndarray:
@@ -188,9 +189,9 @@ class RuleState:
         return np.maximum(left, 1).astype(np.int64)
 
     def green_pace_s(self) -> np.ndarray:
-        """The leader's green lap as seen so far: the mean of the green laps run, else nominal."""
-        run = self.green_laps > 0
-        return np.where(run, self.green_s / np.maximum(self.green_laps, 1), self.nominal_s)
+        """The leader's green lap as the distance estimate counts it: the fastest green lap so far,
+        capped at the nominal lap (which it is before the first lap)."""
+        return np.minimum(self.fastest_s, self.nominal_s)
 
     def _extra_s(self) -> np.ndarray:
         """Extra Time earned so far: closed periods plus the full minutes of the running one."""
@@ -212,8 +213,7 @@ class RuleState:
         self.clock_s = np.where(active, self.clock_s + lt, self.clock_s)
         self.laps_run = np.where(active, lap, self.laps_run)
         green = active & ~neutral
-        self.green_s = np.where(green, self.green_s + lt, self.green_s)
-        self.green_laps = self.green_laps + green
+        self.fastest_s = np.where(green, np.minimum(self.fastest_s, lt), self.fastest_s)
         events = np.zeros(self.b, dtype=np.int64)
         if r.energy_rule == "per_neutralised_lap":
             events |= np.where(neutral, RuleEvent.SC_LAP_ENERGY, 0)
