@@ -165,8 +165,11 @@ def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
         study.rules_of(track, {"regulations": "s9"})
 
 
-def test_races_of_different_lengths_are_compared_on_distance():
-    """A timed race can end on another lap: per-lap rows say so and no time is 'won'."""
+def test_races_of_different_lengths_are_compared_on_distance(tmp_path):
+    """A timed race can end on another lap: per-lap rows say so, no time is 'won', and the plot
+    draws each race on its own laps (it raised "x and y must have same first dimension")."""
+    from fe_strategy_ros.io.plots import plot_races
+
     def race(laps, lap_s, feasible=True):
         return {"lap_time_s": [lap_s] * laps, "be_lap_kwh": [1.5] * laps,
                 "thermal_mode": [0.0] * laps, "attack_mode": [0] * laps,
@@ -180,3 +183,4 @@ def test_races_of_different_lengths_are_compared_on_distance():
     rep = study.compare(TRACK, SCEN, short, long_, race(30, 92.0))
     assert rep["time_won_s"] is None and "wins on distance" in rep["verdict"]
     assert rep["recorded"]["laps_vs_bound"] == -1 and "gap_to_bound_s" in rep["replay"]
+    assert plot_races({"29": short, "30": long_}, tmp_path / "r.png").stat().st_size > 0

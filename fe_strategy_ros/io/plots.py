@@ -41,9 +41,9 @@ def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Pat
     for ax, (key, label, is_state) in zip(axes.flat, panels, strict=True):
         for k in np.flatnonzero(sc):
             ax.axvspan(k + 0.5, k + 1.5, color="gold", alpha=0.25, lw=0)
-        for name, race in races.items():
+        for name, race in races.items():  # each on its own laps (a timed race may differ)
             y = np.asarray(race[key], dtype=float)
-            x = np.arange(0, laps.size + 1) if is_state else laps
+            x = np.arange(y.size) if is_state else np.arange(1, y.size + 1)
             style = "-" if is_state else "-o"
             ax.plot(x, y, style, ms=3, label=name, drawstyle="default" if is_state else
                     "steps-mid")
