@@ -184,3 +184,31 @@ def test_races_of_different_lengths_are_compared_on_distance(tmp_path):
     assert rep["time_won_s"] is None and "wins on distance" in rep["verdict"]
     assert rep["recorded"]["laps_vs_bound"] == -1 and "gap_to_bound_s" in rep["replay"]
     assert plot_races({"29": short, "30": long_}, tmp_path / "r.png").stat().st_size > 0
+
+
+def test_recorded_rules_refused_naming_the_field(tmp_path, capsys):
+    """A bag whose CarState names unknown rules, or `--graph` on rules the track file does not
+    run: exit 2 before any work, the field named, no traceback, the earlier output untouched."""
+    from dataclasses import replace
+
+    from fe_strategy_ros.core.regulations import for_track
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "replay.json").write_text("earlier good replay\n")
+    s8 = TRACK.with_changes(regulations=for_track("s8", TRACK.regulations))
+    race = simulate(s8, ScenarioBatch.from_scenarios([SCEN], 45),
+                    registry.make_strategy("baseline", s8)).race(0)
+    cases = []
+    for name, track in (("s9", s8.with_changes(regulations=replace(s8.regulations, name="s9"))),
+                        ("s8", s8)):
+        path = tmp_path / f"{name}.mcap"
+        write_race_mcap(path, track, race, strategist="baseline", track_file="marrakesh")
+        cases.append((path, "regulations = 's9'" if name == "s9" else "--graph"))
+    for path, field in cases:
+        argv = ["replay", str(path), "--track", "marrakesh", "--out", str(out), "--quiet"]
+        assert main([*argv, "--graph"]) == 2, field
+        err = capsys.readouterr().err
+        assert field in err and "Traceback" not in err, err
+        assert (out / "replay.json").read_text() == "earlier good replay\n"
+        assert sorted(p.name for p in out.iterdir()) == ["replay.json"]
