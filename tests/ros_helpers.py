@@ -119,12 +119,8 @@ def settle(node, gone: tuple[str, ...], timeout: float = 10.0) -> None:
     removing a departed peer's endpoints can deadlock in C (CI hung 8 min in
     ``rcl_node_fini`` -> ``DomainParticipant::set_listener`` while a discovery thread, in
     ``removeReaderProxyData``, waited on the participant's mutex), out of pytest-timeout's reach."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        names = {n for n, _ns in node.get_node_names_and_namespaces()}
-        if not names & set(gone):
-            return
-        time.sleep(0.05)
+    wait_for(lambda: not {n for n, _ns in node.get_node_names_and_namespaces()} & set(gone),
+             timeout, f"{', '.join(gone)} to leave the graph", period=0.05)
 
 
 def spin_until(executor, predicate, timeout: float, what: str):

@@ -53,10 +53,8 @@ def main(argv: list[str]) -> None:
     cmd = " ".join(["python tools/aecms_reserve_sweep.py", *argv])
     path = Path("docs/results/aecms_presets") / f"reserve_sweep_{name}.json"
     old = json.loads(path.read_text()) if path.exists() else {}
-    before = old.get("commands") or {p: old.get("command") for p in old.get("presets", {})}
-    presets = {**old.get("presets", {}), **out}
-    commands = {**before, **{p: cmd for p in out}}
-    write_json(path, {"commands": {p: commands.get(p) for p in presets}, "presets": presets})
+    write_json(path, {"commands": {**old.get("commands", {}), **{p: cmd for p in out}},
+                      "presets": {**old.get("presets", {}), **out}})
 
 
 if __name__ == "__main__":

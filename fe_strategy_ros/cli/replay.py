@@ -127,9 +127,8 @@ def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict) 
             print(f"fe-strategy replay: error: {err}", file=sys.stderr)
         return {"ok": False, "errors": res.errors}
     graph_laps, offline_laps = res.race["lap_time_s"], offline["lap_time_s"]
-    diff = max(abs(a - b) for a, b in zip(graph_laps, offline_laps, strict=False))
-    if len(graph_laps) != len(offline_laps):
-        diff = float("inf")  # not the same race: never reported as a small difference
+    diff = (max(abs(a - b) for a, b in zip(graph_laps, offline_laps, strict=True))
+            if len(graph_laps) == len(offline_laps) else float("inf"))  # inf: not the same race
     return {"ok": res.ok, "errors": res.errors, "race_time_s": res.race["race_time_s"],
             "feasible": res.race["feasible"], "mcap": str(out / "replay_graph.mcap"),
             "max_lap_time_diff_vs_offline_s": diff}

@@ -49,10 +49,10 @@ def conditions(track: Track, race: dict, regs: Regulations | None = None) -> Sce
     if regs.length_rule == "fixed_laps" and laps != race_rules.base_laps(track, regs):
         raise ConfigError(f"track = {track.name}: has {track.laps} laps but the recording has "
                           f"{laps}; pass the race's track (--track)")
-    if laps > race_rules.horizon_laps(track, regs):
-        raise ConfigError(f"track = {track.name}: at most {race_rules.horizon_laps(track, regs)}"
-                          f" laps under {regs.name}, but the recording has {laps}; pass the "
-                          f"race's track (--track)")
+    most = race_rules.horizon_laps(track, regs)
+    if laps > most:
+        raise ConfigError(f"track = {track.name}: at most {most} laps under {regs.name}, but "
+                          f"the recording has {laps}; pass the race's track (--track)")
     return Scenario(float(race["battery_temp_c"][0]),
                     periods_of(race["safety_car"])).validate(laps)
 
