@@ -105,17 +105,21 @@ def sanitize(track: Track, cmd: Command, batch: int) -> tuple[Command, np.ndarra
     return Command(be_c, tm_c, am), flags
 
 
-def lap_dynamics(track: Track, be_lap_kwh, thermal_mode, attack_on):
+def lap_dynamics(track: Track, be_lap_kwh, thermal_mode, attack_on, energy_mult=1.0,
+                 heat_mult=1.0):
     """Eq. 1-2 and the lap time of Table 1 for racing (non-SC) laps.
 
     Returns ``(d_soc, d_temp_c, lap_time_s)``; ``attack_on`` selects the AM = 2 multipliers.
+    ``energy_mult`` / ``heat_mult``: the real car's energy and heating against the model's
+    (:mod:`.car`; 1 = the model, bit for bit).
     """
     am = track.attack
     a_soc = np.where(attack_on, am.soc_mult, 1.0)
     a_t = np.where(attack_on, am.temp_mult, 1.0)
     a_time = np.where(attack_on, am.time_mult, 1.0)
-    d_soc = -a_soc * np.asarray(be_lap_kwh) / track.battery_kwh
-    d_temp = a_t * track.temp_rise_c_per_lap * track.thermal_base ** np.asarray(thermal_mode)
+    d_soc = -a_soc * np.asarray(be_lap_kwh) * energy_mult / track.battery_kwh
+    d_temp = a_t * track.temp_rise_c_per_lap * track.thermal_base ** np.asarray(thermal_mode) \
+        * heat_mult
     return d_soc, d_temp, a_time * track.lap_time(be_lap_kwh, thermal_mode)
 
 
@@ -128,12 +132,13 @@ def temp_floor_c(track: Track, state: PlantState) -> np.ndarray:
 
 
 def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0,
-             neutral: tuple | None = None) -> LapResult:
+             neutral: tuple | None = None, car=None) -> LapResult:
     """Drive lap ``state.lap + 1`` with ``cmd``; ``sc_lap`` marks races where the SC is out.
 
     ``weight`` is mu_SC(k) of eq. 3 for this lap (only the weighted cost uses it).
     ``neutral = (energy_kwh, lap_time_s)`` replaces the track's SC lap (the regulations' SC or
     FCY lap, :mod:`.race_rules`); ``None`` = the paper's SC lap.
+    ``car``: the real car's :class:`~.car.LapDisturbance` for this lap (``None``: the model).
     """
     b = state.batch
     lap = state.lap + 1
@@ -143,11 +148,20 @@ def lap_step(track: Track, state: PlantState, cmd: Command, sc_lap, weight=1.0,
                                                    state.am_used, clean.attack_mode, sc)
     flags |= np.where(corrected & ~sc, CommandFlag.AM_CORRECTED, 0)
     flags |= np.where(sc, CommandFlag.SAFETY_CAR, 0)
-    d_soc, d_temp, t_lap = lap_dynamics(track, clean.be_lap_kwh, clean.thermal_mode, am == 2)
     scm = track.safety_car
     sc_e, sc_t = (scm.energy_kwh_per_lap, scm.lap_time_s) if neutral is None else neutral
+    cool = scm.cooling_c_per_lap
+    if car is None:
+        d_soc, d_temp, t_lap = lap_dynamics(track, clean.be_lap_kwh, clean.thermal_mode, am == 2)
+    else:
+        d_soc, d_temp, t_lap = lap_dynamics(track, clean.be_lap_kwh, clean.thermal_mode, am == 2,
+                                            car.energy_mult, car.heat_mult)
+        t_lap = t_lap + car.lap_time_add_s
+        # the driving part of a neutralised lap differs; the rules' deduction does not
+        sc_e = sc_e + scm.drive_energy_kwh_per_lap * (car.sc_energy_mult - 1.0)
+        cool = cool * car.sc_cool_mult
     d_soc = np.where(sc, -np.asarray(sc_e) / track.battery_kwh, d_soc)
-    d_temp = np.where(sc, -scm.cooling_c_per_lap, d_temp)
+    d_temp = np.where(sc, -cool, d_temp)
     t_lap = np.where(sc, sc_t, t_lap)
     new = replace(
         state, lap=lap, soc=state.soc + d_soc,

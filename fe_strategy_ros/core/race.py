@@ -3,19 +3,15 @@ race simulation (scenarios x strategy -> per-lap arrays)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.plant import (
-    Command,
-    PlantState,
-    end_of_race_check,
-    initial_state,
-    lap_step,
-)
+from fe_strategy_ros.core import record
+from fe_strategy_ros.core.car import CarRealisation
+from fe_strategy_ros.core.lap import RaceRun
+from fe_strategy_ros.core.plant import Command, PlantState, end_of_race_check
 from fe_strategy_ros.core.regulations import Regulations, RuleEvent
 from fe_strategy_ros.core.scenarios import ScenarioBatch
 from fe_strategy_ros.core.track import Track
@@ -54,42 +50,38 @@ class Strategy(Protocol):
     def decide(self, track: Track, obs: Observation) -> Command: ...
 
 
-@dataclass
 class RaceLog:
-    """Per-lap arrays ``[batch, laps]`` (states ``[batch, laps + 1]``, index 0 = grid)."""
+    """A batch of races as run: every series of :mod:`.record` ``[batch, horizon (+ 1)]``
+    (state index 0 = the grid), and per race the totals, feasibility and laps run.
 
-    be_lap_kwh: np.ndarray
-    thermal_mode: np.ndarray
-    attack_mode: np.ndarray
-    lap_time_s: np.ndarray
-    soc: np.ndarray
-    battery_temp_c: np.ndarray
-    safety_car: np.ndarray
-    flags: np.ndarray
-    race_time_s: np.ndarray
-    weighted_cost_s: np.ndarray
-    feasible: np.ndarray
-    reasons: list[str]
-    strategy: str = ""
-    #: per lap, the strategy's ``explain`` dict (``simulate(..., explain=True)``), else None
-    explanations: list[dict] | None = None
-    laps_run: np.ndarray | None = None  # [batch] laps each race ran (its flag lap)
-    deduction_kwh: np.ndarray | None = None  # [batch, laps] energy the rules took after a lap
-    rule_events: np.ndarray | None = None  # [batch, laps] RuleEvent bits per lap
-    fcy: np.ndarray | None = None  # [batch, laps] laps under FCY (a subset of safety_car)
-    regulations: str = "paper"
-    extra: dict = field(default_factory=dict)  # [batch] arrays: added time, clock, ...
+    The series are attributes too (``log.soc``); ``flags`` and ``fcy`` are the short names of
+    ``command_flags`` and ``full_course_yellow``.
+    """
 
-    def __post_init__(self):
-        b, n = self.lap_time_s.shape
-        if self.laps_run is None:
-            self.laps_run = np.full(b, n, dtype=np.int64)
-        if self.deduction_kwh is None:
-            self.deduction_kwh = np.zeros((b, n))
-        if self.rule_events is None:
-            self.rule_events = np.zeros((b, n), dtype=np.int64)
-        if self.fcy is None:
-            self.fcy = np.zeros((b, n), dtype=bool)
+    _ALIASES = {"flags": "command_flags", "fcy": "full_course_yellow"}
+
+    def __init__(self, series: dict[str, np.ndarray], race_time_s, weighted_cost_s, feasible,
+                 reasons: list[str], strategy: str = "", explanations: list[dict] | None = None,
+                 laps_run=None, regulations: str = "paper", extra: dict | None = None,
+                 car: dict | None = None):
+        self.series = series
+        self.race_time_s, self.weighted_cost_s = race_time_s, weighted_cost_s
+        self.feasible, self.reasons, self.strategy = feasible, reasons, strategy
+        #: per lap, the strategy's ``explain`` dict (``simulate(..., explain=True)``), else None
+        self.explanations = explanations
+        b, n = series["lap_time_s"].shape
+        self.laps_run = np.full(b, n, dtype=np.int64) if laps_run is None else laps_run
+        self.regulations = regulations
+        self.extra = extra or {}  # [batch] arrays: added time, clock, ...
+        #: the real car: its profile name and per-race truths (``None``: the model itself)
+        self.car = car
+
+    def __getattr__(self, name: str):
+        series = self.__dict__.get("series", {})
+        key = self._ALIASES.get(name, name)
+        if key in series:
+            return series[key]
+        raise AttributeError(name)
 
     @property
     def batch(self) -> int:
@@ -98,9 +90,9 @@ class RaceLog:
     def race(self, i: int = 0) -> dict:
         """One race as the JSON dict of ``fe-strategy simulate --json`` (its laps only)."""
         n = int(self.laps_run[i])
-        ded = self.deduction_kwh[i, :n]
-        ev = self.rule_events[i, :n]
-        return {
+        ded = self.series["deduction_kwh"][i, :n]
+        ev = self.series["rule_events"][i, :n]
+        out = {
             "strategy": self.strategy,
             "regulations": self.regulations,
             "laps_run": n,
@@ -111,24 +103,19 @@ class RaceLog:
                            for k in range(n) if ev[k] & ENERGY_EVENTS],
             "rule_log": [{"after_lap": k + 1, "events": int(ev[k]),
                           "why": RuleEvent.describe(ev[k])} for k in range(n) if ev[k]],
-            "rule_events": [int(x) for x in ev],
-            "full_course_yellow": [bool(x) for x in self.fcy[i, :n]],
             **{k: float(v[i]) for k, v in self.extra.items()},
             "race_time_s": float(self.race_time_s[i]),
             "weighted_cost_s": float(self.weighted_cost_s[i]),
             "feasible": bool(self.feasible[i]),
             "infeasible_reason": self.reasons[i],
-            "be_lap_kwh": self.be_lap_kwh[i, :n].tolist(),
-            "thermal_mode": self.thermal_mode[i, :n].tolist(),
-            "attack_mode": [int(x) for x in self.attack_mode[i, :n]],
-            "lap_time_s": self.lap_time_s[i, :n].tolist(),
-            "soc": self.soc[i, :n + 1].tolist(),
-            "battery_temp_c": self.battery_temp_c[i, :n + 1].tolist(),
-            "safety_car": [bool(x) for x in self.safety_car[i, :n]],
-            "command_flags": [int(x) for x in self.flags[i, :n]],
-            **({"reasons": [_one(e, i) for e in self.explanations]}
-               if self.explanations is not None else {}),
+            **record.race_series(self.series, i, n),
         }
+        if self.car is not None:
+            out["car"] = {k: (v if isinstance(v, str) else float(np.asarray(v)[i]))
+                          for k, v in self.car.items()}
+        if self.explanations is not None:
+            out["reasons"] = [_one(e, i) for e in self.explanations[:n]]
+        return out
 
 
 def _one(explained: dict, i: int) -> dict:
@@ -142,115 +129,79 @@ def _one(explained: dict, i: int) -> dict:
 
 
 def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
-             explain: bool = False, regulations: Regulations | None = None) -> RaceLog:
+             explain: bool = False, regulations: Regulations | None = None,
+             car: CarRealisation | None = None) -> RaceLog:
     """Run every scenario of the batch to the flag under ``strategy`` (closed loop).
 
-    ``explain``: also keep, per lap, what the strategy was trading (its ``explain(track, obs,
-    cmd)``, issue 11) in ``RaceLog.explanations`` (the paper's rules only).
     ``regulations`` (default: the track's) decide where each race ends and what a
-    neutralisation costs; the paper's rules run the original fixed-lap loop unchanged.
+    neutralisation costs (:class:`.lap.RaceRun`); the arrays are as long as the longest
+    possible race, a race past its flag is frozen. ``car``: the real car of each race
+    (:mod:`.car`; ``None``: the model itself); the strategy sees what the car reports.
+    ``explain``: also keep, per lap, what the strategy was trading (its ``explain(track, obs,
+    cmd)``) in ``RaceLog.explanations``.
     """
     regs = regulations or track.regulations
-    if not regs.is_paper or scenarios.fcy is not None:
-        return simulate_regulated(track, scenarios, strategy, regs)
+    if regs.is_paper and scenarios.fcy is None and scenarios.sc.shape != (scenarios.batch,
+                                                                           track.laps):
+        raise ValueError(f"scenario SC mask has shape {scenarios.sc.shape}, expected "
+                         f"{(scenarios.batch, track.laps)}")
+    run = RaceRun(track, regs, scenarios.sc, scenarios.fcy, scenarios.t0_c, car)
     why = [] if explain and hasattr(strategy, "explain") else None
-    n, b = track.laps, scenarios.batch
-    if scenarios.sc.shape != (b, n):
-        raise ValueError(f"scenario SC mask has shape {scenarios.sc.shape}, expected {(b, n)}")
-    weights = scenarios.weights(track.safety_car.weight_before)
-    state = initial_state(track, scenarios.t0_c)
-    log = {k: np.zeros((b, n)) for k in ("be", "tm", "lt")}
-    am = np.zeros((b, n), dtype=np.int64)
-    flags = np.zeros((b, n), dtype=np.int64)
-    soc = np.zeros((b, n + 1))
-    temp = np.zeros((b, n + 1))
-    soc[:, 0], temp[:, 0] = state.soc, state.battery_temp_c
-    for k in range(n):
-        obs = Observation(lap=k + 1, total_laps=n, state=state, sc_now=scenarios.sc[:, k])
+    h, b = run.horizon, run.batch
+    log = record.empty(b, h)
+    state = run.state
+    _log_state(log, run, state, 0)
+    for k in range(h):
+        if run.done().all():
+            break
+        obs = Observation(lap=k + 1, total_laps=run.total_laps(k), state=run.reported(state),
+                          sc_now=run.neutral[:, k])
         cmd = strategy.decide(track, obs)
         if why is not None:
             why.append(strategy.explain(track, obs, cmd))
-        res = lap_step(track, state, cmd, scenarios.sc[:, k], weights[:, k])
-        state = res.state
-        log["be"][:, k], log["tm"][:, k] = res.applied.be_lap_kwh, res.applied.thermal_mode
-        am[:, k], log["lt"][:, k], flags[:, k] = res.applied.attack_mode, res.lap_time_s, res.flags
-        soc[:, k + 1], temp[:, k + 1] = state.soc, state.battery_temp_c
+        lap = run.step(state, cmd, k)
+        state = lap.result.state
+        _log_lap(log, run, lap, k)
+        _log_state(log, run, state, k + 1)
     feasible, reasons = end_of_race_check(track, state.soc, state.battery_temp_c)
-    # the paper's deduction is part of each SC lap's energy: logged, not applied again
-    ded = scenarios.sc * track.safety_car.deduction_kwh_per_min * track.safety_car.lap_time_s / 60
-    ev = np.where(scenarios.sc, int(RuleEvent.SC_LAP_ENERGY), 0)
-    return RaceLog(log["be"], log["tm"], am, log["lt"], soc, temp, scenarios.sc.copy(), flags,
-                   state.race_time_s, state.weighted_cost_s, feasible, reasons,
-                   getattr(strategy, "name", type(strategy).__name__), why,
-                   deduction_kwh=ded, rule_events=ev)
+    unfinished = ~run.done()
+    for i in np.flatnonzero(unfinished):
+        reasons[i] = (reasons[i] + "; " if reasons[i] else "") + "race did not reach the flag"
+    extra = None if run.fixed_paper else {"extra_time_s": run.rules.added_s,
+                                          "race_clock_s": run.rules.clock_s}
+    truths = None if car is None else {"profile": car.profile, "energy_bias": car.energy_bias,
+                                       "heat_bias": car.heat_bias,
+                                       "lap_time_offset_s": car.lap_time_offset_s}
+    return RaceLog(log, state.race_time_s, state.weighted_cost_s, feasible & ~unfinished, reasons,
+                   getattr(strategy, "name", type(strategy).__name__), why, run.rules.laps_run,
+                   regs.name, extra, truths)
+
+
+def _log_state(log: dict, run: RaceRun, state: PlantState, k: int) -> None:
+    seen = run.reported(state)
+    log["soc"][:, k], log["battery_temp_c"][:, k] = state.soc, state.battery_temp_c
+    log["soc_reported"][:, k] = seen.soc
+    log["battery_temp_reported_c"][:, k] = seen.battery_temp_c
+
+
+def _log_lap(log: dict, run: RaceRun, lap, k: int) -> None:
+    res, on = lap.result, lap.active
+    log["be_lap_kwh"][:, k] = np.where(on, res.applied.be_lap_kwh, 0.0)
+    log["thermal_mode"][:, k] = np.where(on, res.applied.thermal_mode, 0.0)
+    log["attack_mode"][:, k] = np.where(on, res.applied.attack_mode, 0)
+    log["lap_time_s"][:, k] = np.where(on, res.lap_time_s, 0.0)
+    log["command_flags"][:, k] = np.where(on, res.flags, 0)
+    log["rule_events"][:, k] = np.where(on, lap.events, 0)
+    log["deduction_kwh"][:, k] = lap.deduction_kwh
+    log["energy_drawn_kwh"][:, k] = np.where(on, lap.energy_drawn_kwh, 0.0)
+    log["safety_car"][:, k] = run.neutral[:, k]
+    log["full_course_yellow"][:, k] = run.fcy[:, k]
 
 
 def simulate_regulated(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
                        regs: Regulations) -> RaceLog:
-    """The closed loop under any regulations: arrays as long as the longest possible race
-    (:func:`.race_rules.horizon_laps`); a race that has taken the flag is frozen (masked)."""
-    h, b = race_rules.horizon_laps(track, regs), scenarios.batch
-    sc, fcy = _pad(scenarios.sc, h), _pad(scenarios.fcy_or_none, h)
-    neutral = sc | fcy
-    rules = race_rules.RuleState(track, regs, b)
-    state = initial_state(track, scenarios.t0_c)
-    log = {k: np.zeros((b, h)) for k in ("be", "tm", "lt", "ded")}
-    ints = {k: np.zeros((b, h), dtype=np.int64) for k in ("am", "flags", "ev")}
-    soc, temp = np.zeros((b, h + 1)), np.zeros((b, h + 1))
-    soc[:, 0], temp[:, 0] = state.soc, state.battery_temp_c
-    n_e = race_rules.neutral_lap_energy_kwh(track, regs, fcy)
-    n_t = race_rules.neutral_lap_time_s(track, regs, fcy)
-    drive_kwh = track.safety_car.drive_energy_kwh_per_lap
-    for k in range(h):
-        active = ~rules.done
-        if not active.any():
-            break
-        left = rules.laps_left_estimate()
-        obs = Observation(lap=k + 1, total_laps=k + left, state=state, sc_now=neutral[:, k])
-        res = lap_step(track, state, strategy.decide(track, obs), neutral[:, k], 1.0,
-                       (n_e[:, k], n_t[:, k]))
-        nxt = neutral[:, k + 1] if k + 1 < h else np.zeros(b, bool)
-        ded, ev = rules.after_lap(k + 1, res.lap_time_s, neutral[:, k], fcy[:, k], nxt)
-        new = replace(res.state, soc=res.state.soc - ded / track.battery_kwh,
-                      energy_used_kwh=res.state.energy_used_kwh + ded)
-        state = _freeze(state, new, active)
-        paper_part = np.where(neutral[:, k], n_e[:, k] - drive_kwh, 0.0)  # drawn with the lap
-        _log_lap(log, ints, k, res, ded + paper_part, ev, active)
-        soc[:, k + 1], temp[:, k + 1] = state.soc, state.battery_temp_c
-    feasible, reasons = end_of_race_check(track, state.soc, state.battery_temp_c)
-    unfinished = ~rules.done
-    for i in np.flatnonzero(unfinished):
-        reasons[i] = (reasons[i] + "; " if reasons[i] else "") + "race did not reach the flag"
-    return RaceLog(log["be"], log["tm"], ints["am"], log["lt"], soc, temp, neutral, ints["flags"],
-                   state.race_time_s, state.race_time_s, feasible & ~unfinished, reasons,
-                   getattr(strategy, "name", type(strategy).__name__), None, rules.laps_run,
-                   log["ded"], ints["ev"], fcy, regs.name,
-                   {"extra_time_s": rules.added_s, "race_clock_s": rules.clock_s})
-
-
-def _pad(mask: np.ndarray, h: int) -> np.ndarray:
-    b, n = mask.shape
-    if n >= h:
-        return mask[:, :h].copy()
-    return np.concatenate([mask, np.zeros((b, h - n), dtype=bool)], axis=1)
-
-
-def _freeze(old: PlantState, new: PlantState, active: np.ndarray) -> PlantState:
-    """``new`` for the races still running, ``old`` for those past the flag."""
-    fields = {f: np.where(active, getattr(new, f), getattr(old, f))
-              for f in ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
-                        "am_last", "race_time_s", "weighted_cost_s", "energy_used_kwh")}
-    return PlantState(lap=new.lap, **fields)
-
-
-def _log_lap(log, ints, k, res, ded, ev, active) -> None:
-    log["be"][:, k] = np.where(active, res.applied.be_lap_kwh, 0.0)
-    log["tm"][:, k] = np.where(active, res.applied.thermal_mode, 0.0)
-    log["lt"][:, k] = np.where(active, res.lap_time_s, 0.0)
-    log["ded"][:, k] = ded
-    ints["am"][:, k] = np.where(active, res.applied.attack_mode, 0)
-    ints["flags"][:, k] = np.where(active, res.flags, 0)
-    ints["ev"][:, k] = np.where(active, ev, 0)
+    """:func:`simulate` under ``regs`` (kept for its callers: there is one loop)."""
+    return simulate(track, scenarios, strategy, regulations=regs)
 
 
 class OpenLoopStrategy:

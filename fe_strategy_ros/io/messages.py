@@ -8,6 +8,7 @@ Topic names are relative (``car_state``, not ``/car_state``) so namespaces and r
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from fe_strategy_msgs.msg import CarState, RaceResult, StrategyCommand, StrategyReason
@@ -15,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from fe_strategy_ros.core import attack, plant, race_rules
+from fe_strategy_ros.core import attack, plant, race_rules, record
 from fe_strategy_ros.core.plant import Command, CommandFlag, PlantState
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.regulations import RuleEvent
@@ -25,6 +26,9 @@ CAR_STATE = "car_state"
 STRATEGY_COMMAND = "strategy_command"
 SAFETY_CAR = "safety_car"
 RACE_RESULT = "race_result"
+#: the simulator's truth of a real car (what the plant keeps; car_state is what the car reports).
+#: Strategists never subscribe to it; the recorder and the live view do.
+GROUND_TRUTH = "ground_truth/car_state"
 CLOCK = "/clock"
 
 #: Latched state: a late joiner gets the last value at once (nav2 style).
@@ -52,6 +56,7 @@ GRAPH_TOPICS = {
     STRATEGY_COMMAND: (StrategyCommand, COMMAND_QOS),
     SAFETY_CAR: (Bool, LATCHED_QOS),
     RACE_RESULT: (RaceResult, LATCHED_QOS),
+    GROUND_TRUTH: (CarState, LATCHED_QOS),
     CLOCK: (Clock, CLOCK_QOS),
 }
 
@@ -228,10 +233,25 @@ def flag_note(flags: int, lap: int, requested: Command | None, applied: Command,
     return "; ".join(parts)
 
 
+def _disturbed(race: dict) -> bool:
+    """Did the car of ``race`` report anything else than the truth (a real car)?"""
+    if (race.get("car") or {}).get("profile", "exact") != "exact":
+        return True
+    return (race.get("soc_reported", race["soc"]) != race["soc"]
+            or race.get("battery_temp_reported_c", race["battery_temp_c"])
+            != race["battery_temp_c"])
+
+
 def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
-    """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)]."""
+    """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)].
+
+    ``car_state`` carries what the car reported; a race of a real car (reports that differ
+    from the truth) also has the truth on :data:`GROUND_TRUTH`."""
     n = len(race["lap_time_s"])
     soc, temp = np.asarray(race["soc"], float), np.asarray(race["battery_temp_c"], float)
+    soc_rep = np.asarray(race.get("soc_reported", soc), float)
+    temp_rep = np.asarray(race.get("battery_temp_reported_c", temp), float)
+    truth = _disturbed(race)
     am = np.asarray(race["attack_mode"], dtype=np.int64)
     sc = np.asarray(race["safety_car"], dtype=bool)
     flags = race.get("command_flags") or [0] * n
@@ -251,6 +271,9 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
             state = plant.PlantState(k, soc[k:k + 1], temp[k:k + 1], temp[:1], phase, used,
                                      am[k - 1:k], times[k:k + 1], times[k:k + 1],
                                      (soc[:1] - soc[k:k + 1]) * track.battery_kwh)
+        seen = replace(state, soc=soc_rep[k:k + 1], battery_temp_c=temp_rep[k:k + 1],
+                       energy_used_kwh=state.energy_used_kwh
+                       - (soc_rep[k:k + 1] - soc[k:k + 1]) * track.battery_kwh)
         stamp = t0_ns + int(round(times[k] * 1e9))
         applied = None
         if k:
@@ -262,11 +285,13 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
                 applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp, why), cmd_stamp))
         sc_next = bool(sc[k]) if k < n else False
         out.append((SAFETY_CAR, Bool(data=sc_next), stamp))
-        out.append((CAR_STATE, state_to_msg(
-            track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
-            lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0, applied=applied,
-            flags=int(flags[k - 1]) if k else 0, total_laps=n,
-            energy_deducted_kwh=float(deducted[k])), stamp))
+        common = dict(stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
+                      lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0,
+                      applied=applied, flags=int(flags[k - 1]) if k else 0, total_laps=n,
+                      energy_deducted_kwh=float(deducted[k]))
+        out.append((CAR_STATE, state_to_msg(track, seen, **common), stamp))
+        if truth:
+            out.append((GROUND_TRUTH, state_to_msg(track, state, **common), stamp))
     res = RaceResult(total_laps=n, race_time_s=float(race["race_time_s"]),
                      weighted_cost_s=float(race.get("weighted_cost_s", race["race_time_s"])),
                      feasible=bool(race["feasible"]),
@@ -285,10 +310,12 @@ def race_from_messages(messages, require_result: bool = True) -> dict:
     incomplete. ``require_result=False`` also takes a recording of car_state alone (e.g.
     telemetry from elsewhere): race time from the last state, ``feasible`` None (unknown here),
     no commands."""
-    states, commands, result = {}, {}, None
+    states, truths, commands, result = {}, {}, {}, None
     for topic, msg, _t in messages:
         name = topic.rsplit("/", 1)[-1]
-        if name == "car_state":
+        if name == "car_state" and topic.rstrip("/").endswith(GROUND_TRUTH):
+            truths[int(msg.lap_completed)] = msg
+        elif name == "car_state":
             states[int(msg.lap_completed)] = msg
         elif name == "strategy_command":
             commands[int(msg.lap)] = msg  # the last one for a lap is the one that counted
@@ -313,17 +340,21 @@ def race_from_messages(messages, require_result: bool = True) -> dict:
                  "weighted_cost_s": float(result.weighted_cost_s),
                  "feasible": bool(result.feasible),
                  "infeasible_reason": str(result.infeasible_reason)}
+    # every recorded series of the race record (core.record): reported values from car_state,
+    # the truth from the ground-truth topic (a recording without it: the reports are all we know)
+    seen = [states[k] for k in range(n + 1)]
+    real = [truths.get(k, states[k]) for k in range(n + 1)]
+    series = {}
+    for s in record.SERIES:
+        if s.msg is None:
+            continue
+        src = real if s.truth else seen
+        rows = src[1:] if s.per == record.LAP else src
+        series[s.name] = s.to_json(getattr(m, s.msg) for m in rows)
     return {
         "strategy": max(set(names), key=names.count) if names else "",
         **total,
-        "be_lap_kwh": [float(s.last_be_lap_kwh) for s in laps],
-        "thermal_mode": [float(s.last_thermal_mode) for s in laps],
-        "attack_mode": [int(s.am_state) for s in laps],
-        "lap_time_s": [float(s.last_lap_time_s) for s in laps],
-        "soc": [float(states[k].soc) for k in range(n + 1)],
-        "battery_temp_c": [float(states[k].battery_temp_c) for k in range(n + 1)],
-        "safety_car": [bool(s.safety_car_last_lap) for s in laps],
-        "command_flags": [int(s.command_flags) for s in laps],
+        **series,
         "fallback_laps": fallback,
         "decision_time_s": [None if k in fallback or k not in commands
                             else float(commands[k].decision_time_s) for k in range(1, n + 1)],

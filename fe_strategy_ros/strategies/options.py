@@ -83,28 +83,53 @@ class Option:
         return value
 
 
+#: options every strategist has: how it copes with a car that is not its model
+#: (:mod:`fe_strategy_ros.strategies.car_learner`); the registry applies them, not the builder
+CAR_OPTIONS: tuple[Option, ...] = (
+    Option("learn_car", "bool", True,
+           "learn the real car's energy and heating biases from what it reports and keep a "
+           "margin to the flag sized from what is still unknown (false: trust the model)"),
+    Option("finish_risk", "float", 1e-3,
+           "accepted chance of running the battery flat or past T_max because the car is not "
+           "the model (the margin's chance constraint)", lo=1e-6, hi=0.2),
+)
+CAR_OPTION_NAMES = tuple(o.name for o in CAR_OPTIONS)
+
+
 @dataclass(frozen=True)
 class Builder:
-    """A strategist: its registry name, options, and ``build(track, **options) -> Strategy``."""
+    """A strategist: its registry name, options, and ``build(track, **options) -> Strategy``.
+
+    ``all_options`` are its own options and the :data:`CAR_OPTIONS` every strategist has."""
 
     name: str
     options: tuple[Option, ...]
     build: Callable[..., Any]
     description: str = ""
 
+    @property
+    def all_options(self) -> tuple[Option, ...]:
+        return self.options + CAR_OPTIONS
+
     def option(self, name: str) -> Option:
-        for o in self.options:
+        for o in self.all_options:
             if o.name == name:
                 return o
         raise ConfigError(f"{self.name}.{name}: unknown option, expected one of "
-                          f"{', '.join(o.name for o in self.options) or '(none)'}")
+                          f"{', '.join(o.name for o in self.all_options)}")
 
     def validate(self, given: Mapping[str, Any]) -> dict[str, Any]:
-        """Every option with its default, ``given`` checked and applied."""
-        values = {o.name: o.default for o in self.options}
+        """Every option of the builder with its default, ``given`` checked and applied (the
+        :data:`CAR_OPTIONS` are checked here too, and left out: see :meth:`split`)."""
+        return self.split(given)[0]
+
+    def split(self, given: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``(builder options, car options)``, each with its defaults, ``given`` checked."""
+        values = {o.name: o.default for o in self.all_options}
         for key, value in given.items():
             values[key] = self.option(key).check(value, f"{self.name}.{key}")
-        return values
+        car = {k: values.pop(k) for k in CAR_OPTION_NAMES}
+        return values, car
 
     def make(self, track: Track, **given: Any):
         return self.build(track, **self.validate(given))

@@ -51,17 +51,32 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     """
     b = builder(name)
     regs = regulations or track.regulations
+    own, car = b.split(options)
+    return with_car_learning(_build(b, track, regs, own), **car)
+
+
+def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-3):
+    """``strategy`` as it copes with a real car: learning it, with a margin (the default), or
+    trusting the model (``learn_car=False``)."""
+    if not learn_car:
+        return strategy
+    from fe_strategy_ros.strategies.car_learner import CarLearner
+
+    return CarLearner(strategy, finish_risk)
+
+
+def _build(b, track: Track, regs: Regulations, options: dict[str, Any]):
     accepted = inspect.signature(b.build).parameters
     if regs.is_paper:
         extra = {"regulations": regs} if "regulations" in accepted else {}
-        return b.build(track, **b.validate(options), **extra)
+        return b.build(track, **options, **extra)
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
     context = {"regulations": regs, "binding_track": track,
                "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs)}
     extra = {k: v for k, v in context.items() if k in accepted}
-    inner = b.build(plan, **b.validate(options), **extra)
+    inner = b.build(plan, **options, **extra)
     wrapped = PlanningFrameStrategy(inner, plan)
     wrapped.warnings = list(getattr(inner, "warnings", []))
     return wrapped

@@ -16,17 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_strategy_ros.core.plant import Command, PlantState
+from fe_strategy_ros.core.lap import take_state
+from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation, Strategy
 from fe_strategy_ros.core.track import Track
-
-_STATE_FIELDS = ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
-                 "am_last", "race_time_s", "weighted_cost_s", "energy_used_kwh")
-
-
-def take_state(state: PlantState, idx: np.ndarray, lap: int) -> PlantState:
-    """The races ``idx`` of a batched state, as after ``lap`` laps."""
-    return PlantState(lap=lap, **{f: getattr(state, f)[idx] for f in _STATE_FIELDS})
 
 
 class PlanningFrameStrategy:

@@ -16,4 +16,10 @@ float64 runner_up_be_lap_kwh  # the best command not chosen: another attack-mode
 float64 runner_up_thermal_mode  # its thermal mode, 0..3 (dimensionless)
 uint8 runner_up_attack_mode   # its attack mode (AM_ constants of StrategyCommand), NO_RUNNER_UP if none
 float64 runner_up_cost        # its cost; runner_up_cost - cost = what the choice gained
+float64 energy_bias_est       # learnt energy bias m of the real car: it draws (1 + m) x the model's energy (0 = the model), dimensionless
+float64 energy_bias_sd        # standard deviation of energy_bias_est, dimensionless
+float64 heat_bias_est         # learnt heating bias h: the battery heats (1 + h) x eq. 2's rise, dimensionless
+float64 heat_bias_sd          # standard deviation of heat_bias_est, dimensionless
+float64 car_energy_margin_kwh # energy kept to the flag for what is still unknown of the car (a chance constraint on finishing), kWh
+float64 car_thermal_margin_c  # temperature kept below T_max for what is still unknown of the car, degC
 string note                   # the trade in one line, for people

@@ -1,0 +1,216 @@
+"""Learn the real car online and keep a margin to the flag sized from what is still unknown.
+
+Any strategist plans with the model of eq. 1-2. :class:`CarLearner` wraps one and, lap by lap,
+estimates from what the car reports how the car differs from that model, then hands the inner
+strategist the state *in the model's units*, less a margin:
+
+* energy: a Kalman filter per race over (E, m, c): the energy really used E [kWh], the energy
+  bias m (the car draws (1 + m) x the model's energy) and the SOC sensor's bias c [kWh]; the
+  reading is ``battery_kwh * (1 - SOC_reported) = E + c + noise``, the grid is E = 0. A lap of
+  model energy u (a_SOC x BE) moves E by u (1 + m) with a spread u sigma_e; a neutralised lap
+  (whose energy the rules set, a restart deduction included) by its model energy with a wide
+  spread, so the filter re-anchors on the readings after it;
+* heat: the same filter over (T, h, d): temperature, heating bias (eq. 2's rise x (1 + h)) and
+  the temperature sensor's bias;
+* margin (a chance constraint): with z the one-sided normal quantile of ``finish_risk``, the
+  energy kept is z x the standard deviation of the energy the rest of the race will really draw
+  (the estimate of E, the bias over the energy still to spend, the per-lap spread of the laps to
+  go); likewise the heat margin;
+* the inner strategist sees SOC' = (E_batt - E - margin_E) / ((1 + m) E_batt) and
+  T' = T_max - (T_max - T - margin_T) / (1 + h): spending all of SOC' in the model spends the
+  real energy less the margin.
+
+The priors are what the strategist assumes of *any* car, not a profile's values. When the car
+is the model the readings agree with the prediction, the bias estimates stay at 0 and their
+uncertainty shrinks, so the margin falls lap by lap (to the last laps' spread).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from statistics import NormalDist
+
+import numpy as np
+
+from fe_strategy_ros.core.plant import Command
+from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.track import Track
+
+
+@dataclass(frozen=True)
+class CarPrior:
+    """What the learner assumes of any real car before lap 1 (standard deviations)."""
+
+    energy_bias_sd: float = 0.03  # m
+    energy_lap_sd: float = 0.01  # per lap, relative (a driver hits a target to ~1 %)
+    soc_sensor_bias_sd: float = 0.003  # SOC units
+    soc_sensor_noise_sd: float = 0.002  # SOC units, per reading
+    heat_bias_sd: float = 0.10  # h
+    heat_lap_sd: float = 0.05  # per lap, relative
+    temp_sensor_bias_sd_c: float = 0.3
+    temp_sensor_noise_sd_c: float = 0.1
+    neutral_energy_sd_kwh: float = 1.5  # a neutralised lap: the rules' energy, not the model's
+    neutral_heat_sd_c: float = 0.3
+    bias_drift_sd: float = 0.0  # per lap random walk of the biases (0: constant per race)
+
+
+class _Filter:
+    """Batched linear Kalman filter over (level, bias, sensor bias) per race."""
+
+    def __init__(self, level, level_var, bias_sd, sensor_sd, noise_sd):
+        b = level.shape[0]
+        self.x = np.zeros((b, 3))
+        self.x[:, 0] = level
+        self.p = np.zeros((b, 3, 3))
+        self.p[:, 0, 0] = level_var
+        self.p[:, 1, 1] = bias_sd ** 2
+        self.p[:, 2, 2] = sensor_sd ** 2
+        self.r = noise_sd ** 2
+
+    def predict(self, u, coupled, spread_sd, drift_sd=0.0):
+        """level += u (1 + bias) where ``coupled`` (else += u), spread ``spread_sd``."""
+        g = np.where(coupled, u, 0.0)
+        f = np.zeros_like(self.p)
+        f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
+        f[:, 0, 1] = g
+        self.x = np.einsum("bij,bj->bi", f, self.x)
+        self.x[:, 0] += u
+        q = np.zeros_like(self.p)
+        q[:, 0, 0] = np.asarray(spread_sd) ** 2
+        q[:, 1, 1] = drift_sd ** 2
+        self.p = np.einsum("bij,bjk,blk->bil", f, self.p, f) + q
+
+    def update(self, y):
+        """Reading ``y = level + sensor bias + noise``."""
+        h = np.array([1.0, 0.0, 1.0])
+        s = np.einsum("i,bij,j->b", h, self.p, h) + self.r
+        k = np.einsum("bij,j->bi", self.p, h) / s[:, None]
+        innov = y - self.x @ h
+        self.x = self.x + k * innov[:, None]
+        self.p = self.p - np.einsum("bi,j,bjk->bik", k, h, self.p)
+        self.p = 0.5 * (self.p + np.transpose(self.p, (0, 2, 1)))
+
+    @property
+    def level(self):
+        return self.x[:, 0]
+
+    @property
+    def bias(self):
+        return self.x[:, 1]
+
+    def spread_to_go(self, to_spend, lap_var):
+        """Sd of the level after spending ``to_spend`` more (model units) with per-lap variance
+        ``lap_var`` summed over the laps to go: the estimate, the bias over it, the spread."""
+        p = self.p
+        var = p[:, 0, 0] + to_spend ** 2 * p[:, 1, 1] + 2 * to_spend * p[:, 0, 1] + lap_var
+        return np.sqrt(np.maximum(var, 0.0))
+
+
+class CarLearner:
+    """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
+
+    def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None):
+        if not 0.0 < finish_risk < 0.5:
+            raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
+        self.inner, self.finish_risk = inner, float(finish_risk)
+        self.prior = prior or CarPrior()
+        self.z = NormalDist().inv_cdf(1.0 - self.finish_risk)
+        self.name = getattr(inner, "name", type(inner).__name__)
+        self.warnings = list(getattr(inner, "warnings", []))
+        self._e = self._t = None
+        self._last: tuple | None = None  # (lap, be, attack_mode request, sc) of the last decision
+        self.margins: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __getattr__(self, name):  # tables, refine, ... of the inner strategist
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    # -- learning ---------------------------------------------------------------------------
+    def _start(self, track: Track, obs: Observation) -> None:
+        pr, kwh, st = self.prior, track.battery_kwh, obs.state
+        b = st.batch
+        y = kwh * (1.0 - st.soc)
+        self._e = _Filter(np.zeros(b), 0.0, pr.energy_bias_sd, pr.soc_sensor_bias_sd * kwh,
+                          pr.soc_sensor_noise_sd * kwh)
+        self._e.update(y)
+        self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
+                          pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
+        self._t.update(st.battery_temp_c)
+
+    def _learn(self, track: Track, obs: Observation) -> None:
+        """Fold in the lap just driven: predict it from the last command, update on the report."""
+        pr, kwh, st = self.prior, track.battery_kwh, obs.state
+        _lap, be, tm, sc = self._last
+        am = track.attack
+        attack_on = st.am_last == 2
+        a_soc = np.where(attack_on, am.soc_mult, 1.0)
+        a_t = np.where(attack_on, am.temp_mult, 1.0)
+        u_e = np.where(sc, track.safety_car.energy_kwh_per_lap, a_soc * be)
+        self._e.predict(u_e, ~sc, np.where(sc, pr.neutral_energy_sd_kwh, u_e * pr.energy_lap_sd),
+                        pr.bias_drift_sd)
+        self._e.update(kwh * (1.0 - st.soc))
+        u_t = np.where(sc, -track.safety_car.cooling_c_per_lap,
+                       a_t * track.temp_rise_c_per_lap * track.thermal_base ** tm)
+        self._t.predict(u_t, ~sc, np.where(sc, pr.neutral_heat_sd_c, u_t * pr.heat_lap_sd),
+                        pr.bias_drift_sd)
+        self._t.update(st.battery_temp_c)
+
+    # -- deciding ---------------------------------------------------------------------------
+    def model_view(self, track: Track, obs: Observation) -> Observation:
+        """Learn from ``obs`` and return what the inner strategist plans on."""
+        if obs.lap == 1 or self._e is None or self._e.x.shape[0] != obs.state.batch:
+            self._start(track, obs)  # a new race (or batch): nothing learnt carries over
+        elif self._last is not None and self._last[0] == obs.lap - 1:
+            self._learn(track, obs)
+        pr, kwh, st = self.prior, track.battery_kwh, obs.state
+        laps_to_go = np.maximum(np.asarray(obs.laps_left, dtype=float), 1.0)
+        m = np.clip(self._e.bias, -0.5, 0.5)
+        left_kwh = kwh - self._e.level
+        to_spend = np.maximum(left_kwh, 0.0) / (1.0 + m)
+        lap_kwh = to_spend / laps_to_go
+        e_margin = self.z * self._e.spread_to_go(to_spend, laps_to_go * (lap_kwh
+                                                                          * pr.energy_lap_sd) ** 2)
+        soc_model = (left_kwh - e_margin) / ((1.0 + m) * kwh)
+        h = np.clip(self._t.bias, -0.5, 0.5)
+        t_max = track.battery_temp_max_c
+        headroom = t_max - self._t.level
+        heat_to_go = np.maximum(headroom, 0.0) / (1.0 + h)
+        t_margin = self.z * self._t.spread_to_go(
+            heat_to_go, laps_to_go * (heat_to_go / laps_to_go * pr.heat_lap_sd) ** 2)
+        temp_model = t_max - (headroom - t_margin) / (1.0 + h)
+        self.margins = (e_margin, t_margin)
+        seen = replace(st, soc=soc_model, battery_temp_c=temp_model,
+                       energy_used_kwh=(1.0 - soc_model) * kwh)
+        return replace(obs, state=seen)
+
+    def decide(self, track: Track, obs: Observation) -> Command:
+        view = self.model_view(track, obs)
+        cmd = self.inner.decide(track, view)
+        b = obs.state.batch
+        be = np.clip(np.broadcast_to(np.asarray(cmd.be_lap_kwh, float), (b,)),
+                     track.be_lap_min_kwh, track.be_lap_max_kwh)
+        tm = np.clip(np.broadcast_to(np.asarray(cmd.thermal_mode, float), (b,)),
+                     track.thermal_mode_min, track.thermal_mode_max)
+        be = np.where(np.isfinite(be), be, track.be_lap_min_kwh)
+        tm = np.where(np.isfinite(tm), tm, track.thermal_mode_max)
+        sc = np.broadcast_to(np.asarray(obs.sc_now, dtype=bool), (b,)).copy()
+        self._last = (obs.lap, be, tm, sc)
+        self._view = view
+        return cmd
+
+    def learnt(self) -> dict[str, np.ndarray]:
+        """Per race: the bias estimates, their standard deviations and the margins kept."""
+        e, t = self._e, self._t
+        e_margin, t_margin = self.margins
+        return {"energy_bias_est": e.bias.copy(), "energy_bias_sd": np.sqrt(e.p[:, 1, 1]),
+                "heat_bias_est": t.bias.copy(), "heat_bias_sd": np.sqrt(t.p[:, 1, 1]),
+                "car_energy_margin_kwh": e_margin.copy(), "car_thermal_margin_c": t_margin.copy()}
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
+        """The inner strategist's reasons on the model view, and what was learnt."""
+        view = getattr(self, "_view", None) or self.model_view(track, obs)
+        why = getattr(self.inner, "explain", None)
+        out = dict(why(track, view, cmd) or {}) if why else {}
+        out.update(self.learnt())
+        return out
