@@ -216,3 +216,27 @@ def plot_frontier(rows: list[dict], path, title: str) -> None:
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)
+
+
+def plot_robustness(report: dict, path) -> None:
+    """Unfinished share of the finishable races vs mean gap to the ex-post bound, one marker
+    per strategist and car case."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    markers = "osD^v<>"
+    for j, (label, res) in enumerate(report["results"].items()):
+        for name, r in res["strategists"].items():
+            ax.plot(r["mean_gap_pct"], max(r["unfinished_pct"], 1e-3), markers[j % len(markers)],
+                    label=f"{name} / {label}", ms=7)
+            ax.annotate(name, (r["mean_gap_pct"], max(r["unfinished_pct"], 1e-3)), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points")
+    ax.set_yscale("log")
+    ax.set_xlabel("mean gap to the ex-post bound over the finished races [%]")
+    ax.set_ylabel("unfinished of the finishable races [%] (0 drawn at 0.001)")
+    ax.set_title(f"{report['track']}: {report['n']} races per car, seed {report['seed']}, "
+                 f"SC law {report['sc_law']}", fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)

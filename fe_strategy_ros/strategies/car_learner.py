@@ -52,6 +52,11 @@ class CarPrior:
     neutral_energy_sd_kwh: float = 1.5  # a neutralised lap: the rules' energy, not the model's
     neutral_heat_sd_c: float = 0.3
     bias_drift_sd: float = 0.0  # per lap random walk of the biases (0: constant per race)
+    #: laps of the bias's uncertainty the margin covers: a bias error is corrected lap by lap
+    #: as it is learnt, except on the last laps (energy: BE can drop to BE_min on any lap;
+    #: heat: TM can take off at most 1 - 0.95^3 = 14 % of a lap's heating, so more laps)
+    adapt_laps_energy: int = 3
+    adapt_laps_heat: int = 10
 
 
 class _Filter:
@@ -99,8 +104,8 @@ class _Filter:
         return self.x[:, 1]
 
     def spread_to_go(self, to_spend, lap_var):
-        """Sd of the level after spending ``to_spend`` more (model units) with per-lap variance
-        ``lap_var`` summed over the laps to go: the estimate, the bias over it, the spread."""
+        """Sd of the level after spending ``to_spend`` more (model units) with a spread of
+        variance ``lap_var``: the estimate, the bias over it, the spread."""
         p = self.p
         var = p[:, 0, 0] + to_spend ** 2 * p[:, 1, 1] + 2 * to_spend * p[:, 0, 1] + lap_var
         return np.sqrt(np.maximum(var, 0.0))
@@ -137,6 +142,7 @@ class CarLearner:
         self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
                           pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
         self._t.update(st.battery_temp_c)
+        self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
 
     def _learn(self, track: Track, obs: Observation) -> None:
         """Fold in the lap just driven: predict it from the last command, update on the report."""
@@ -163,21 +169,23 @@ class CarLearner:
             self._start(track, obs)  # a new race (or batch): nothing learnt carries over
         elif self._last is not None and self._last[0] == obs.lap - 1:
             self._learn(track, obs)
+            self.bias_history.append(self._e.bias.copy())
         pr, kwh, st = self.prior, track.battery_kwh, obs.state
         laps_to_go = np.maximum(np.asarray(obs.laps_left, dtype=float), 1.0)
         m = np.clip(self._e.bias, -0.5, 0.5)
         left_kwh = kwh - self._e.level
-        to_spend = np.maximum(left_kwh, 0.0) / (1.0 + m)
-        lap_kwh = to_spend / laps_to_go
-        e_margin = self.z * self._e.spread_to_go(to_spend, laps_to_go * (lap_kwh
-                                                                          * pr.energy_lap_sd) ** 2)
+        lap_kwh = np.maximum(left_kwh, 0.0) / (1.0 + m) / laps_to_go
+        a_e = np.minimum(laps_to_go, pr.adapt_laps_energy)
+        e_margin = self.z * self._e.spread_to_go(a_e * lap_kwh,
+                                                 a_e * (lap_kwh * pr.energy_lap_sd) ** 2)
         soc_model = (left_kwh - e_margin) / ((1.0 + m) * kwh)
         h = np.clip(self._t.bias, -0.5, 0.5)
         t_max = track.battery_temp_max_c
         headroom = t_max - self._t.level
-        heat_to_go = np.maximum(headroom, 0.0) / (1.0 + h)
-        t_margin = self.z * self._t.spread_to_go(
-            heat_to_go, laps_to_go * (heat_to_go / laps_to_go * pr.heat_lap_sd) ** 2)
+        lap_heat = np.maximum(headroom, 0.0) / (1.0 + h) / laps_to_go
+        a_t = np.minimum(laps_to_go, pr.adapt_laps_heat)
+        t_margin = self.z * self._t.spread_to_go(a_t * lap_heat,
+                                                 a_t * (lap_heat * pr.heat_lap_sd) ** 2)
         temp_model = t_max - (headroom - t_margin) / (1.0 + h)
         self.margins = (e_margin, t_margin)
         seen = replace(st, soc=soc_model, battery_temp_c=temp_model,

@@ -1,0 +1,198 @@
+"""Strategists on a real car: every shipped strategist raced on disturbed cars, measured against
+the ex-post bound of the car as it really ran.
+
+Per car case (a profile of ``config/cars/``, :mod:`fe_strategy_ros.core.car`) every race gets
+its own car, drawn from ``(seed, race index)`` alone: the same car for every strategist, batch,
+worker and backend. The bound is the clairvoyant DP that knows the SC laps, the car's biases and
+every lap's disturbance, with mu_SC = 1 (:mod:`fe_strategy_ros.solvers.dp.expost`): nobody can
+beat it, and a race is *finishable* when it finishes. Every finishable race counts for every
+strategist; unfinished ones are counted (by energy and by temperature), never dropped. Gaps are
+over the races the strategist finished; ``loss_vs_exact_pct`` is the mean, over the races
+finished on both cars, of the race time lost against the same race on the exact car.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from fe_strategy_ros.core import car as car_model
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp import DPGrid
+from fe_strategy_ros.solvers.dp.expost import expost_bound
+from fe_strategy_ros.studies.backend import LocalBackend
+from fe_strategy_ros.studies.montecarlo import (
+    MC_DISTRIBUTION,
+    build_cached,
+    race_time_track,
+)
+
+#: SC laws: the Monte Carlo's own (the SDP's model of the SC) and one the strategists were not
+#: tuned on: more and longer periods (3-10 laps), an SC on lap 1 less often, most periods late.
+SC_LAWS: dict[str, ScenarioDistribution] = {
+    "mc": MC_DISTRIBUTION,
+    "long_late": ScenarioDistribution(
+        n_periods_p=(0.2, 0.4, 0.25, 0.15), p_start_lap1=0.1,
+        start_bins_p=(0.05, 0.1, 0.15, 0.3, 0.4),
+        duration_p=(0.0, 0.0, 0.15, 0.15, 0.15, 0.15, 0.1, 0.1, 0.1, 0.1)),
+}
+CHUNK = 100  # races per task
+
+
+def scenarios(track: Track, n: int, seed: int, sc_law: str = "mc") -> list[Scenario]:
+    """The study's races: ``n`` draws of the SC law (seeded)."""
+    return SC_LAWS[sc_law].sample(np.random.default_rng(seed), n, track.laps)
+
+
+def _car(profile: car_model.CarProfile, ids, track: Track, seed: int):
+    return car_model.draw(profile, ids, race_rules.horizon_laps(track, track.regulations), seed)
+
+
+def _bound_task(args) -> dict:
+    track, scen, ids, profile, seed, grid = args
+    out = expost_bound(race_time_track(track), scen, _car(profile, ids, track, seed),
+                       grid=grid)
+    return {"ids": np.asarray(ids), **out}
+
+
+def _race_task(args) -> dict:
+    track, name, options, scen, ids, profile, seed = args
+    strat = build_cached(name, track, options)
+    car = _car(profile, ids, track, seed)
+    log = simulate(track, ScenarioBatch.from_scenarios(scen, track.laps), strat, car=car)
+    n = log.laps_run
+    rows = np.arange(log.batch)
+    soc_end = log.soc[rows, n]
+    temp_end = log.battery_temp_c[rows, n]
+    est = getattr(strat, "bias_history", None)
+    at10 = (est[9] if est is not None and len(est) >= 10 else np.full(log.batch, np.nan))
+    return {"ids": np.asarray(ids), "race_time_s": log.race_time_s, "feasible": log.feasible,
+            "energy_out": soc_end < -1e-9,
+            "temp_out": temp_end > track.battery_temp_max_c + 1e-9,
+            "soc_end": soc_end, "temp_end_c": temp_end, "bias_est_lap10": at10,
+            "energy_bias": car.energy_bias}
+
+
+def _cat(out: list[dict]) -> dict:
+    order = np.argsort(np.concatenate([o["ids"] for o in out]), kind="stable")
+    return {k: np.concatenate([np.atleast_1d(o[k]) for o in out])[order] for k in out[0]}
+
+
+def _stats(track: Track, sim: dict, bound: dict, exact: dict | None) -> dict:
+    ok = bound["feasible"]
+    fin = ok & sim["feasible"]
+    gap = (sim["race_time_s"] - bound["race_time_s"]) / bound["race_time_s"] * 100.0
+    g = gap[fin]
+    n_ok = int(ok.sum())
+    out = {
+        "finishable": n_ok, "finished": int(fin.sum()),
+        "unfinished": int((ok & ~sim["feasible"]).sum()),
+        "unfinished_energy": int((ok & sim["energy_out"]).sum()),
+        "unfinished_temperature": int((ok & sim["temp_out"]).sum()),
+        "unfinished_pct": 100.0 * (ok & ~sim["feasible"]).sum() / n_ok if n_ok else float("nan"),
+        "mean_gap_pct": float(g.mean()) if g.size else float("nan"),
+        "p95_gap_pct": float(np.percentile(g, 95)) if g.size else float("nan"),
+        "margin_at_flag_kwh_mean": float(sim["soc_end"][fin].mean() * track.battery_kwh)
+        if g.size else float("nan"),
+        "thermal_margin_at_flag_c_mean": float(track.battery_temp_max_c
+                                               - sim["temp_end_c"][fin].mean())
+        if g.size else float("nan"),
+    }
+    if exact is not None:
+        both = fin & exact["feasible"]
+        loss = (sim["race_time_s"] - exact["race_time_s"]) / exact["race_time_s"] * 100.0
+        out["loss_vs_exact_pct"] = float(loss[both].mean()) if both.any() else float("nan")
+    err = (sim["bias_est_lap10"] - sim["energy_bias"]) * 100.0
+    if np.isfinite(err).any():
+        e = np.abs(err[np.isfinite(err)])
+        out["bias_error_lap10_pct"] = {"median_abs": float(np.median(e)),
+                                       "p90_abs": float(np.percentile(e, 90)),
+                                       "within_0.5": float((e <= 0.5).mean())}
+    return out
+
+
+def run_robustness(track: Track, n: int, seed: int, cars: dict[str, car_model.CarProfile],
+                   strategists: list[str], sc_law: str = "mc", grid: str | DPGrid = "paper",
+                   workers: int = 2, strategy_options: dict[str, dict] | None = None,
+                   progress: Callable | None = None, backend=None) -> dict:
+    """The whole report (JSON-ready); the same seed gives the same report on any backend."""
+    own = backend is None
+    backend = backend or LocalBackend(workers)
+    try:
+        return _run(track, n, seed, cars, strategists, sc_law, DPGrid.parse(grid),
+                    strategy_options or {}, progress, backend)
+    finally:
+        if own:
+            backend.close()
+
+
+def _tasks(scen: list[Scenario]):
+    for i in range(0, len(scen), CHUNK):
+        yield scen[i:i + CHUNK], list(range(i, min(i + CHUNK, len(scen))))
+
+
+def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, backend) -> dict:
+    t_start = time.perf_counter()
+    scen = scenarios(track, n, seed, sc_law)
+    if isinstance(backend, LocalBackend):  # forked workers inherit the built tables
+        for name in strategists:
+            build_cached(name, track, options.get(name, {}))
+    report = {"track": track.name, "n": n, "seed": seed, "sc_law": sc_law,
+              "grid": grid.as_dict(), "strategists": strategists,
+              "cars": {k: p.as_dict() for k, p in cars.items()},
+              "bound": "ex-post clairvoyant DP of each race's real car (SC laps, biases and "
+                       "every lap's disturbance known), mu_SC = 1",
+              "results": {}, "timing": {"backend": backend.describe()}}
+    sims: dict[str, dict[str, dict]] = {}
+    for label, prof in cars.items():
+        t0 = time.perf_counter()
+        tasks = list(_tasks(scen))
+        bound = _cat(backend.map(_bound_task, [(track, s, i, prof, seed, grid) for s, i in tasks],
+                                 [len(s) for s, _ in tasks], progress, f"{label}: bounds"))
+        report["timing"][f"{label}_bounds_s"] = time.perf_counter() - t0
+        res = report["results"][label] = {"finishable": int(bound["feasible"].sum()),
+                                          "strategists": {}}
+        sims[label] = {}
+        for name in strategists:
+            t1 = time.perf_counter()
+            sim = _cat(backend.map(
+                _race_task, [(track, name, options.get(name, {}), s, i, prof, seed)
+                             for s, i in tasks], [len(s) for s, _ in tasks], progress,
+                f"{label}: {name}"))
+            sims[label][name] = sim
+            exact = sims.get("exact", {}).get(name)
+            res["strategists"][name] = _stats(track, sim, bound, exact)
+            report["timing"][f"{label}_{name}_s"] = time.perf_counter() - t1
+    total = time.perf_counter() - t_start
+    report["timing"]["total_s"] = total
+    report["timing"]["races_per_s"] = n * len(cars) / total
+    return report
+
+
+def markdown_table(report: dict) -> str:
+    lines = [f"# Robustness: {report['track']}, N = {report['n']} races per car, seed "
+             f"{report['seed']}, SC law {report['sc_law']}", "",
+             f"Bound: {report['bound']}. Unfinished counts are of the finishable races (the "
+             "bound finishes them); gaps are over the races the strategist finished.", "",
+             "| car | strategist | finishable | unfinished (energy / temp.) | unfinished % | "
+             "mean gap % | p95 gap % | loss vs exact car % | margin at flag kWh | "
+             "bias error at lap 10 (median abs, %) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for label, res in report["results"].items():
+        for name, r in res["strategists"].items():
+            be = r.get("bias_error_lap10_pct", {}).get("median_abs", float("nan"))
+            lines.append(
+                f"| {label} | {name} | {r['finishable']} | {r['unfinished']} "
+                f"({r['unfinished_energy']} / {r['unfinished_temperature']}) | "
+                f"{r['unfinished_pct']:.2f} | {r['mean_gap_pct']:.3f} | {r['p95_gap_pct']:.3f} | "
+                f"{r.get('loss_vs_exact_pct', float('nan')):.3f} | "
+                f"{r['margin_at_flag_kwh_mean']:.3f} | {be:.2f} |")
+    t = report["timing"]
+    lines += ["", f"Wall time {t['total_s']:.0f} s ({t['races_per_s']:.1f} races/s per car "
+                  f"case, bound included; {t['backend']})."]
+    return "\n".join(lines) + "\n"
