@@ -47,7 +47,7 @@ class CarPrior:
     soc_sensor_noise_sd: float = 0.002  # SOC units, per reading
     heat_bias_sd: float = 0.10  # h
     heat_lap_sd: float = 0.05  # per lap, relative
-    temp_sensor_bias_sd_c: float = 0.3
+    temp_sensor_bias_sd_c: float = 0.2
     temp_sensor_noise_sd_c: float = 0.1
     neutral_energy_sd_kwh: float = 1.5  # a neutralised lap: the rules' energy, not the model's
     neutral_heat_sd_c: float = 0.3
@@ -60,10 +60,19 @@ class CarPrior:
 
 
 class _Filter:
-    """Batched linear Kalman filter over (level, bias, sensor bias) per race."""
+    """Batched linear Kalman filter over (level, bias, sensor bias) per race.
 
-    def __init__(self, level, level_var, bias_sd, sensor_sd, noise_sd):
+    The spreads it was given are scaled per race by ``alpha``, the running mean of the
+    normalised innovation squared with ``prior_weight`` pseudo-laps at 1 (covariance matching):
+    a car whose reports agree with the predictions better than assumed (the model itself) gets
+    smaller spreads lap by lap, one that surprises the filter larger ones."""
+
+    def __init__(self, level, level_var, bias_sd, sensor_sd, noise_sd, prior_weight=3.0,
+                 alpha_range=(0.01, 25.0)):
         b = level.shape[0]
+        self.alpha = np.ones(b)
+        self.w0, self.alpha_range = float(prior_weight), alpha_range
+        self.nis_sum, self.n_upd = np.zeros(b), 0
         self.x = np.zeros((b, 3))
         self.x[:, 0] = level
         self.p = np.zeros((b, 3, 3))
@@ -81,16 +90,22 @@ class _Filter:
         self.x = np.einsum("bij,bj->bi", f, self.x)
         self.x[:, 0] += u
         q = np.zeros_like(self.p)
-        q[:, 0, 0] = np.asarray(spread_sd) ** 2
+        q[:, 0, 0] = self.alpha * np.asarray(spread_sd) ** 2
         q[:, 1, 1] = drift_sd ** 2
         self.p = np.einsum("bij,bjk,blk->bil", f, self.p, f) + q
 
-    def update(self, y):
-        """Reading ``y = level + sensor bias + noise``."""
+    def update(self, y, learn_noise: bool = True):
+        """Reading ``y = level + sensor bias + noise``; ``learn_noise``: fold its surprise into
+        ``alpha`` (not for the grid reading, which only anchors the sensor)."""
         h = np.array([1.0, 0.0, 1.0])
-        s = np.einsum("i,bij,j->b", h, self.p, h) + self.r
+        s = np.einsum("i,bij,j->b", h, self.p, h) + self.alpha * self.r
         k = np.einsum("bij,j->bi", self.p, h) / s[:, None]
         innov = y - self.x @ h
+        if learn_noise:
+            self.nis_sum = self.nis_sum + innov ** 2 / s * self.alpha
+            self.n_upd += 1
+            self.alpha = np.clip((self.w0 + self.nis_sum) / (self.w0 + self.n_upd),
+                                 *self.alpha_range)
         self.x = self.x + k * innov[:, None]
         self.p = self.p - np.einsum("bi,j,bjk->bik", k, h, self.p)
         self.p = 0.5 * (self.p + np.transpose(self.p, (0, 2, 1)))
@@ -107,7 +122,8 @@ class _Filter:
         """Sd of the level after spending ``to_spend`` more (model units) with a spread of
         variance ``lap_var``: the estimate, the bias over it, the spread."""
         p = self.p
-        var = p[:, 0, 0] + to_spend ** 2 * p[:, 1, 1] + 2 * to_spend * p[:, 0, 1] + lap_var
+        var = p[:, 0, 0] + to_spend ** 2 * p[:, 1, 1] + 2 * to_spend * p[:, 0, 1] \
+            + self.alpha * lap_var
         return np.sqrt(np.maximum(var, 0.0))
 
 
@@ -138,10 +154,10 @@ class CarLearner:
         y = kwh * (1.0 - st.soc)
         self._e = _Filter(np.zeros(b), 0.0, pr.energy_bias_sd, pr.soc_sensor_bias_sd * kwh,
                           pr.soc_sensor_noise_sd * kwh)
-        self._e.update(y)
+        self._e.update(y, learn_noise=False)
         self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
                           pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
-        self._t.update(st.battery_temp_c)
+        self._t.update(st.battery_temp_c, learn_noise=False)
         self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
 
     def _learn(self, track: Track, obs: Observation) -> None:
@@ -178,14 +194,19 @@ class CarLearner:
         a_e = np.minimum(laps_to_go, pr.adapt_laps_energy)
         e_margin = self.z * self._e.spread_to_go(a_e * lap_kwh,
                                                  a_e * (lap_kwh * pr.energy_lap_sd) ** 2)
+        # never more than keeps the model's race finishable (else no plan exists at all)
+        e_room = left_kwh - (1.0 + m) * track.be_lap_min_kwh * laps_to_go
+        e_margin = np.clip(e_margin, 0.0, np.maximum(e_room, 0.0))
         soc_model = (left_kwh - e_margin) / ((1.0 + m) * kwh)
         h = np.clip(self._t.bias, -0.5, 0.5)
         t_max = track.battery_temp_max_c
         headroom = t_max - self._t.level
-        lap_heat = np.maximum(headroom, 0.0) / (1.0 + h) / laps_to_go
+        lap_heat = track.temp_rise_c_per_lap * (1.0 + h)  # a lap's heating at TM 0, learnt
         a_t = np.minimum(laps_to_go, pr.adapt_laps_heat)
-        t_margin = self.z * self._t.spread_to_go(a_t * lap_heat,
+        t_margin = self.z * self._t.spread_to_go(a_t * track.temp_rise_c_per_lap,
                                                  a_t * (lap_heat * pr.heat_lap_sd) ** 2)
+        t_room = headroom - (1.0 + h) * track.min_heating_c_per_lap * laps_to_go
+        t_margin = np.clip(t_margin, 0.0, np.maximum(t_room, 0.0))
         temp_model = t_max - (headroom - t_margin) / (1.0 + h)
         self.margins = (e_margin, t_margin)
         seen = replace(st, soc=soc_model, battery_temp_c=temp_model,
