@@ -183,10 +183,10 @@ def test_registry_factory(track, tmp_path):
     p = tmp_path / "p.yaml"
     save_params(p, EquivalenceTables.constant(0.995, 0.2), safety_layer=False)
     assert "aecms" in registry.names()
-    s = registry.make_strategy("aecms", track, params=str(p))
+    s = registry.make_strategy("aecms", track, params=str(p), learn_car=False)
     assert isinstance(s, AecmsStrategy) and not s.safety_layer
     s = registry.make_strategy("aecms", track, params=str(p), safety_layer=True)
-    assert s.safety_layer
+    assert isinstance(s.inner, AecmsStrategy) and s.safety_layer  # wrapped: it learns the car
 
 
 def test_sc_reserve_absorbs_a_late_safety_car(track):

@@ -69,7 +69,8 @@ def test_for_races_selects_the_table_of_each_race(track):
 
 @pytest.mark.parametrize("name", ["s6", "gen3"])
 def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, name):
-    """J_PSO under a preset = what make_strategy (node, CLI, studies) drives with these tables,
+    """J_PSO under a preset = what make_strategy (node, CLI, studies) drives with these tables
+    on the model's car (the PSO calibrates on the exact car, without the car learner's margin),
     race by race, plus LAP_DOWN_S per lap fewer than the clairvoyant DP."""
     regs = PRESETS[name]
     cost = SwarmCost(track, regulations=regs)
@@ -78,7 +79,7 @@ def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, 
     batch = ScenarioBatch.from_scenarios(paper_scenarios(), race_rules.horizon_laps(track, regs))
     for p in range(2):
         tables = EquivalenceTables.from_vectors(x[p], **cost.breakpoints)
-        strat = registry.make_strategy("aecms", track, regulations=regs,
+        strat = registry.make_strategy("aecms", track, regulations=regs, learn_car=False,
                                        **_table_options(tables))
         log = simulate(track, batch, strat, regulations=regs)
         expect = np.where(log.feasible, log.race_time_s
@@ -175,7 +176,7 @@ def test_reasons_under_a_timed_race_are_the_inner_strategists_in_its_planning_fr
     from fe_strategy_ros.core.race import Observation
 
     track = load_track("valencia_synthetic")
-    strat = registry.make_strategy("aecms", track)
+    strat = registry.make_strategy("aecms", track, learn_car=False)
     assert isinstance(strat, PlanningFrameStrategy)
     st = initial_state(track, np.array([26.0]))
     obs = Observation(lap=1, total_laps=np.array([29]), state=st, sc_now=np.array([False]))

@@ -2,7 +2,8 @@
 # Single entry point for development, tests and CI.
 #
 #   bash tools/dev.sh setup            install everything into .venv (idempotent; fast no-op when done)
-#   bash tools/dev.sh test [ARGS...]   ruff check, then python -m pytest -q tests ARGS...
+#   bash tools/dev.sh test [ARGS...]   ruff check, then python -m pytest -q tests ARGS... (only the
+#                                       test paths in ARGS when it names some)
 #   bash tools/dev.sh race [ARGS...]   run a race: python -m fe_strategy_ros.cli race ARGS...
 #   bash tools/dev.sh run CMD [ARGS...]  run any command inside the project environment
 #   eval "$(bash tools/dev.sh shell-env)"  export the project environment into this shell
@@ -198,7 +199,12 @@ run_tests() {
         return 1
     fi
     say "python -m pytest -q tests $* (ROS_DOMAIN_ID ${ROS_DOMAIN_ID:-per test run, tests/conftest.py})"
-    python -m pytest -q tests "$@" || rc=$?
+    # the whole suite, or only the test paths given (tests/test_x.py[::name])
+    local targets=(tests) a
+    for a in "$@"; do
+        if [[ "$a" == tests/* || ( "$a" != -* && -e "$a" ) ]]; then targets=(); fi
+    done
+    python -m pytest -q "${targets[@]}" "$@" || rc=$?
     # Free Fast DDS shared-memory segments left by processes that were killed.
     fastdds shm clean >/dev/null 2>&1 || true
     return "$rc"

@@ -16,6 +16,7 @@ from fe_strategy_ros.cli.args import (
     summary_line,
     track_and_scenario,
 )
+from fe_strategy_ros.cli.car_args import add_car_args, car_from_args, car_lines
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
 from fe_strategy_ros.core.validation import ConfigError
@@ -32,6 +33,7 @@ def register(sub) -> None:
     add_track_arg(p)
     add_regulations_arg(p)
     add_scenario_args(p)
+    add_car_args(p)
     p.add_argument("--strategy", default="baseline",
                    help=f"strategy name ({', '.join(registry.names())})")
     p.add_argument("--params", default=None,
@@ -57,6 +59,7 @@ def check_strategy_name(name: str, field: str = "--strategy") -> str:
 
 def run(args) -> int:
     track, scen = track_and_scenario(args)
+    profile, car = car_from_args(args, track)
     opts = {"params": args.params} if args.params else {}
     if args.no_safety_layer:
         opts["safety_layer"] = False
@@ -69,7 +72,7 @@ def run(args) -> int:
         check_writable(args.json, "--json")
     strategy = registry.make_strategy(args.strategy, track, **opts)
     batch = ScenarioBatch.from_scenarios([scen], scenario_laps(track))
-    log = simulate(track, batch, strategy)
+    log = simulate(track, batch, strategy, car=car)
     race = log.race(0)
     race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods],
                 fcy_periods=[list(p) for p in scen.fcy_periods])
@@ -87,6 +90,9 @@ def run(args) -> int:
         print(per_lap_table(race, extra))
         for d in race["deductions"]:
             print(f"  after lap {d['after_lap']}: {d['kwh']:.2f} kWh, {d['why']}")
+    learnt = strategy.learnt() if hasattr(strategy, "learnt") and car is not None else None
+    for line in car_lines(race, learnt):
+        print(line)
     print(summary_line(race))
     if args.json:
         write_json(args.json, race)

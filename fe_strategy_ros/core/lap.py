@@ -106,8 +106,10 @@ class RaceRun:
         k = state.lap
         soc_err = 0.0 if self.car is None else self.car.soc_sensor[:, k]
         temp_err = 0.0 if self.car is None else self.car.temp_sensor_c[:, k]
+        t0_err = 0.0 if self.car is None else self.car.temp_sensor_c[:, 0]
         return replace(state, soc=state.soc + soc_err,
                        battery_temp_c=state.battery_temp_c + temp_err,
+                       battery_temp_start_c=state.battery_temp_start_c + t0_err,
                        energy_used_kwh=state.energy_used_kwh - soc_err * self.track.battery_kwh,
                        weighted_cost_s=state.race_time_s)
 

@@ -150,7 +150,7 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     h, b = run.horizon, run.batch
     log = record.empty(b, h)
     state = run.state
-    _log_state(log, run, state, 0)
+    record.log_state(log, 0, state, run.reported(state))
     for k in range(h):
         if run.done().all():
             break
@@ -161,8 +161,8 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
             why.append(strategy.explain(track, obs, cmd))
         lap = run.step(state, cmd, k)
         state = lap.result.state
-        _log_lap(log, run, lap, k)
-        _log_state(log, run, state, k + 1)
+        record.log_lap(log, k, lap, run)
+        record.log_state(log, k + 1, state, run.reported(state))
     feasible, reasons = end_of_race_check(track, state.soc, state.battery_temp_c)
     unfinished = ~run.done()
     for i in np.flatnonzero(unfinished):
@@ -175,27 +175,6 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     return RaceLog(log, state.race_time_s, state.weighted_cost_s, feasible & ~unfinished, reasons,
                    getattr(strategy, "name", type(strategy).__name__), why, run.rules.laps_run,
                    regs.name, extra, truths)
-
-
-def _log_state(log: dict, run: RaceRun, state: PlantState, k: int) -> None:
-    seen = run.reported(state)
-    log["soc"][:, k], log["battery_temp_c"][:, k] = state.soc, state.battery_temp_c
-    log["soc_reported"][:, k] = seen.soc
-    log["battery_temp_reported_c"][:, k] = seen.battery_temp_c
-
-
-def _log_lap(log: dict, run: RaceRun, lap, k: int) -> None:
-    res, on = lap.result, lap.active
-    log["be_lap_kwh"][:, k] = np.where(on, res.applied.be_lap_kwh, 0.0)
-    log["thermal_mode"][:, k] = np.where(on, res.applied.thermal_mode, 0.0)
-    log["attack_mode"][:, k] = np.where(on, res.applied.attack_mode, 0)
-    log["lap_time_s"][:, k] = np.where(on, res.lap_time_s, 0.0)
-    log["command_flags"][:, k] = np.where(on, res.flags, 0)
-    log["rule_events"][:, k] = np.where(on, lap.events, 0)
-    log["deduction_kwh"][:, k] = lap.deduction_kwh
-    log["energy_drawn_kwh"][:, k] = np.where(on, lap.energy_drawn_kwh, 0.0)
-    log["safety_car"][:, k] = run.neutral[:, k]
-    log["full_course_yellow"][:, k] = run.fcy[:, k]
 
 
 def simulate_regulated(track: Track, scenarios: ScenarioBatch, strategy: Strategy,

@@ -28,8 +28,13 @@ class Series:
     dtype: str  # "float", "int" or "bool"
     msg: str | None
     doc: str
+    #: where the race loop reads it: ("truth" | "reported", PlantState field) for a state,
+    #: ("applied", Command field), ("result", LapResult field), ("lap", core.lap.Lap field)
+    #: or ("run", core.lap.RaceRun per-lap mask) for a lap
+    source: tuple[str, str] = ("truth", "")
     truth: bool = False  # on the ground-truth topic (the plant's truth), not on car_state
     plot: bool = False  # drawn per lap by io.plots
+    masked: bool = True  # laps after the race's flag are zero (else: as computed)
 
     @property
     def np_dtype(self):
@@ -45,35 +50,71 @@ class Series:
 
 SERIES: tuple[Series, ...] = (
     Series("be_lap_kwh", "kWh", LAP, "float", "last_be_lap_kwh",
-           "energy target applied (SC lap: the lap's model energy)", plot=True),
+           "energy target applied (SC lap: the lap's model energy)", ("applied", "be_lap_kwh"),
+           plot=True),
     Series("thermal_mode", "-", LAP, "float", "last_thermal_mode", "thermal mode applied",
-           plot=True),
+           ("applied", "thermal_mode"), plot=True),
     Series("attack_mode", "-", LAP, "int", "am_state", "attack mode of the lap (0, 1, 2)",
-           plot=True),
-    Series("lap_time_s", "s", LAP, "float", "last_lap_time_s", "lap time", plot=True),
-    Series("soc", "-", STATE, "float", "soc", "state of charge (the truth)", truth=True,
-           plot=True),
+           ("applied", "attack_mode"), plot=True),
+    Series("lap_time_s", "s", LAP, "float", "last_lap_time_s", "lap time",
+           ("result", "lap_time_s"), plot=True),
+    Series("soc", "-", STATE, "float", "soc", "state of charge (the truth)", ("truth", "soc"),
+           truth=True, plot=True),
     Series("battery_temp_c", "C", STATE, "float", "battery_temp_c",
-           "battery temperature (the truth)", truth=True, plot=True),
-    Series("soc_reported", "-", STATE, "float", "soc", "SOC as the car reports it"),
+           "battery temperature (the truth)", ("truth", "battery_temp_c"), truth=True,
+           plot=True),
+    Series("soc_reported", "-", STATE, "float", "soc", "SOC as the car reports it",
+           ("reported", "soc")),
     Series("battery_temp_reported_c", "C", STATE, "float", "battery_temp_c",
-           "battery temperature as the car reports it"),
+           "battery temperature as the car reports it", ("reported", "battery_temp_c")),
     Series("energy_drawn_kwh", "kWh", LAP, "float", None,
-           "energy the lap really drew from the battery (rules' deductions not included)"),
-    Series("safety_car", "-", LAP, "bool", "safety_car_last_lap", "lap run neutralised"),
+           "energy the lap really drew from the battery (rules' deductions not included)",
+           ("lap", "energy_drawn_kwh")),
+    Series("safety_car", "-", LAP, "bool", "safety_car_last_lap", "lap run neutralised",
+           ("run", "neutral"), masked=False),
     Series("command_flags", "-", LAP, "int", "command_flags",
-           "CommandFlag bits: what the plant did to the command"),
-    Series("rule_events", "-", LAP, "int", None, "RuleEvent bits: what the rules did"),
-    Series("full_course_yellow", "-", LAP, "bool", None, "lap under FCY (subset of safety_car)"),
+           "CommandFlag bits: what the plant did to the command", ("result", "flags")),
+    Series("rule_events", "-", LAP, "int", None, "RuleEvent bits: what the rules did",
+           ("lap", "events")),
+    Series("full_course_yellow", "-", LAP, "bool", None, "lap under FCY (subset of safety_car)",
+           ("run", "fcy"), masked=False),
     Series("deduction_kwh", "kWh", LAP, "float", None,
-           "energy the rules took with or after the lap"),
+           "energy the rules took with or after the lap", ("lap", "deduction_kwh"),
+           masked=False),
 )
 
 BY_NAME = {s.name: s for s in SERIES}
+#: the series a recording of the graph carries (a CarState field): what a bag gives back
+RECORDED = tuple(s for s in SERIES if s.msg is not None)
+#: what people look at per lap (plots, the replay's table), controls first
+PLOTTED = tuple(s for s in SERIES if s.plot)
 LAP_SERIES = tuple(s for s in SERIES if s.per == LAP)
 STATE_SERIES = tuple(s for s in SERIES if s.per == STATE)
 #: series that stay out of the race dict as lists (the dict says them another way)
 NOT_IN_DICT = ("deduction_kwh",)
+
+
+def log_state(log: dict[str, np.ndarray], k: int, truth, reported) -> None:
+    """Fill index ``k`` of every state series from the true and the reported PlantState."""
+    for s in STATE_SERIES:
+        kind, attr = s.source
+        log[s.name][:, k] = getattr(truth if kind == "truth" else reported, attr)
+
+
+def log_lap(log: dict[str, np.ndarray], k: int, lap, run) -> None:
+    """Fill lap ``k`` (0-based) of every lap series from the loop's :class:`~.lap.Lap`."""
+    res = lap.result
+    for s in LAP_SERIES:
+        kind, attr = s.source
+        if kind == "applied":
+            v = getattr(res.applied, attr)
+        elif kind == "result":
+            v = getattr(res, attr)
+        elif kind == "lap":
+            v = getattr(lap, attr)
+        else:
+            v = getattr(run, attr)[:, k]
+        log[s.name][:, k] = np.where(lap.active, v, 0) if s.masked else v
 
 
 def empty(batch: int, horizon: int) -> dict[str, np.ndarray]:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fe_strategy_ros.core import record
+
 
 def _pyplot():
     import matplotlib
@@ -25,6 +27,11 @@ def _save(fig, path, dpi: int = 110) -> Path:
     return Path(path)
 
 
+def _panels() -> list[tuple[str, str, bool]]:
+    """(key, axis label, per state) of every plotted series of the race record."""
+    return [(s.name, f"{s.name} [{s.unit}]", s.per == record.STATE) for s in record.PLOTTED]
+
+
 def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Path:
     """Six panels per lap (BE, TM, AM, lap time, SOC, T) for one or more race dicts.
 
@@ -32,9 +39,7 @@ def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Pat
     """
     plt = _pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
-    panels = [("be_lap_kwh", "BE_lap [kWh]", False), ("thermal_mode", "TM [-]", False),
-              ("attack_mode", "AM [-]", False), ("lap_time_s", "lap time [s]", False),
-              ("soc", "SOC [-]", True), ("battery_temp_c", "battery T [C]", True)]
+    panels = _panels()
     first = next(iter(races.values()))
     laps = np.arange(1, len(first["lap_time_s"]) + 1)
     sc = np.asarray(first.get("safety_car", np.zeros(laps.size, bool)), dtype=bool)
@@ -113,10 +118,7 @@ def plot_race_comparison(races: dict[str, dict], path: str | Path, title: str) -
     """Figs. 8-11: BE, TM, AM, lap time, SOC and T per lap for each race dict (simulate JSON)."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
-    panels = (("be_lap_kwh", "BE_lap [kWh]"), ("thermal_mode", "TM [-]"),
-              ("attack_mode", "AM [-]"), ("lap_time_s", "lap time [s]"),
-              ("soc", "SOC [-]"), ("battery_temp_c", "T_batt [C]"))
-    for ax, (key, ylabel) in zip(axes.ravel(), panels, strict=True):
+    for ax, (key, ylabel, _) in zip(axes.ravel(), _panels(), strict=True):
         for name, race in races.items():
             y = np.asarray(race[key], dtype=float)
             if key in ("be_lap_kwh", "thermal_mode", "attack_mode"):  # ignored behind the SC

@@ -13,6 +13,7 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fe_strategy_ros.core import record
 from fe_strategy_ros.io.bag import read_mcap_messages, recover
 from fe_strategy_ros.io.messages import race_from_messages
 
@@ -106,7 +107,9 @@ def check(tmp: Path, prefixes: dict[str, str], races: dict[str, dict]) -> Record
 
 
 def same_race(a: dict, b: dict) -> bool:
-    keys = ("race_time_s", "soc", "battery_temp_c", "lap_time_s", "attack_mode", "t0_c")
+    """Is the recording ``a`` the race the plant ran (``b``)? Every recorded series of the race
+    record (core.record.RECORDED), the race time and T0."""
+    keys = ("race_time_s", "t0_c", *(s.name for s in record.RECORDED))
     return all(a.get(k) == b.get(k) for k in keys)
 
 

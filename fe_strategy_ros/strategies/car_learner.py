@@ -237,9 +237,25 @@ class CarLearner:
                 "car_energy_margin_kwh": e_margin.copy(), "car_thermal_margin_c": t_margin.copy()}
 
     def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
-        """The inner strategist's reasons on the model view, and what was learnt."""
-        view = getattr(self, "_view", None) or self.model_view(track, obs)
+        """The inner strategist's reasons for its decision (on the model view), the margins to
+        the flag on the car as it reports itself, and what was learnt of the car."""
+        view = getattr(self, "_view", None)
+        if view is None or view.lap != obs.lap:
+            view = self.model_view(track, obs)
         why = getattr(self.inner, "explain", None)
-        out = dict(why(track, view, cmd) or {}) if why else {}
-        out.update(self.learnt())
+        if why is None:
+            return None
+        out = dict(why(track, view, cmd))
+        real = why(track, obs, cmd)
+        out["energy_margin_kwh"], out["thermal_margin_c"] = (real["energy_margin_kwh"],
+                                                             real["thermal_margin_c"])
+        got = self.learnt()
+        out.update(got)
+        if "note" in out:
+            out["note"] = [
+                f"car m {100 * m:+.2f}+-{100 * sd:.2f} %, h {100 * h:+.1f} %, keeps "
+                f"{e:.2f} kWh / {t:.1f} C; {n}" for m, sd, h, e, t, n in zip(
+                    got["energy_bias_est"], got["energy_bias_sd"], got["heat_bias_est"],
+                    got["car_energy_margin_kwh"], got["car_thermal_margin_c"], out["note"],
+                    strict=True)]
         return out

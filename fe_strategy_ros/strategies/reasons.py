@@ -24,9 +24,12 @@ from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 
 NO_RUNNER_UP = 255  # StrategyReason.NO_RUNNER_UP
+#: what a strategist learnt of the real car (strategies.car_learner; NaN when it trusts the model)
+CAR_KEYS = ("energy_bias_est", "energy_bias_sd", "heat_bias_est", "heat_bias_sd",
+            "car_energy_margin_kwh", "car_thermal_margin_c")
 FLOAT_KEYS = ("energy_margin_kwh", "thermal_margin_c", "sc_reserve_kwh", "s_soc", "s_t",
               "cost_to_go_s", "cost", "runner_up_be_lap_kwh", "runner_up_thermal_mode",
-              "runner_up_cost")
+              "runner_up_cost", *CAR_KEYS)
 KEYS = FLOAT_KEYS + ("runner_up_attack_mode", "cost_unit", "note")
 
 

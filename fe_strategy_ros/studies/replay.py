@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core import race_rules, record
 from fe_strategy_ros.core.plant import end_of_race_check
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.regulations import PRESETS, Regulations, for_track
@@ -99,7 +99,8 @@ def _summary(race: dict, ref: dict) -> dict:
     return out
 
 
-_LAP_KEYS = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s")
+_LAP_KEYS = tuple(s.name for s in record.PLOTTED if s.per == record.LAP)
+_STATE_KEYS = tuple(s.name for s in record.PLOTTED if s.per == record.STATE)
 
 
 def per_lap(recorded: dict, replayed: dict) -> list[dict]:
@@ -114,9 +115,9 @@ def per_lap(recorded: dict, replayed: dict) -> list[dict]:
         for tag, race, n in (("recorded", recorded, n_rec), ("replay", replayed, n_rep)):
             for key in _LAP_KEYS:
                 v = race[key][k] if k < n else None
-                row[f"{tag}_{key}"] = int(v) if key == "attack_mode" and v is not None else v
-            row[f"{tag}_soc"] = race["soc"][k + 1] if k < n else None
-            row[f"{tag}_battery_temp_c"] = race["battery_temp_c"][k + 1] if k < n else None
+                row[f"{tag}_{key}"] = None if v is None else record.BY_NAME[key].to_json([v])[0]
+            for key in _STATE_KEYS:
+                row[f"{tag}_{key}"] = race[key][k + 1] if k < n else None
         row["replay_gain_s"] = float(gain[k]) if k < len(gain) else None
         rows.append(row)
     return rows

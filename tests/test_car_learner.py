@@ -1,0 +1,90 @@
+"""Strategists learn the real car from what it reports and keep a margin sized from what is still
+unknown: the estimates converge to the truth, the margin shrinks when the car is the model, a
+reused strategist starts each race from nothing, and every shipped strategist finishes races
+its model-trusting self runs flat."""
+
+import numpy as np
+import pytest
+
+from fe_strategy_ros.core import car as C
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.strategies.car_learner import CarLearner
+from fe_strategy_ros.strategies.registry import make_strategy
+
+TRACK = load_track("marrakesh")
+SCEN = [Scenario(t0, sc) for t0 in (22.0, 26.0) for sc in ((), ((15, 3),))]
+
+
+def _batch(scen=SCEN):
+    return ScenarioBatch.from_scenarios(scen, TRACK.laps)
+
+
+def test_learns_a_fixed_energy_and_heating_bias():
+    car = C.draw(C.load_profile("exact", ["energy_bias=0.03", "heat_bias=-0.05"]),
+                 range(4), TRACK.laps, 0)
+    s = make_strategy("baseline", TRACK)
+    simulate(TRACK, _batch(), s, car=car)
+    got = s.learnt()
+    # noiseless reports: the filter pins the biases down (well inside its own spread)
+    np.testing.assert_allclose(got["energy_bias_est"], 0.03, atol=5e-4)
+    np.testing.assert_allclose(got["heat_bias_est"], -0.05, atol=5e-3)
+    assert np.all(got["energy_bias_sd"] < 0.003)
+
+
+def test_margin_falls_when_the_car_is_the_model():
+    s = make_strategy("baseline", TRACK)
+    margins = []
+    inner = s.model_view
+
+    def spy(track, obs):
+        view = inner(track, obs)
+        margins.append(float(s.margins[0][0]))
+        return view
+
+    s.model_view = spy
+    log = simulate(TRACK, _batch(), s)
+    assert margins[0] > 0.3 and margins[-1] < 0.5 * margins[0]
+    assert log.feasible.all()
+    assert float(s._e.alpha[0]) < 0.2  # the reports never surprised it: spreads scaled down
+
+
+def test_a_reused_strategist_starts_every_race_from_nothing():
+    biased = C.draw(C.load_profile("exact", ["energy_bias=0.04"]), range(4), TRACK.laps, 0)
+    s = make_strategy("baseline", TRACK)
+    fresh = make_strategy("baseline", TRACK)
+    simulate(TRACK, _batch(), s, car=biased)  # learns +4 %
+    a = simulate(TRACK, _batch(SCEN[:2]), s)  # another race, another batch size
+    b = simulate(TRACK, _batch(SCEN[:2]), fresh)
+    np.testing.assert_array_equal(a.be_lap_kwh, b.be_lap_kwh)
+    np.testing.assert_array_equal(a.race_time_s, b.race_time_s)
+
+
+@pytest.mark.parametrize("name", ["baseline", "aecms", "dp_policy", "sdp"])
+def test_every_shipped_strategist_survives_a_car_using_more_energy(name):
+    """A car drawing 2 % more than the model on every lap: trusting the model runs the battery
+    flat (or, for the SDP, into its SC reserve); learning it finishes every race."""
+    car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), range(4), TRACK.laps, 0)
+    learn = simulate(TRACK, _batch(), make_strategy(name, TRACK), car=car)
+    trust = simulate(TRACK, _batch(), make_strategy(name, TRACK, learn_car=False), car=car)
+    assert learn.feasible.all(), learn.reasons
+    if name != "sdp":  # the SDP's own SC reserve absorbs 2 % here
+        assert not trust.feasible.all()
+    assert isinstance(make_strategy(name, TRACK), CarLearner)
+
+
+def test_reasons_carry_what_was_learnt():
+    car = C.draw(C.load_profile("typical"), [0], TRACK.laps, 5)
+    log = simulate(TRACK, _batch(SCEN[:1]), make_strategy("aecms", TRACK), explain=True, car=car)
+    last = log.race(0)["reasons"][-1]
+    assert abs(last["energy_bias_est"] - car.energy_bias[0]) < 3 * last["energy_bias_sd"] + 1e-3
+    assert last["car_energy_margin_kwh"] > 0 and last["car_thermal_margin_c"] > 0
+    assert last["s_soc"] is not None  # the inner A-ECMS's own reasons are still there
+
+
+def test_finish_risk_is_validated():
+    from fe_strategy_ros.core.validation import ConfigError
+
+    with pytest.raises(ConfigError, match=r"baseline.finish_risk = 0.7: expected a number"):
+        make_strategy("baseline", TRACK, finish_risk=0.7)
