@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fe_strategy_ros.core import attack
+from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.plant import Command, PlantState, initial_state, lap_dynamics, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, RaceLog, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
@@ -74,8 +75,12 @@ def _totals(tables: ValueTables, k: int, state: PlantState, be, tm) -> np.ndarra
     b = state.batch
     out = np.empty((b, 3, be.size, tm.size))
     floor = tables.boxes.soc_floor[k + 1] + tables.soc_reserve[k + 1]
+    car = tables.car
+    mult = () if car is None else (car.energy_mult[0, k], car.heat_mult[0, k])
     for am in (0, 1, 2):
-        d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2)
+        d_soc, d_temp, t_lap = lap_dynamics(track, be[:, None], tm[None, :], am == 2, *mult)
+        if car is not None:
+            t_lap = t_lap + car.lap_time_add_s[0, k]
         ph, us = attack.transition(track.attack, state.am_phase, state.am_used, np.full(b, am),
                                    np.zeros(b, bool))
         d_next = tables.d_index(ph, us)
@@ -147,7 +152,8 @@ def forward(tables: ValueTables, refine: int = 1) -> tuple[np.ndarray, np.ndarra
         cmd = best_command(tables, k, state, sc_now, refine)
         plan = tables.plan
         neutral = None if plan is None else (plan.energy_kwh[k:k + 1], plan.time_s[k:k + 1])
-        res = lap_step(track, state, cmd, sc_now, tables.weights[k], neutral)
+        car = None if tables.car is None else tables.car.lap(k)
+        res = lap_step(track, state, cmd, sc_now, tables.weights[k], neutral, car)
         state = res.state
         be[k], tm[k], am[k] = cmd.be_lap_kwh[0], cmd.thermal_mode[0], res.applied.attack_mode[0]
     return be, tm, am
@@ -170,17 +176,20 @@ def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          keep_tables: bool = False, refine: int = 4, progress=None) -> DPResult:
+          keep_tables: bool = False, refine: int = 4, progress=None,
+          car: CarRealisation | None = None) -> DPResult:
     """Clairvoyant DP optimum of eq. 3 for one scenario, re-simulated through the plant.
 
     The backward pass runs on ``grid``; the forward pass picks each lap's command from a
     control set ``refine`` times finer (``refine=1``: the grid's own controls, as DPM does).
     The paper's rules; :func:`.regulated.solve` (the package's ``solve``) handles every preset.
+    ``car``: the real car of this race (batch 1), known to the DP lap by lap, and the car the
+    controls are re-simulated on (``None``: the model).
     """
     grid = DPGrid.parse(grid)
     scenario.validate(track.laps)
     t_start = time.perf_counter()
-    tables = backward(track, scenario, grid, progress=progress)
+    tables = backward(track, scenario, grid, progress=progress, car=car)
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
         return DPResult(False, infeasibility(track, scenario, tables), grid,
@@ -188,7 +197,7 @@ def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
     be, tm, am = forward(tables, refine)
     elapsed = time.perf_counter() - t_start
     batch = ScenarioBatch.from_scenarios([scenario], track.laps)
-    log = simulate(track, batch, OpenLoopStrategy(be, tm, am, name="dp"))
+    log = simulate(track, batch, OpenLoopStrategy(be, tm, am, name="dp"), car=car)
     res = DPResult(bool(log.feasible[0]), log.reasons[0], grid, elapsed, v0,
                    float(log.race_time_s[0]), float(log.weighted_cost_s[0]), be, tm, am, log,
                    tables if keep_tables else None)

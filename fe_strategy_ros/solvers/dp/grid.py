@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
@@ -114,7 +115,7 @@ class StateBoxes:
 
 def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
                 temp_floor_c: float | None = None, plan: LapPlan | None = None,
-                soc_above_nodes: int = 0) -> StateBoxes:
+                soc_above_nodes: int = 0, car: CarRealisation | None = None) -> StateBoxes:
     """Lay the SOC/T nodes of every lap for one scenario (SC laps known: clairvoyant).
 
     SOC: the spacing of ``n_soc`` points over [0, 1], nodes from the lap's energy floor up to
@@ -126,14 +127,29 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     ``temp_floor_c`` instead lays a wide grid for closed-loop policies, which meet states the
     planned race never reaches: spacing of ``n_temp`` points over [T0 - SC cooling, T_max],
     nodes down to ``temp_floor_c``.
+    ``car``: the real car of this one race (batch 1, :mod:`fe_strategy_ros.core.car`): each
+    lap's least energy and heating are the car's (a neutralised lap's driving part scaled), so
+    a neutralised lap still maps nodes onto nodes; ``None``: the model.
     """
     n = track.laps
     sc = scenario.sc_mask(n) if plan is None else plan.neutral
     scm = track.safety_car
     sc_energy = scm.energy_kwh_per_lap if plan is None else plan.energy_kwh
-    lap_energy_min = np.where(sc, sc_energy, track.be_lap_min_kwh)
-    heat_min = np.where(sc, -scm.cooling_c_per_lap,
-                        track.min_heating_c_per_lap)
+    if car is None:
+        lap_energy_min = np.where(sc, sc_energy, track.be_lap_min_kwh)
+        heat_min = np.where(sc, -scm.cooling_c_per_lap,
+                            track.min_heating_c_per_lap)
+        cooling_c = scm.cooling_c_per_lap * sc.sum()
+    else:
+        m = car_laps(car, n)
+        # the plant's terms (core.plant.lap_step): racing laps x the car's multipliers, the
+        # driving part of a neutralised lap scaled, the rules' deduction not
+        lap_energy_min = np.where(sc, sc_energy + scm.drive_energy_kwh_per_lap
+                                  * (m["sc_energy_mult"] - 1.0),
+                                  track.be_lap_min_kwh * m["energy_mult"])
+        heat_min = np.where(sc, -scm.cooling_c_per_lap * m["sc_cool_mult"],
+                            track.min_heating_c_per_lap * m["heat_mult"])
+        cooling_c = scm.cooling_c_per_lap * float(m["sc_cool_mult"][sc].sum())
     # energy still needed after k laps: laps k+1..N (index k..N-1)
     energy_to_go = np.concatenate([np.cumsum(lap_energy_min[::-1])[::-1], [0.0]])
     heat_to_go = np.concatenate([np.cumsum(heat_min[::-1])[::-1], [0.0]])
@@ -148,8 +164,17 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
         h_temp = max(slack_c, 1e-3) / (grid.n_temp - 1)
         n_temp = grid.n_temp
     else:
-        temp_floor = scenario.t0_c - scm.cooling_c_per_lap * sc.sum()
+        temp_floor = scenario.t0_c - cooling_c
         h_temp = max((track.battery_temp_max_c - temp_floor) / (grid.n_temp - 1), 1e-3)
-        bottom = min(temp_floor, temp_floor_c) - scm.cooling_c_per_lap * sc.sum()
+        bottom = min(temp_floor, temp_floor_c) - cooling_c
         n_temp = int(np.ceil((temp_top.max() - bottom) / h_temp - 1e-9)) + 1
     return StateBoxes(soc_lo, h_soc, n_soc, temp_top, h_temp, max(n_temp, 2), energy_to_go)
+
+
+def car_laps(car: CarRealisation, laps: int) -> dict[str, np.ndarray]:
+    """One race's per-lap multipliers ``[laps]`` (a car of batch 1, at least ``laps`` long)."""
+    if car.batch != 1 or car.laps < laps:
+        raise ValueError(f"the DP needs one race's car of at least {laps} laps, got batch "
+                         f"{car.batch} x {car.laps} laps")
+    return {k: getattr(car, k)[0, :laps] for k in
+            ("energy_mult", "sc_energy_mult", "heat_mult", "sc_cool_mult", "lap_time_add_s")}

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fe_strategy_ros.core import attack
+from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.plant import lap_dynamics
 from fe_strategy_ros.core.scenarios import Scenario, sc_weights
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan, StateBoxes, state_boxes
+from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan, StateBoxes, car_laps, state_boxes
 
 SNAP = 1e-9  # shifts within this of an integer are treated as integers
 
@@ -41,6 +42,7 @@ class ValueTables:
     activations: int
     soc_reserve: np.ndarray | None = None  # extra SOC kept above the floor by the policy
     plan: LapPlan | None = None  # neutralised laps under the regulations (None: the paper's)
+    car: CarRealisation | None = None  # the real car of this race (batch 1; None: the model)
 
     def __post_init__(self):
         if self.soc_reserve is None:
@@ -113,8 +115,9 @@ class LapProblem:
     """Control-only terms and discrete-state bookkeeping shared by the DP and stochastic DP."""
 
     def __init__(self, track: Track, grid: DPGrid, boxes: StateBoxes,
-                 pad_value: float | None = np.inf):
+                 pad_value: float | None = np.inf, car: CarRealisation | None = None):
         self.track, self.grid, self.boxes, self.pad_value = track, grid, boxes, pad_value
+        self.car = None if car is None else car_laps(car, track.laps)
         rules = self.rules = track.attack
         self.be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
         self.tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
@@ -130,6 +133,18 @@ class LapProblem:
             self.modes[mode] = (d_soc[:, 0], d_temp, t_lap)
         nxt = attack.transition(rules, self.phase_of, self.used_of, np.zeros(self.n_d, int), True)
         self.sc_target = nxt[0] * self.n_used + nxt[1]  # SC lap: attack forfeited
+
+    def terms(self, k: int, mode: str) -> tuple:
+        """(SOC drop by BE, heating by TM, lap time [BE, TM]) of lap k: the model's, or the
+        real car's on this lap (the plant's own expressions, :func:`.plant.lap_dynamics`)."""
+        if self.car is None:
+            return self.modes[mode]
+        c = self.car
+        d_soc, _, t_lap = lap_dynamics(self.track, self.be[:, None], self.tm[None, :],
+                                       mode == "attack", c["energy_mult"][k], c["heat_mult"][k])
+        _, d_temp, _ = lap_dynamics(self.track, self.be[:1], self.tm, mode == "attack",
+                                    c["energy_mult"][k], c["heat_mult"][k])
+        return d_soc[:, 0], d_temp, t_lap + c["lap_time_add_s"][k]
 
     def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
         """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
@@ -148,7 +163,8 @@ class LapProblem:
             if not sources:
                 continue
             uniq, inv = np.unique(targets, return_inverse=True)
-            qm = _q_mode(v_next[uniq], self.boxes, k, self.modes[mode], weight, self.pad_value)
+            qm = _q_mode(v_next[uniq], self.boxes, k, self.terms(k, mode), weight,
+                         self.pad_value)
             for (d, am), t in zip(sources, inv, strict=True):
                 q[d, am] = qm[t]
         return q.min(axis=1)
@@ -156,20 +172,23 @@ class LapProblem:
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
              temp_floor_c: float | None = None, plan: LapPlan | None = None,
-             soc_above_nodes: int = 0, progress=None) -> ValueTables:
+             soc_above_nodes: int = 0, progress=None,
+             car: CarRealisation | None = None) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
     maps nodes onto nodes, so it needs no interpolation. ``plan`` replaces the paper's SC laps
     by the regulations' neutralised laps (:class:`.grid.LapPlan`). ``progress(laps_done)``, if
-    given, is called after each lap.
+    given, is called after each lap. ``car``: the real car of this race (a
+    :class:`~fe_strategy_ros.core.car.CarRealisation` of batch 1), known lap by lap
+    (clairvoyant: the ex-post optimum); ``None``: the model.
     """
     n = track.laps
-    boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes)
+    boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes, car)
     sc = scenario.sc_mask(n) if plan is None else plan.neutral
     weights = sc_weights(sc, track.safety_car.weight_before)[0] if plan is None else plan.weights
     sc_time = np.full(n, track.safety_car.lap_time_s) if plan is None else plan.time_s
-    prob = LapProblem(track, grid, boxes)
+    prob = LapProblem(track, grid, boxes, car=car)
     value = [None] * (n + 1)
     value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
     for k in range(n - 1, -1, -1):
@@ -180,7 +199,7 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
         if progress is not None:  # called once per lap: the CLI's progress bar
             progress(n - k)
     return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
-                       prob.n_ph, track.attack.max_activations, plan=plan)
+                       prob.n_ph, track.attack.max_activations, plan=plan, car=car)
 
 
 def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
