@@ -22,7 +22,8 @@ from dataclasses import replace
 import numpy as np
 
 from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.race import OpenLoopStrategy, simulate_regulated
+from fe_strategy_ros.core.car import CarRealisation
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate, simulate_regulated
 from fe_strategy_ros.core.regulations import PRESETS, Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
@@ -63,8 +64,10 @@ def lap_plan(track: Track, scenario: Scenario, regs: Regulations, n: int,
     return LapPlan(neutral, energy, t, np.ones(n))
 
 
-def lap_count_range(track: Track, scenario: Scenario, regs: Regulations) -> tuple[int, int]:
-    """Fewest and most laps the race can run (slowest and fastest constant green pace)."""
+def lap_count_range(track: Track, scenario: Scenario, regs: Regulations,
+                    car: CarRealisation | None = None) -> tuple[int, int]:
+    """Fewest and most laps the race can run (slowest and fastest constant green pace; on
+    ``car``, its slowest and fastest added lap time too)."""
     if regs.length_rule == "fixed_laps":
         n = race_rules.base_laps(track, regs)
         return n, n
@@ -72,6 +75,9 @@ def lap_count_range(track: Track, scenario: Scenario, regs: Regulations) -> tupl
     neutral, fcy = neutral_masks(scenario, h)
     lt = track.lap_time.lap_time_s
     paces = np.array([float(np.max(lt)), float(np.min(lt)) * track.attack.time_mult])
+    if car is not None:
+        add = car.lap_time_add_s[0, :h]
+        paces = paces + np.array([max(float(add.max()), 0.0), min(float(add.min()), 0.0)])
     rules = race_rules.RuleState(track, regs, paces.size)
     t_n = race_rules.neutral_lap_time_s(track, regs, fcy)
     for k in range(h):
@@ -87,14 +93,18 @@ def nominal_clock(track: Track, scenario: Scenario, regs: Regulations, n: int) -
     return np.cumsum(np.where(neutral, race_rules.neutral_lap_time_s(track, regs, fcy), green))
 
 
-def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am):
-    """The DP's controls (padded to the longest race) through the regulated plant."""
+def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am,
+               car: CarRealisation | None = None):
+    """The DP's controls (padded to the longest race) through the regulated plant (on
+    ``car``: the real car of this race; ``None``: the model)."""
     h = race_rules.horizon_laps(track, regs)
     pad = h - be.size
     ctrl = [np.concatenate([x, np.full(pad, fill)]) for x, fill in
             ((be, track.be_lap_min_kwh), (tm, track.thermal_mode_max), (am, 0))]
     batch = ScenarioBatch.from_scenarios([scenario], h)
-    return simulate_regulated(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regs)
+    if car is None:
+        return simulate_regulated(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regs)
+    return simulate(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regulations=regs, car=car)
 
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
@@ -112,20 +122,22 @@ def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
 
 
 def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
-                    refine: int = 4, keep_tables: bool = False):
+                    refine: int = 4, keep_tables: bool = False,
+                    car: CarRealisation | None = None):
     """Clairvoyant optimum under ``regs``: a :class:`~.forward.DPResult` whose ``extra`` says
     the laps run and every candidate lap count tried. Every candidate's controls are a real
     race once re-simulated (a plan for N laps may run N - 1 when it is too slow); the best
     finished race wins: most laps, then least time. The search stops at the first N whose
     plan runs N laps and finishes: no N-lap race is faster than the fixed-N DP, and every
-    larger N was tried before."""
+    larger N was tried before. ``car``: the real car of this race (batch 1, as long as the
+    longest race), known lap by lap and re-simulated on (``None``: the model)."""
     t_start = time.perf_counter()
-    n_lo, n_hi = lap_count_range(track, scenario, regs)
+    n_lo, n_hi = lap_count_range(track, scenario, regs, car)
     if regs.length_rule == "laps_plus_neutralised":
         n_lo = n_hi = _extended_laps(track, scenario, regs)
     tried, best, reason = [], None, ""
     for n in range(n_hi, n_lo - 1, -1):
-        out = _candidate(track, scenario, regs, grid, refine, n)
+        out = _candidate(track, scenario, regs, grid, refine, n, car)
         tried.append(out["entry"])
         if "log" not in out:
             reason = reason or out["reason"]
@@ -153,13 +165,13 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
 
 
 def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
-               refine: int, n: int) -> dict:
+               refine: int, n: int, car: CarRealisation | None = None) -> dict:
     """The fixed-``n`` DP under the rules' deductions, re-simulated under the real rules;
     then the two timing constraints min-time cannot see (:func:`_slow_down`)."""
     clock = nominal_clock(track, scenario, regs, n)
     for _replan in range(3):
         plan = lap_plan(track, scenario, regs, n, clock)
-        out = _solve_plan(track, scenario, regs, grid, refine, n, plan)
+        out = _solve_plan(track, scenario, regs, grid, refine, n, plan, car=car)
         if "log" not in out:
             return out
         log = out["log"]
@@ -173,9 +185,10 @@ def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid
     timed_by_us = regs.length_rule == "timed" and regs.leader_lap_time_s is None
     if timed_by_us and ran > n:  # too fast: it would run n + 1 laps on n laps' energy
         d_s = regs.race_duration_s + float(log.extra["extra_time_s"][0])
-        out = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1, d_s) or out
+        out = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1, d_s,
+                         car=car) or out
     if timed_by_us and regs.deduction_cutoff_s is not None:
-        out = _try_waiver(track, scenario, regs, grid, refine, n, out)
+        out = _try_waiver(track, scenario, regs, grid, refine, n, out, car)
     log = out["log"]
     out["entry"] = {"laps": n, "laps_run": int(log.laps_run[0]),
                     "feasible": bool(log.feasible[0]), "race_time_s": float(log.race_time_s[0]),
@@ -185,22 +198,23 @@ def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid
 
 
 def _solve_plan(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
-                refine: int, n: int, plan: LapPlan, reserve_kwh: float = 0.0) -> dict:
+                refine: int, n: int, plan: LapPlan, reserve_kwh: float = 0.0,
+                car: CarRealisation | None = None) -> dict:
     """The fixed-``n`` DP of ``plan``, leaving ``reserve_kwh`` unused, re-simulated."""
     track_n = track.with_changes(laps=n, regulations=PRESETS["paper"],
                                  battery_kwh=track.battery_kwh - reserve_kwh)
-    tables = backward(track_n, scenario, grid, plan=plan)
+    tables = backward(track_n, scenario, grid, plan=plan, car=car)
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
         return {"entry": {"laps": n, "outcome": "infeasible"},
                 "reason": infeasibility(track_n, scenario, tables)}
     be, tm, am = forward(tables, refine)
-    log = resimulate(track, scenario, regs, be, tm, am)
+    log = resimulate(track, scenario, regs, be, tm, am, car)
     return {"log": log, "be": be, "tm": tm, "am": am, "v0": v0, "tables": tables}
 
 
 def _slow_down(track, scenario, regs, grid, refine, n, plan: LapPlan, laps_before: int,
-               clock_min_s: float, steps: int = 8) -> dict | None:
+               clock_min_s: float, steps: int = 8, car=None) -> dict | None:
     """The least slow-down that puts the leader's clock after ``laps_before`` laps at or past
     ``clock_min_s`` (a race that must end at ``n`` laps, or an SC period that must end after
     the s7 cut-off) and runs ``n`` laps. First a Lagrange weight w in [0.5, 1) on those laps
@@ -211,7 +225,7 @@ def _slow_down(track, scenario, regs, grid, refine, n, plan: LapPlan, laps_befor
         weights = plan.weights.copy()
         weights[:laps_before] = w
         out = _solve_plan(track, scenario, regs, grid, refine, n,
-                          replace(plan, weights=weights), r)
+                          replace(plan, weights=weights), r, car)
         if "log" not in out:
             return out, False
         log = out["log"]
@@ -235,7 +249,7 @@ def _slow_down(track, scenario, regs, grid, refine, n, plan: LapPlan, laps_befor
     return None
 
 
-def _try_waiver(track, scenario, regs, grid, refine, n, out: dict) -> dict:
+def _try_waiver(track, scenario, regs, grid, refine, n, out: dict, car=None) -> dict:
     """s7: a period ending just before the cut-off is deducted; ending it after the cut-off
     (driving slower before it) may finish a race the deduction makes impossible, or faster."""
     log = out.get("log")
@@ -252,13 +266,13 @@ def _try_waiver(track, scenario, regs, grid, refine, n, out: dict) -> dict:
     fake = nominal_clock(track, scenario, regs, n)
     fake[j] = regs.deduction_cutoff_s + 1.0  # plan that period's deduction waived
     plan = lap_plan(track, scenario, regs, n, fake)
-    alt = _solve_plan(track, scenario, regs, grid, refine, n, plan)
+    alt = _solve_plan(track, scenario, regs, grid, refine, n, plan, car=car)
     if "log" in alt and int(alt["log"].laps_run[0]) > n:  # the saved energy makes it too fast
         alt = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1,
-                         regs.race_duration_s) or alt
+                         regs.race_duration_s, car=car) or alt
     if "log" not in alt or alt["log"].deduction_kwh[0, j] > 0:  # the period still ended early
         alt = _slow_down(track, scenario, regs, grid, refine, n, plan, j + 1,
-                         regs.deduction_cutoff_s + 1e-6)
+                         regs.deduction_cutoff_s + 1e-6, car=car)
     if alt is None or "log" not in alt:
         return out
     return alt if _rank(alt) < _rank(out) else out
