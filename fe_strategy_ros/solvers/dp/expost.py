@@ -1,0 +1,136 @@
+"""The ex-post bound: the clairvoyant DP of the car as it really ran.
+
+It knows every race's SC laps, the car's biases and every lap's disturbance
+(:class:`~fe_strategy_ros.core.car.CarRealisation`), and minimises the race time itself
+(mu_SC = 1, as the Monte Carlo references do). No strategist, which learns the car only from
+what it reports, can beat it on that race; a race is *finishable* when this DP finishes it. One
+backward pass per race (each race has its own car, so nothing is shared across races), then the
+forward pass and the re-simulation on the same car. Where no control sequence finishes, the
+reason is classed: ``energy`` (the car's least energy over the race exceeds the battery),
+``temperature`` (its least heating from T0 ends above T_max), both, or ``grid`` (neither alone,
+but no sequence on this grid).
+
+:func:`expost_task` is the unit of work a studies backend sends to its workers (picklable
+arguments, a dict of arrays back); :func:`expost_bound` runs the tasks in this process or over
+such a backend, with the same numbers either way.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from fe_strategy_ros.core.car import CarRealisation
+from fe_strategy_ros.core.regulations import Regulations
+from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.forward import solve as solve_paper
+from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.regulated import solve_regulated
+
+#: races per task sent to a worker (a bound is about 0.3 s on the paper grid)
+RACES_PER_TASK = 8
+#: classes of an unfinishable race (``why``); "" = finishable
+WHY = ("", "energy", "temperature", "energy+temperature", "grid")
+
+
+def race_time_track(track: Track) -> Track:
+    """The track with mu_SC = 1: the DP then minimises the race time itself."""
+    return track.with_changes(safety_car=replace(track.safety_car, weight_before=1.0))
+
+
+def _why(energy: bool, temperature: bool) -> str:
+    if energy and temperature:
+        return "energy+temperature"
+    return "energy" if energy else "temperature" if temperature else "grid"
+
+
+def _reason_class(reason: str) -> tuple[bool, bool]:
+    """(energy, temperature) from an end-of-race or infeasibility message."""
+    return "SOC" in reason, "T(N)" in reason
+
+
+def bound_one(track: Track, scenario: Scenario, car: CarRealisation,
+              regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+              refine: int = 4) -> dict:
+    """The ex-post bound of one race on its car (batch 1): feasible, race time, value, why."""
+    regs = regulations or track.regulations
+    track = race_time_track(track).with_changes(regulations=regs)
+    grid = DPGrid.parse(grid)
+    t_start = time.perf_counter()
+    if regs.is_paper and not scenario.fcy_periods:
+        res = solve_paper(track, scenario, grid, keep_tables=True, refine=refine, car=car)
+        b = res.tables.boxes
+        energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
+        temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
+        res.tables = None
+    else:
+        res = solve_regulated(track, scenario, regs, grid, refine, car=car)
+        energy, temperature = _reason_class(res.reason)
+    elapsed = time.perf_counter() - t_start
+    if not res.feasible and not (energy or temperature) and res.log is not None:
+        energy, temperature = _reason_class(res.log.reasons[0])  # the plant's own check
+    laps = int(res.log.laps_run[0]) if res.log is not None else 0
+    return {"feasible": bool(res.feasible),
+            "race_time_s": float(res.race_time_s) if res.feasible else float("nan"),
+            "value_s": float(res.value_s), "laps_run": laps,
+            "why": "" if res.feasible else _why(energy, temperature),
+            "solve_time_s": elapsed}
+
+
+def expost_task(args: tuple) -> dict:
+    """A worker's unit: ``(track, scenarios, car, regulations, grid, refine, index)`` ->
+    ``{"index": positions, field: array}`` for those races (``car``: their cars, one row per
+    scenario)."""
+    track, scenarios, car, regulations, grid, refine, index = args
+    if car.batch != len(scenarios):
+        raise ValueError(f"{len(scenarios)} scenarios but a car of batch {car.batch}")
+    rows = [bound_one(track, s, car.take([i]), regulations, grid, refine)
+            for i, s in enumerate(scenarios)]
+    out = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
+    out["index"] = tuple(index)
+    return out
+
+
+def plan_tasks(track: Track, scenarios: list[Scenario], car: CarRealisation,
+               regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+               refine: int = 4, per_task: int = RACES_PER_TASK) -> list[tuple]:
+    """The arguments of :func:`expost_task` for every ``per_task`` races, in order."""
+    if car.batch != len(scenarios):
+        raise ValueError(f"{len(scenarios)} scenarios but a car of batch {car.batch}")
+    grid = DPGrid.parse(grid)
+    tasks = []
+    for lo in range(0, len(scenarios), max(int(per_task), 1)):
+        idx = tuple(range(lo, min(lo + per_task, len(scenarios))))
+        tasks.append((track, tuple(scenarios[i] for i in idx), car.take(list(idx)),
+                      regulations, grid, refine, idx))
+    return tasks
+
+
+def expost_bound(track: Track, scenarios: list[Scenario], car: CarRealisation,
+                 regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+                 refine: int = 4, backend=None, progress=None) -> dict:
+    """The ex-post bound of every race ``[B]``: ``feasible`` (finishable), ``race_time_s``
+    (NaN where not), ``value_s`` (the DP's own V_0), ``laps_run``, ``why`` (one of
+    :data:`WHY`), ``energy`` / ``temperature`` (bool: unfinishable for that reason) and
+    ``solve_time_s``. ``backend``: anything with the studies backends' ``map`` (``None``: this
+    process); the numbers do not depend on it."""
+    tasks = plan_tasks(track, scenarios, car, regulations, grid, refine)
+    if backend is None:
+        out = [expost_task(t) for t in tasks]
+    else:
+        out = backend.map(expost_task, tasks, [len(t[6]) for t in tasks], progress, "bounds")
+    b = len(scenarios)
+    res = {"feasible": np.zeros(b, bool), "race_time_s": np.full(b, np.nan),
+           "value_s": np.full(b, np.nan), "laps_run": np.zeros(b, np.int64),
+           "why": np.full(b, "", dtype=object), "solve_time_s": np.zeros(b)}
+    for r in out:
+        idx = list(r["index"])
+        for k in res:
+            res[k][idx] = r[k]
+    why = res["why"]
+    res["energy"] = np.array([w.startswith("energy") for w in why], bool)
+    res["temperature"] = np.array(["temperature" in w for w in why], bool)
+    return res

@@ -1,0 +1,127 @@
+"""The ex-post bound: the clairvoyant DP of the car as it really ran (mu_SC = 1)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fe_strategy_ros.core import car as car_model
+from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.solvers.dp import solve
+from fe_strategy_ros.solvers.dp.batch import solve_many
+from fe_strategy_ros.solvers.dp.expost import (
+    expost_bound,
+    expost_task,
+    plan_tasks,
+    race_time_track,
+)
+from fe_strategy_ros.strategies.registry import make_strategy
+
+SCENARIOS = [Scenario(22.0, ()), Scenario(30.0, ((23, 3),)), Scenario(24.0, ((2, 2), (20, 4)))]
+
+
+@pytest.fixture(scope="module")
+def track():
+    return load_track("marrakesh")
+
+
+def uniform_car(b: int, laps: int, energy=1.0, heat=1.0, add_s=0.0, sc_energy=None):
+    """A car that differs from the model by the same factor on every lap."""
+    ex = car_model.exact(b, laps)
+    full = np.full((b, laps), 1.0)
+    return replace(ex, energy_mult=full * energy,
+                   sc_energy_mult=full * (energy if sc_energy is None else sc_energy),
+                   heat_mult=full * heat, lap_time_add_s=np.full((b, laps), float(add_s)),
+                   profile="uniform")
+
+
+def test_exact_car_is_the_clairvoyant_dp_bit_for_bit(track):
+    """With the exact car the bound is the mu_SC = 1 DP of the model (solve), exactly, and
+    solve_many's batched references agree to rounding."""
+    car = car_model.draw(car_model.CarProfile(), range(len(SCENARIOS)), track.laps, seed=3)
+    b = expost_bound(track, SCENARIOS, car)
+    ref = [solve(race_time_track(track), s) for s in SCENARIOS]
+    assert b["feasible"].tolist() == [r.feasible for r in ref] == [True] * 3
+    assert b["race_time_s"].tolist() == [r.race_time_s for r in ref]
+    assert b["value_s"].tolist() == [r.value_s for r in ref]
+    assert b["why"].tolist() == [""] * 3
+    ok, rt = solve_many(race_time_track(track), SCENARIOS)
+    assert ok.tolist() == [True] * 3
+    np.testing.assert_allclose(b["race_time_s"], rt, rtol=0, atol=1e-6)
+
+
+def test_energy_bias_is_a_smaller_battery(track):
+    """A car needing x energy on every lap (the SC lap's driving part too) races the model
+    on a battery of battery_kwh / x whose SC deduction is / x: same SOC steps, same DP."""
+    energy = 1.03
+    car = uniform_car(len(SCENARIOS), track.laps, energy=energy)
+    b = expost_bound(track, SCENARIOS, car)
+    scm = track.safety_car
+    model = race_time_track(track.with_changes(
+        battery_kwh=track.battery_kwh / energy,
+        safety_car=replace(scm, deduction_kwh_per_min=scm.deduction_kwh_per_min / energy)))
+    ref = [solve(model, s) for s in SCENARIOS]
+    assert b["feasible"].tolist() == [r.feasible for r in ref] == [True] * 3
+    np.testing.assert_allclose(b["race_time_s"], [r.race_time_s for r in ref], atol=1e-6)
+
+
+def test_heating_bias_is_a_hotter_eq2_and_lap_time_offset_adds_per_racing_lap(track):
+    """x heating on every racing lap = the model with temp_rise x; + c s per racing lap leaves
+    the controls and adds c per racing lap to the race time."""
+    car = uniform_car(len(SCENARIOS), track.laps, heat=1.08, add_s=0.4)
+    b = expost_bound(track, SCENARIOS, car)
+    hot = race_time_track(track.with_changes(
+        temp_rise_c_per_lap=track.temp_rise_c_per_lap * 1.08))
+    racing = np.array([track.laps - s.sc_mask(track.laps).sum() for s in SCENARIOS])
+    ref = np.array([solve(hot, s).race_time_s for s in SCENARIOS])
+    np.testing.assert_allclose(b["race_time_s"], ref + 0.4 * racing, atol=1e-6)
+
+
+def test_no_closed_loop_strategist_beats_the_bound(track):
+    """Strategists that learn the car from what it reports finish no race the bound calls
+    unfinishable and are never faster than it on the car as it ran."""
+    scen = SCENARIOS
+    car = car_model.draw(car_model.load_profile("typical"), range(len(scen)), track.laps,
+                         seed=11)
+    b = expost_bound(track, scen, car)
+    assert b["feasible"].all()
+    batch = ScenarioBatch.from_scenarios(scen, track.laps)
+    for name in ("sdp", "aecms"):
+        log = simulate(track, batch, make_strategy(name, track, learn_car=False), car=car)
+        fin = log.feasible
+        assert np.all(log.race_time_s[fin] >= b["race_time_s"][fin] * (1 - 1e-4)), name
+
+
+def test_a_car_needing_20_pct_more_energy_is_unfinishable_by_energy(track):
+    scen = [Scenario(26.0, ((7, 3),)), Scenario(26.0, ())]
+    assert all(solve(race_time_track(track), s).feasible for s in scen)
+    b = expost_bound(track, scen, uniform_car(2, track.laps, energy=1.2))
+    # 32 laps x 1.2 x 1.2 kWh + 3 SC laps (0.23 x 1.2 + 1.88 kWh) > 52 kWh; without an SC
+    # 35 x 1.44 = 50.4 kWh still fits
+    assert b["feasible"].tolist() == [False, True]
+    assert b["why"].tolist() == ["energy", ""]
+    assert b["energy"].tolist() == [True, False] and not b["temperature"].any()
+    assert np.isnan(b["race_time_s"][0])
+
+
+def test_a_car_heating_too_much_is_unfinishable_by_temperature(track):
+    b = expost_bound(track, [Scenario(30.0, ())], uniform_car(1, track.laps, heat=1.6))
+    assert b["why"].tolist() == ["temperature"] and b["temperature"].tolist() == [True]
+
+
+def test_tasks_split_the_races_and_give_the_same_numbers(track):
+    """The backend's unit (picklable arguments) gives per race what the whole call gives."""
+    import pickle
+
+    car = car_model.draw(car_model.load_profile("typical"), range(3), track.laps, seed=5)
+    scen = [Scenario(26.0, ())] * 3
+    tasks = plan_tasks(track, scen, car, per_task=2)
+    assert [t[6] for t in tasks] == [(0, 1), (2,)]
+    out = [expost_task(pickle.loads(pickle.dumps(t))) for t in tasks]
+    whole = expost_bound(track, scen, car)
+    got = np.concatenate([o["race_time_s"] for o in out])
+    assert got.tolist() == whole["race_time_s"].tolist()
+    with pytest.raises(ValueError, match="batch"):
+        plan_tasks(track, scen, car.take([0, 1]))
