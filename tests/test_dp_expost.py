@@ -125,3 +125,32 @@ def test_tasks_split_the_races_and_give_the_same_numbers(track):
     assert got.tolist() == whole["race_time_s"].tolist()
     with pytest.raises(ValueError, match="batch"):
         plan_tasks(track, scen, car.take([0, 1]))
+
+
+def test_under_a_preset_the_bound_is_the_regulated_dp_of_the_car(track):
+    """gen3 (laps plus neutralised laps, FCY): with the exact car the bound is the regulated
+    DP (mu_SC = 1) exactly; on a typical car no strategist runs more laps, or the same laps
+    faster."""
+    from fe_strategy_ros.core.race_rules import horizon_laps
+    from fe_strategy_ros.core.regulations import PRESETS
+
+    regs = PRESETS["gen3"]
+    h = horizon_laps(track, regs)
+    scen = [Scenario(24.0, (), fcy_periods=((12, 2),)), Scenario(26.0, ((7, 3),))]
+    exact = expost_bound(track, scen, car_model.exact(2, h), regulations=regs)
+    ref = [solve(race_time_track(track), s, regulations=regs) for s in scen]
+    assert exact["race_time_s"].tolist() == [r.race_time_s for r in ref]
+    assert exact["laps_run"].tolist() == [r.extra["laps"] for r in ref] == [37, 38]
+    car = car_model.draw(car_model.load_profile("typical"), range(2), h, seed=5)
+    b = expost_bound(track, scen, car, regulations=regs)
+    assert b["feasible"].all() and not np.allclose(b["race_time_s"], exact["race_time_s"])
+    batch = ScenarioBatch.from_scenarios(scen, h)
+    finished = 0
+    for name in ("sdp", "aecms"):
+        log = simulate(track, batch, make_strategy(name, track, regulations=regs,
+                                                   learn_car=False), regulations=regs, car=car)
+        for i in np.flatnonzero(log.feasible):
+            finished += 1
+            assert (-log.laps_run[i], log.race_time_s[i]) >= \
+                (-b["laps_run"][i], b["race_time_s"][i] * (1 - 1e-4)), name
+    assert finished == 4
