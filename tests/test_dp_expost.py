@@ -38,18 +38,19 @@ def uniform_car(b: int, laps: int, energy=1.0, heat=1.0, add_s=0.0, sc_energy=No
 
 
 def test_exact_car_is_the_clairvoyant_dp_bit_for_bit(track):
-    """With the exact car the bound is the mu_SC = 1 DP of the model (solve), exactly, and
-    solve_many's batched references agree to rounding."""
+    """With the exact car the bound is the Monte Carlo references' DP (solve_many, mu_SC = 1;
+    one scenario per SC-lap count, so each gets the single-race grid) exactly, and the same
+    optimum as solve (whose forward pass differs only by rounding)."""
     car = car_model.draw(car_model.CarProfile(), range(len(SCENARIOS)), track.laps, seed=3)
     b = expost_bound(track, SCENARIOS, car)
-    ref = [solve(race_time_track(track), s) for s in SCENARIOS]
-    assert b["feasible"].tolist() == [r.feasible for r in ref] == [True] * 3
-    assert b["race_time_s"].tolist() == [r.race_time_s for r in ref]
-    assert b["value_s"].tolist() == [r.value_s for r in ref]
-    assert b["why"].tolist() == [""] * 3
     ok, rt = solve_many(race_time_track(track), SCENARIOS)
-    assert ok.tolist() == [True] * 3
-    np.testing.assert_allclose(b["race_time_s"], rt, rtol=0, atol=1e-6)
+    assert b["feasible"].tolist() == ok.tolist() == [True] * 3
+    assert b["race_time_s"].tolist() == rt.tolist()
+    assert b["why"].tolist() == [""] * 3
+    ref = [solve(race_time_track(track), s) for s in SCENARIOS]
+    assert b["value_s"].tolist() == [r.value_s for r in ref]
+    np.testing.assert_allclose(b["race_time_s"], [r.race_time_s for r in ref], rtol=0,
+                               atol=1e-6)
 
 
 def test_energy_bias_is_a_smaller_battery(track):

@@ -140,7 +140,8 @@ def forward_batch(tables: ValueTables, t0_c: np.ndarray, refine: int = 4
     for k in range(n):
         sc_now = np.repeat(tables.sc[k:k + 1], b)
         cmd = best_command_fast(tables, k, state, sc_now, refine)
-        res = lap_step(track, state, cmd, sc_now, tables.weights[k])
+        car = None if tables.car is None else tables.car.lap(k)  # one race's own car
+        res = lap_step(track, state, cmd, sc_now, tables.weights[k], car=car)
         state = res.state
         be[:, k], tm[:, k] = cmd.be_lap_kwh, cmd.thermal_mode
         am[:, k] = res.applied.attack_mode

@@ -5,7 +5,8 @@ It knows every race's SC laps, the car's biases and every lap's disturbance
 (mu_SC = 1, as the Monte Carlo references do). No strategist, which learns the car only from
 what it reports, can beat it on that race; a race is *finishable* when this DP finishes it. One
 backward pass per race (each race has its own car, so nothing is shared across races), then the
-forward pass and the re-simulation on the same car. Where no control sequence finishes, the
+Monte Carlo references' fast forward pass and the re-simulation, on the same car (the exact car
+gives :func:`.batch.solve_many`'s numbers). Where no control sequence finishes, the
 reason is classed: ``energy`` (the car's least energy over the race exceeds the battery),
 ``temperature`` (its least heating from T0 ends above T_max), both, or ``grid`` (neither alone,
 but no sequence on this grid).
@@ -23,12 +24,14 @@ from dataclasses import replace
 import numpy as np
 
 from fe_strategy_ros.core.car import CarRealisation
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.regulations import Regulations
-from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.forward import solve as solve_paper
+from fe_strategy_ros.solvers.dp.batch import forward_batch
 from fe_strategy_ros.solvers.dp.grid import DPGrid
 from fe_strategy_ros.solvers.dp.regulated import solve_regulated
+from fe_strategy_ros.solvers.dp.solver import backward
 
 #: races per task sent to a worker (a bound is about 0.3 s on the paper grid)
 RACES_PER_TASK = 8
@@ -61,23 +64,39 @@ def bound_one(track: Track, scenario: Scenario, car: CarRealisation,
     grid = DPGrid.parse(grid)
     t_start = time.perf_counter()
     if regs.is_paper and not scenario.fcy_periods:
-        res = solve_paper(track, scenario, grid, keep_tables=True, refine=refine, car=car)
-        b = res.tables.boxes
-        energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
-        temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
-        res.tables = None
+        feasible, race_time_s, value_s, laps, energy, temperature = _paper(
+            track, scenario, car, grid, refine)
     else:
         res = solve_regulated(track, scenario, regs, grid, refine, car=car)
+        feasible, race_time_s, value_s = res.feasible, res.race_time_s, res.value_s
         energy, temperature = _reason_class(res.reason)
-    elapsed = time.perf_counter() - t_start
-    if not res.feasible and not (energy or temperature) and res.log is not None:
-        energy, temperature = _reason_class(res.log.reasons[0])  # the plant's own check
-    laps = int(res.log.laps_run[0]) if res.log is not None else 0
-    return {"feasible": bool(res.feasible),
-            "race_time_s": float(res.race_time_s) if res.feasible else float("nan"),
-            "value_s": float(res.value_s), "laps_run": laps,
-            "why": "" if res.feasible else _why(energy, temperature),
-            "solve_time_s": elapsed}
+        if not feasible and not (energy or temperature) and res.log is not None:
+            energy, temperature = _reason_class(res.log.reasons[0])
+        laps = int(res.log.laps_run[0]) if res.log is not None else 0
+    return {"feasible": bool(feasible),
+            "race_time_s": float(race_time_s) if feasible else float("nan"),
+            "value_s": float(value_s), "laps_run": laps,
+            "why": "" if feasible else _why(energy, temperature),
+            "solve_time_s": time.perf_counter() - t_start}
+
+
+def _paper(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid, refine: int):
+    """The paper's rules: backward pass on the car, the fast forward pass (the Monte Carlo
+    references' :func:`.batch.forward_batch`), re-simulated on the car."""
+    tables = backward(track, scenario, grid, car=car)
+    b = tables.boxes
+    energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
+    temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
+    v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
+    if not np.isfinite(v0):
+        return False, np.nan, v0, 0, energy, temperature
+    be, tm, am = forward_batch(tables, np.array([scenario.t0_c]), refine)
+    log = simulate(track, ScenarioBatch.from_scenarios([scenario], track.laps),
+                   OpenLoopStrategy(be, tm, am, name="expost"), car=car)
+    if not log.feasible[0]:  # the plant's own end-of-race check
+        energy, temperature = _reason_class(log.reasons[0])
+    return (bool(log.feasible[0]), float(log.race_time_s[0]), v0, int(log.laps_run[0]),
+            energy, temperature)
 
 
 def expost_task(args: tuple) -> dict:

@@ -83,12 +83,29 @@ def candidate_terms(tables: ValueTables, refine: int) -> tuple:
     return cache[refine]
 
 
+def lap_terms(tables: ValueTables, k: int, refine: int) -> tuple:
+    """:func:`candidate_terms` on lap ``k`` of the tables' real car (the plant's expressions
+    with its multipliers and added lap time); the model's terms when the tables have no car."""
+    be, tm, terms = candidate_terms(tables, refine)
+    car = getattr(tables, "car", None)  # tables stored before the car was a field: the model
+    if car is None:
+        return be, tm, terms
+    em, hm, add = car.energy_mult[0, k], car.heat_mult[0, k], car.lap_time_add_s[0, k]
+    out = []
+    for am in (0, 1, 2):
+        d_soc, d_temp, t_lap = lap_dynamics(tables.track, be[:, None], tm[None, :], am == 2,
+                                            em, hm)
+        out.append((np.broadcast_to(d_soc, t_lap.shape)[:, 0].copy(),
+                    np.broadcast_to(d_temp, t_lap.shape)[0, :].copy(), t_lap + add))
+    return be, tm, out
+
+
 def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
                       refine: int = 1) -> Command:
     """:func:`.forward.best_command` (same candidates, safety mask and tie rule), separable."""
     rules = tables.track.attack
     nb = state.batch
-    be, tm, terms = candidate_terms(tables, refine)
+    be, tm, terms = lap_terms(tables, k, refine)
     ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
     best = np.full(nb, np.inf)
     choice = np.zeros((nb, 3))
