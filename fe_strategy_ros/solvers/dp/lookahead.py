@@ -15,7 +15,8 @@ import numpy as np
 from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.plant import Command, PlantState, lap_dynamics
 from fe_strategy_ros.solvers.dp.forward import refined_controls
-from fe_strategy_ros.solvers.dp.solver import SNAP, ValueTables
+from fe_strategy_ros.solvers.dp.grid import car_laps
+from fe_strategy_ros.solvers.dp.solver import SNAP, ValueTables, car_terms
 
 
 def _snap(p: np.ndarray) -> np.ndarray:
@@ -84,20 +85,14 @@ def candidate_terms(tables: ValueTables, refine: int) -> tuple:
 
 
 def lap_terms(tables: ValueTables, k: int, refine: int) -> tuple:
-    """:func:`candidate_terms` on lap ``k`` of the tables' real car (the plant's expressions
-    with its multipliers and added lap time); the model's terms when the tables have no car."""
+    """:func:`candidate_terms` on lap ``k`` of the tables' real car (:func:`.solver.car_terms`);
+    the model's terms when the tables have no car."""
     be, tm, terms = candidate_terms(tables, refine)
     car = getattr(tables, "car", None)  # tables stored before the car was a field: the model
     if car is None:
         return be, tm, terms
-    em, hm, add = car.energy_mult[0, k], car.heat_mult[0, k], car.lap_time_add_s[0, k]
-    out = []
-    for am in (0, 1, 2):
-        d_soc, d_temp, t_lap = lap_dynamics(tables.track, be[:, None], tm[None, :], am == 2,
-                                            em, hm)
-        out.append((np.broadcast_to(d_soc, t_lap.shape)[:, 0].copy(),
-                    np.broadcast_to(d_temp, t_lap.shape)[0, :].copy(), t_lap + add))
-    return be, tm, out
+    laps = car_laps(car, k + 1)
+    return be, tm, [car_terms(t, laps, k) for t in terms]
 
 
 def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,

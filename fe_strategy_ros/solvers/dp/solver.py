@@ -136,15 +136,10 @@ class LapProblem:
 
     def terms(self, k: int, mode: str) -> tuple:
         """(SOC drop by BE, heating by TM, lap time [BE, TM]) of lap k: the model's, or the
-        real car's on this lap (the plant's own expressions, :func:`.plant.lap_dynamics`)."""
+        real car's on this lap (:func:`car_terms`)."""
         if self.car is None:
             return self.modes[mode]
-        c = self.car
-        d_soc, _, t_lap = lap_dynamics(self.track, self.be[:, None], self.tm[None, :],
-                                       mode == "attack", c["energy_mult"][k], c["heat_mult"][k])
-        _, d_temp, _ = lap_dynamics(self.track, self.be[:1], self.tm, mode == "attack",
-                                    c["energy_mult"][k], c["heat_mult"][k])
-        return d_soc[:, 0], d_temp, t_lap + c["lap_time_add_s"][k]
+        return car_terms(self.modes[mode], self.car, k)
 
     def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
         """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
@@ -168,6 +163,15 @@ class LapProblem:
             for (d, am), t in zip(sources, inv, strict=True):
                 q[d, am] = qm[t]
         return q.min(axis=1)
+
+
+def car_terms(terms: tuple, car: dict[str, np.ndarray], k: int) -> tuple:
+    """The model's (SOC drop, heating, lap time) on lap ``k`` of a real car (``car``:
+    :func:`.grid.car_laps`): x its energy and heating multipliers, + its added lap time, as
+    the plant applies them (the heating bit for bit, the SOC drop to one rounding)."""
+    d_soc, d_temp, t_lap = terms
+    return (d_soc * car["energy_mult"][k], d_temp * car["heat_mult"][k],
+            t_lap + car["lap_time_add_s"][k])
 
 
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
