@@ -15,7 +15,8 @@ import numpy as np
 from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.plant import Command, PlantState, lap_dynamics
 from fe_strategy_ros.solvers.dp.forward import refined_controls
-from fe_strategy_ros.solvers.dp.solver import SNAP, ValueTables
+from fe_strategy_ros.solvers.dp.grid import car_laps
+from fe_strategy_ros.solvers.dp.solver import SNAP, ValueTables, car_terms
 
 
 def _snap(p: np.ndarray) -> np.ndarray:
@@ -83,12 +84,23 @@ def candidate_terms(tables: ValueTables, refine: int) -> tuple:
     return cache[refine]
 
 
+def lap_terms(tables: ValueTables, k: int, refine: int) -> tuple:
+    """:func:`candidate_terms` on lap ``k`` of the tables' real car (:func:`.solver.car_terms`);
+    the model's terms when the tables have no car."""
+    be, tm, terms = candidate_terms(tables, refine)
+    car = getattr(tables, "car", None)  # tables stored before the car was a field: the model
+    if car is None:
+        return be, tm, terms
+    laps = car_laps(car, k + 1)
+    return be, tm, [car_terms(t, laps, k) for t in terms]
+
+
 def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np.ndarray,
                       refine: int = 1) -> Command:
     """:func:`.forward.best_command` (same candidates, safety mask and tie rule), separable."""
     rules = tables.track.attack
     nb = state.batch
-    be, tm, terms = candidate_terms(tables, refine)
+    be, tm, terms = lap_terms(tables, k, refine)
     ok = attack.allowed_am(rules, k + 1, state.am_phase, state.am_used, sc_now)
     best = np.full(nb, np.inf)
     choice = np.zeros((nb, 3))

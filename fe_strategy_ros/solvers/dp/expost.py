@@ -1,0 +1,155 @@
+"""The ex-post bound: the clairvoyant DP of the car as it really ran.
+
+It knows every race's SC laps, the car's biases and every lap's disturbance
+(:class:`~fe_strategy_ros.core.car.CarRealisation`), and minimises the race time itself
+(mu_SC = 1, as the Monte Carlo references do). No strategist, which learns the car only from
+what it reports, can beat it on that race; a race is *finishable* when this DP finishes it. One
+backward pass per race (each race has its own car, so nothing is shared across races), then the
+Monte Carlo references' fast forward pass and the re-simulation, on the same car (the exact car
+gives :func:`.batch.solve_many`'s numbers). Where no control sequence finishes, the
+reason is classed: ``energy`` (the car's least energy over the race exceeds the battery),
+``temperature`` (its least heating from T0 ends above T_max), both, or ``grid`` (neither alone,
+but no sequence on this grid).
+
+:func:`expost_task` is the unit of work a studies backend sends to its workers (picklable
+arguments, a dict of arrays back); :func:`expost_bound` runs the tasks in this process or over
+such a backend, with the same numbers either way.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from fe_strategy_ros.core.car import CarRealisation
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
+from fe_strategy_ros.core.regulations import Regulations
+from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.batch import forward_batch
+from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.regulated import solve_regulated
+from fe_strategy_ros.solvers.dp.solver import backward
+
+#: races per task sent to a worker (a bound is about 0.3 s on the paper grid)
+RACES_PER_TASK = 8
+#: classes of an unfinishable race (``why``); "" = finishable
+WHY = ("", "energy", "temperature", "energy+temperature", "grid")
+
+
+def race_time_track(track: Track) -> Track:
+    """The track with mu_SC = 1: the DP then minimises the race time itself."""
+    return track.with_changes(safety_car=replace(track.safety_car, weight_before=1.0))
+
+
+def _why(energy: bool, temperature: bool) -> str:
+    if energy and temperature:
+        return "energy+temperature"
+    return "energy" if energy else "temperature" if temperature else "grid"
+
+
+def _reason_class(reason: str) -> tuple[bool, bool]:
+    """(energy, temperature) from an end-of-race or infeasibility message."""
+    return "SOC" in reason, "T(N)" in reason
+
+
+def bound_one(track: Track, scenario: Scenario, car: CarRealisation,
+              regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+              refine: int = 4) -> dict:
+    """The ex-post bound of one race on its car (batch 1): feasible, race time, value, why."""
+    regs = regulations or track.regulations
+    track = race_time_track(track).with_changes(regulations=regs)
+    grid = DPGrid.parse(grid)
+    t_start = time.perf_counter()
+    if regs.is_paper and not scenario.fcy_periods:
+        feasible, race_time_s, value_s, laps, energy, temperature = _paper(
+            track, scenario, car, grid, refine)
+    else:
+        res = solve_regulated(track, scenario, regs, grid, refine, car=car)
+        feasible, race_time_s, value_s = res.feasible, res.race_time_s, res.value_s
+        energy, temperature = _reason_class(res.reason)
+        if not feasible and not (energy or temperature) and res.log is not None:
+            energy, temperature = _reason_class(res.log.reasons[0])
+        laps = int(res.log.laps_run[0]) if res.log is not None else 0
+    return {"feasible": bool(feasible),
+            "race_time_s": float(race_time_s) if feasible else float("nan"),
+            "value_s": float(value_s), "laps_run": laps,
+            "why": "" if feasible else _why(energy, temperature),
+            "solve_time_s": time.perf_counter() - t_start}
+
+
+def _paper(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid, refine: int):
+    """The paper's rules: backward pass on the car, the fast forward pass (the Monte Carlo
+    references' :func:`.batch.forward_batch`), re-simulated on the car."""
+    tables = backward(track, scenario, grid, car=car)
+    b = tables.boxes
+    energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
+    temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
+    v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
+    if not np.isfinite(v0):
+        return False, np.nan, v0, 0, energy, temperature
+    be, tm, am = forward_batch(tables, np.array([scenario.t0_c]), refine)
+    log = simulate(track, ScenarioBatch.from_scenarios([scenario], track.laps),
+                   OpenLoopStrategy(be, tm, am, name="expost"), car=car)
+    if not log.feasible[0]:  # the plant's own end-of-race check
+        energy, temperature = _reason_class(log.reasons[0])
+    return (bool(log.feasible[0]), float(log.race_time_s[0]), v0, int(log.laps_run[0]),
+            energy, temperature)
+
+
+def expost_task(args: tuple) -> dict:
+    """A worker's unit: ``(track, scenarios, car, regulations, grid, refine, index)`` ->
+    ``{"index": positions, field: array}`` for those races (``car``: their cars, one row per
+    scenario)."""
+    track, scenarios, car, regulations, grid, refine, index = args
+    if car.batch != len(scenarios):
+        raise ValueError(f"{len(scenarios)} scenarios but a car of batch {car.batch}")
+    rows = [bound_one(track, s, car.take([i]), regulations, grid, refine)
+            for i, s in enumerate(scenarios)]
+    out = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
+    out["index"] = tuple(index)
+    return out
+
+
+def plan_tasks(track: Track, scenarios: list[Scenario], car: CarRealisation,
+               regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+               refine: int = 4, per_task: int = RACES_PER_TASK) -> list[tuple]:
+    """The arguments of :func:`expost_task` for every ``per_task`` races, in order."""
+    if car.batch != len(scenarios):
+        raise ValueError(f"{len(scenarios)} scenarios but a car of batch {car.batch}")
+    grid = DPGrid.parse(grid)
+    tasks = []
+    for lo in range(0, len(scenarios), max(int(per_task), 1)):
+        idx = tuple(range(lo, min(lo + per_task, len(scenarios))))
+        tasks.append((track, tuple(scenarios[i] for i in idx), car.take(list(idx)),
+                      regulations, grid, refine, idx))
+    return tasks
+
+
+def expost_bound(track: Track, scenarios: list[Scenario], car: CarRealisation,
+                 regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+                 refine: int = 4, backend=None, progress=None) -> dict:
+    """The ex-post bound of every race ``[B]``: ``feasible`` (finishable), ``race_time_s``
+    (NaN where not), ``value_s`` (the DP's own V_0), ``laps_run``, ``why`` (one of
+    :data:`WHY`), ``energy`` / ``temperature`` (bool: unfinishable for that reason) and
+    ``solve_time_s``. ``backend``: anything with the studies backends' ``map`` (``None``: this
+    process); the numbers do not depend on it."""
+    tasks = plan_tasks(track, scenarios, car, regulations, grid, refine)
+    if backend is None:
+        out = [expost_task(t) for t in tasks]
+    else:
+        out = backend.map(expost_task, tasks, [len(t[6]) for t in tasks], progress, "bounds")
+    b = len(scenarios)
+    res = {"feasible": np.zeros(b, bool), "race_time_s": np.full(b, np.nan),
+           "value_s": np.full(b, np.nan), "laps_run": np.zeros(b, np.int64),
+           "why": np.full(b, "", dtype=object), "solve_time_s": np.zeros(b)}
+    for r in out:
+        idx = list(r["index"])
+        for k in res:
+            res[k][idx] = r[k]
+    why = res["why"]
+    res["energy"] = np.array([w.startswith("energy") for w in why], bool)
+    res["temperature"] = np.array(["temperature" in w for w in why], bool)
+    return res
