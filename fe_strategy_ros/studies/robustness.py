@@ -29,6 +29,7 @@ from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import (
     MC_DISTRIBUTION,
     build_cached,
+    dp_references,
     race_time_track,
 )
 
@@ -152,11 +153,21 @@ def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, bac
     for label, prof in cars.items():
         t0 = time.perf_counter()
         tasks = list(_tasks(scen))
-        bound = _cat(backend.map(_bound_task, [(track, s, i, prof, seed, grid) for s, i in tasks],
-                                 [len(s) for s, _ in tasks], progress, f"{label}: bounds"))
+        if prof.is_exact:  # the model itself: the Monte Carlo's references (shared by SC mask)
+            ok, rt = dp_references(track, scen, grid, backend, progress)
+            bound = {"feasible": ok, "race_time_s": rt}
+        else:
+            bound = _cat(backend.map(_bound_task, [(track, s, i, prof, seed, grid)
+                                                   for s, i in tasks],
+                                     [len(s) for s, _ in tasks], progress, f"{label}: bounds"))
         report["timing"][f"{label}_bounds_s"] = time.perf_counter() - t0
-        res = report["results"][label] = {"finishable": int(bound["feasible"].sum()),
-                                          "strategists": {}}
+        res = report["results"][label] = {
+            "finishable": int(bound["feasible"].sum()),
+            "unfinishable_energy": int((~bound["feasible"] & bound.get(
+                "energy", np.zeros(n, bool))).sum()),
+            "unfinishable_temperature": int((~bound["feasible"] & bound.get(
+                "temperature", np.zeros(n, bool))).sum()),
+            "strategists": {}}
         sims[label] = {}
         for name in strategists:
             t1 = time.perf_counter()
