@@ -7,6 +7,7 @@ mcap-ros2-support.
 """
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,9 @@ from fe_strategy_ros.io.bag import (
     recover,
     write_race_mcap,
 )
-from fe_strategy_ros.io.bag_format import dump_yaml, interface_file, type_hash
+from fe_strategy_ros.io.bag_format import dump_yaml, interface_file, schema_text, type_hash
+from fe_strategy_ros.io.messages import race_to_messages
+from fe_strategy_ros.nodes.common import RECORDABLE
 
 pytestmark = pytest.mark.ros
 TRACK = load_track("marrakesh")
@@ -219,3 +222,180 @@ def test_race_refuses_a_bad_bag_folder_before_starting_nodes(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("x")
     assert main(["race", "--record", str(tmp_path), "--json", "", "--quiet"]) == 2
     assert "holds other files" in capsys.readouterr().err
+
+
+# -- schema text: rosbag2_cpp LocalMessageDefinitionSource::get_full_text, re-implemented ---
+#: (rosbag2_cpp/src/rosbag2_cpp/message_definitions/local_message_definition_source.cpp, jazzy)
+ROSBAG2_TYPENAME = re.compile(r"^([a-zA-Z0-9_]+)/(?:msg/|srv/)?([a-zA-Z0-9_]+)$")
+ROSBAG2_MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+ROSBAG2_PRIMITIVE_TYPES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8",
+                           "int16", "uint16", "int32", "uint32", "int64", "uint64", "string"}
+
+
+def rosbag2_full_text(root_type: str) -> str:
+    """The ``encoded_message_definition`` rosbag2 writes for ``root_type`` (MSG format): the
+    .msg file's contents, then per dependency of a ``std::set`` (sorted), when not seen yet,
+    ``"\\n" + delimiter + its own full text``, recursively (depth first)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    seen_deps: set[str] = set()
+
+    def load(identifier: str) -> tuple[str, list[str]]:
+        package, name = ROSBAG2_TYPENAME.match(identifier).groups()
+        text = (Path(get_package_share_directory(package)) / "msg" / f"{name}.msg").read_text()
+        deps = set()
+        for field_type in ROSBAG2_MSG_FIELD_TYPE.findall(text):
+            if field_type in ROSBAG2_PRIMITIVE_TYPES:
+                continue
+            deps.add(field_type if "/" in field_type else package + "/" + field_type)
+        return text, sorted(deps)
+
+    def append_recursive(identifier: str, depth: int) -> str:
+        assert depth > 0
+        text, deps = load(identifier)
+        result = text
+        for dep in deps:
+            if dep not in seen_deps:
+                seen_deps.add(dep)
+                result += "\n" + "=" * 80 + "\n" + "MSG: " + dep + "\n"
+                result += append_recursive(dep, depth - 1)
+        return result
+
+    return append_recursive(root_type, 50)
+
+
+def separators(text: str) -> list[str]:
+    return re.findall(r"\n\n={80}\nMSG: (\S+)\n", text)
+
+
+@pytest.mark.parametrize("topic", sorted(RECORDABLE))
+def test_schema_text_is_what_rosbag2_writes_for_every_recorded_type(topic):
+    type_name = "{}/msg/{}".format(RECORDABLE[topic][0].__module__.split(".")[0],
+                                   RECORDABLE[topic][0].__name__)
+    want = rosbag2_full_text(type_name)
+    assert schema_text(type_name) == want
+    # a blank line before every separator (the .msg files end in a newline), none missed
+    assert len(separators(want)) == want.count("=" * 80)
+
+
+def test_schema_dependencies_come_in_rosbag2s_order():
+    """As rosbag2 resolves them (sorted per level, depth first), not in field order."""
+    assert separators(schema_text("fe_strategy_msgs/msg/StrategyCommand")) == [
+        "fe_strategy_msgs/StrategyReason", "std_msgs/Header", "builtin_interfaces/Time"]
+    assert separators(schema_text("diagnostic_msgs/msg/DiagnosticArray")) == [
+        "diagnostic_msgs/DiagnosticStatus", "diagnostic_msgs/KeyValue", "std_msgs/Header",
+        "builtin_interfaces/Time"]
+    assert separators(schema_text("std_msgs/msg/Bool")) == []
+
+
+def test_offline_bag_carries_rosbag2s_schema_text(bag):
+    with open(bag / "race_0.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert len(summary.schemas) == 4
+    for schema in summary.schemas.values():
+        assert schema.encoding == "ros2msg"
+        assert schema.data.decode() == rosbag2_full_text(schema.name), schema.name
+
+
+# -- mcap doctor: CRCs, references, log-time order ------------------------------------------
+def test_offline_bag_passes_mcap_doctor_in_strict_message_order(bag, tmp_path):
+    from mcap_doctor import doctor
+
+    found = doctor(bag / "race_0.mcap")
+    assert found["messages"] == 108 and found["profile"] == "ros2"
+    assert found["sequences"] == {0}  # as rosbag2 (jazzy) writes it
+    assert found["chunks"] > 1  # every chunk checked, not one big one
+    info = recover(bag / "race_0.mcap", tmp_path / "again.mcap")
+    assert info["messages"] == 108 and doctor(tmp_path / "again.mcap")["messages"] == 108
+
+
+def test_writer_refuses_a_message_before_the_last_one(tmp_path):
+    w = BagWriter(tmp_path / "o.mcap")
+    w.add_topic("/safety_car", "std_msgs/msg/Bool", "[]")
+    w.write("/safety_car", b"\x00\x01\x00\x00\x01", 5, 4)
+    w.write("/safety_car", b"\x00\x01\x00\x00\x01", 5, 4)  # the same time is in order
+    with pytest.raises(ValueError, match="log-time order"):
+        w.write("/safety_car", b"\x00\x01\x00\x00\x01", 4, 4)
+    w.close()
+
+
+def test_doctor_catches_what_it_checks(tmp_path, bag):
+    """Each fault the check looks for, put into a good file, is reported."""
+    from mcap_doctor import doctor
+
+    good = (bag / "race_0.mcap").read_bytes()
+    first = good.index(b"fe_strategy_msgs/msg/CarState") + 40  # inside the first schema
+    for name, bad, why in [
+            ("crc", good[:first] + bytes([good[first] ^ 1]) + good[first + 1:], "CRC"),
+            ("cut", good[:len(good) // 2], "magic")]:
+        (tmp_path / name).write_bytes(bad)
+        with pytest.raises(AssertionError, match=why):
+            doctor(tmp_path / name)
+    # out of order: what the mcap library writes when told to
+    from mcap.writer import CompressionType, Writer
+
+    with open(tmp_path / "order.mcap", "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start("ros2", "t")
+        sid = w.register_schema("std_msgs/msg/Bool", "ros2msg", b"bool data\n")
+        cid = w.register_channel("/safety_car", "cdr", sid)
+        for t in (5, 3):
+            w.add_message(cid, log_time=t, data=b"\x00\x01\x00\x00\x01", publish_time=t)
+        w.finish()
+    with pytest.raises(AssertionError, match="strict-message-order"):
+        doctor(tmp_path / "order.mcap")
+
+
+# -- layouts: every path resolves, x/y series pair the same messages -------------------------
+def _team_bag(path: Path, cars: list[str]) -> Path:
+    """The topics a ``race --cars`` recording holds: each car's race under its namespace and
+    one /diagnostics (written as the graph writes them, offline)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.serialization import serialize_message
+
+    from fe_strategy_ros.io.bag import qos_yaml, type_name_of
+
+    w = BagWriter(path)
+    msgs = []
+    for car in cars:
+        prefix = f"/{car}" if car else ""
+        for topic, (msg_type, qos) in RECORDABLE.items():
+            if not topic.startswith("/"):
+                w.add_topic(f"{prefix}/{topic}", type_name_of(msg_type), qos_yaml([qos]))
+        msgs += [(f"{prefix}/{t}", m, s)
+                 for t, m, s in race_to_messages(TRACK, _race(), "dp", 10**18)]
+    diag = DiagnosticArray(status=[DiagnosticStatus(name="plant_simulator: race")])
+    w.add_topic("/diagnostics", type_name_of(DiagnosticArray), qos_yaml([RECORDABLE[
+        "/diagnostics"][1]]))
+    msgs.append(("/diagnostics", diag, 10**18))
+    for topic, msg, stamp in sorted(msgs, key=lambda m: m[2]):
+        w.write(topic, serialize_message(msg), stamp, stamp)
+    w.close()
+    return path
+
+
+@pytest.mark.parametrize("cars", [[""], ["car23", "car24"]])
+def test_shipped_and_team_layouts_resolve_with_paired_series(tmp_path, cars):
+    from layout_check import bag_messages, check_layout
+
+    from fe_strategy_ros.nodes.race_layout import layout_for
+
+    messages, types = bag_messages(_team_bag(tmp_path / "team.mcap", cars))
+    assert check_layout(layout_for(cars), messages, types) >= 20 * len(cars)
+
+
+def test_layout_check_catches_a_y_series_without_its_x_filter(tmp_path):
+    """The lap-time plot as it was: y filtered to laps > 0, x not (35 vs 36 values)."""
+    from layout_check import bag_messages, check_layout
+
+    from fe_strategy_ros.nodes.race_layout import layout_for
+
+    messages, types = bag_messages(_team_bag(tmp_path / "one.mcap", [""]))
+    layout = layout_for([""])
+    layout["configById"]["Plot!laptime"]["xAxisPath"]["value"] = "/car_state.lap_completed"
+    with pytest.raises(AssertionError, match="35 values, its x axis .* 36"):
+        check_layout(layout, messages, types)
+    layout = layout_for([""])
+    layout["configById"]["Plot!soc"]["paths"][0]["value"] = "/car_state.so_c"
+    with pytest.raises(AssertionError, match="no field 'so_c'"):
+        check_layout(layout, messages, types)

@@ -6,8 +6,8 @@ name), what ``ros2 bag record -s mcap -o DIR`` writes. Both carry what rosbag2_s
 writes (:mod:`fe_strategy_ros.io.bag_format`): profile ``ros2``; one schema per type named
 ``pkg/msg/Type``, encoding ``ros2msg``, data = the .msg text then each dependency once; one
 channel per fully qualified topic, message encoding ``cdr``, metadata ``offered_qos_profiles``
-and ``topic_type_hash`` (RIHS01); log_time = receive time, publish_time = send time; a
-``rosbag2`` metadata record at close.
+and ``topic_type_hash`` (RIHS01); log_time = receive time, publish_time = send time, messages
+in log-time order, ``sequence`` 0 (as rosbag2 jazzy); a ``rosbag2`` metadata record at close.
 
 Crash safety and atomicity: until :meth:`BagWriter.close` the MCAP is written as
 ``<file>.mcap.part``, one chunk per message (``chunk_size`` bytes, default 1) and flushed after
@@ -161,16 +161,23 @@ class BagWriter:
                               "offered_qos_profiles": offered_qos, "message_count": 0}
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """One message, ``log_time_ns`` not before the last one written (the file is in
+        log-time order, as ``mcap doctor --strict-message-order`` wants; ValueError else).
+        ``sequence`` is 0, as rosbag2 (jazzy) writes it: the per-channel count of written
+        messages would tell a reader nothing it cannot count itself."""
+        log_time_ns = int(log_time_ns)
+        if self.first_ns is not None and log_time_ns < self.last_ns:
+            raise ValueError(f"{topic}: log time {log_time_ns} ns is before the last message "
+                             f"written ({self.last_ns} ns); a bag is written in log-time order")
         info = self.topics[topic]
-        self._writer.add_message(self.channels[topic], log_time=int(log_time_ns), data=data,
-                                 publish_time=int(publish_time_ns),
-                                 sequence=info["message_count"])
+        self._writer.add_message(self.channels[topic], log_time=log_time_ns, data=data,
+                                 publish_time=int(publish_time_ns), sequence=0)
         self._file.flush()
         info["message_count"] += 1
         self.count += 1
-        self.first_ns = log_time_ns if self.first_ns is None else min(self.first_ns,
-                                                                       log_time_ns)
-        self.last_ns = max(self.last_ns, log_time_ns)
+        if self.first_ns is None:
+            self.first_ns = log_time_ns
+        self.last_ns = log_time_ns
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """An MCAP metadata record besides the ``rosbag2`` one written at close."""
@@ -249,7 +256,8 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
     for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():
         if topic != c.CLOCK:
             bag.add_topic("/" + topic, type_name_of(msg_type), qos_yaml([qos]))
-    for topic, msg, stamp_ns in c.race_to_messages(track, race, strategist, t0):
+    ordered = sorted(c.race_to_messages(track, race, strategist, t0), key=lambda m: m[2])
+    for topic, msg, stamp_ns in ordered:  # stable: same-stamp messages keep the graph's order
         bag.write("/" + topic, serialize_message(msg), stamp_ns, stamp_ns)
     bag.close()
     return bag.count
@@ -334,7 +342,7 @@ def recover(path_in: str | Path, path_out: str | Path | None = None) -> dict:
                       schema=(s.encoding, s.data))
         names[cid] = ch.topic
     kept = 0
-    for m in msgs:
+    for m in sorted(msgs, key=lambda m: m.log_time):  # an older file's order may not be
         if m.channel_id in names:
             bag.write(names[m.channel_id], m.data, m.log_time, m.publish_time)
             kept += 1

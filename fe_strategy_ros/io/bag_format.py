@@ -53,25 +53,21 @@ def msg_file(pkg: str, name: str) -> Path:
     return interface_file(pkg, name, "msg")
 
 
-def _dependencies(text: str, pkg: str) -> list[tuple[str, str]]:
-    """(pkg, Type) of every non-primitive field type of a .msg text, in field order."""
-    out = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        ftype = line.split()[0]
-        if "=" in line.split(None, 1)[-1] and ftype in PRIMITIVES | {"string"}:
-            continue  # constant
-        base = re.sub(r"\[.*\]$", "", ftype)
-        base = re.sub(r"<=\d+$", "", base)
-        if base in PRIMITIVES:
-            continue
-        parts = base.split("/")
-        dep = (parts[0], parts[-1]) if len(parts) > 1 else (pkg, parts[0])
-        if dep not in out:
-            out.append(dep)
-    return out
+#: rosbag2_cpp local_message_definition_source.cpp: a field type at a line start
+_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+#: its PRIMITIVE_TYPES (no wstring: rosbag2 looks a wstring field up as a message type)
+_ROSBAG2_PRIMITIVES = PRIMITIVES - {"wstring"}
+
+
+def _dependencies(text: str, pkg: str) -> list[str]:
+    """rosbag2's ``parse_msg_dependencies``: ``pkg/Type`` of every non-primitive field type,
+    as a ``std::set`` holds them (sorted, each once)."""
+    deps = set()
+    for m in _FIELD_TYPE.finditer(text):
+        ftype = m.group(1)
+        if ftype not in _ROSBAG2_PRIMITIVES:
+            deps.add(ftype if "/" in ftype else f"{pkg}/{ftype}")
+    return sorted(deps)
 
 
 def _split(type_name: str) -> tuple[str, str]:
@@ -80,23 +76,22 @@ def _split(type_name: str) -> tuple[str, str]:
 
 
 def schema_text(type_name: str) -> str:
-    """rosbag2's ``ros2msg`` schema data for ``pkg/msg/Type`` (or ``pkg/Type``)."""
-    pkg, name = _split(type_name)
-    root = msg_file(pkg, name).read_text()
-    seen: set[tuple[str, str]] = {(pkg, name)}
-    chunks = [root]
+    """rosbag2's ``ros2msg`` schema data for ``pkg/msg/Type`` (or ``pkg/Type``), as
+    ``LocalMessageDefinitionSource::get_full_text`` builds it: the .msg text verbatim, then
+    for each dependency not seen yet (sorted by name, depth first) ``"\n"``, the separator
+    line, ``MSG: pkg/Type`` and that type's text with its own dependencies."""
+    seen: set[str] = set()
 
-    def visit(text: str, p: str) -> None:
-        for dep in _dependencies(text, p):
-            if dep in seen:
-                continue
-            seen.add(dep)
-            dep_text = msg_file(*dep).read_text()
-            chunks.append(f"{SEPARATOR}\nMSG: {dep[0]}/{dep[1]}\n{dep_text}")
-            visit(dep_text, dep[0])
+    def full_text(pkg: str, name: str) -> str:
+        text = msg_file(pkg, name).read_text()
+        out = text
+        for dep in _dependencies(text, pkg):
+            if dep not in seen:
+                seen.add(dep)
+                out += f"\n{SEPARATOR}\nMSG: {dep}\n" + full_text(*_split(dep))
+        return out
 
-    visit(root, pkg)
-    return "\n".join(c.rstrip("\n") for c in chunks) + "\n"
+    return full_text(*_split(type_name))
 
 
 @functools.cache

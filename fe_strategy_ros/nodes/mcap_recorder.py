@@ -2,8 +2,10 @@
 
 Raw subscriptions (CDR bytes, no deserialisation) to ``topics`` (+ ``/clock`` with
 ``record_clock``), written by :class:`fe_strategy_ros.io.bag.BagWriter` (``output`` ending in
-``.mcap``: one file; otherwise a bag directory DIR/DIR_0.mcap + metadata.yaml): log_time = receive
-time, publish_time = the publisher's source timestamp (send time). A byte-identical repeat of the
+``.mcap``: one file; otherwise a bag directory DIR/DIR_0.mcap + metadata.yaml): log_time = the
+time the recorder takes the message (its callback's wall clock, never before the previous
+message's: the file is in log-time order, ``mcap doctor --strict-message-order`` passes),
+publish_time = the publisher's source timestamp (send time). A byte-identical repeat of the
 previous message on a stamped topic (the plant republishing its grid state, or a latched sample
 delivered again) is written once.
 
@@ -158,7 +160,10 @@ class McapRecorder(Node):
     def on_message(self, ns: str, topic: str, msg_type, data: bytes, info) -> None:
         if self.bag.closed:
             return
-        recv_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
+        # log time: when we take the message (rosbag2 stamps so under use_sim_time); DDS's
+        # receive stamps of different topics come up to tens of ms out of order, and a bag
+        # is written in log-time order (a wall clock stepping back is held at the last time)
+        recv_ns = max(time.time_ns(), self.bag.last_ns)
         send_ns = int(info.get("source_timestamp") or 0) or recv_ns
         key = f"{ns}/{topic}"
         if topic in STAMPED and self._last.get(key) == data:
