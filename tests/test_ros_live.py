@@ -1,23 +1,33 @@
-"""Live view (issue 11): a timed race with the Foxglove bridge, watched by a WebSocket client.
+"""Live view: a timed race with the Foxglove bridge, watched by two independent WebSocket clients.
 
-The client speaks the Foxglove WebSocket protocol as the foxglove-sdk server does (subprotocol
-``foxglove.sdk.v1``): serverInfo, advertise (channels with their schemas), subscribe, then binary
-message frames (opcode 1, uint32 subscription id, uint64 log time, CDR payload). Loopback only.
+The clients speak the Foxglove WebSocket protocol (subprotocol ``foxglove.sdk.v1``, or the older
+``foxglove.websocket.v1``) with the ``websockets`` package, not the bridge's code: serverInfo,
+advertise (channels with their schemas), subscribe, then binary frames (opcode 1: uint32
+subscription id, uint64 log time, CDR payload; opcode 2: uint64 server time). Loopback only.
 """
 
 import asyncio
+import collections
 import json
+import re
 import socket
 import struct
 import threading
+import time
 
 import pytest
 import websockets
+from diagnostic_msgs.msg import DiagnosticArray
 from fe_strategy_msgs.msg import CarState
+from layout_check import bag_messages, check_layout
 from mcap.reader import make_reader
+from mcap_doctor import doctor
 from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from test_bag_format import rosbag2_full_text
 
 from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
 from fe_strategy_ros.io.messages import GRAPH_TOPICS
 
@@ -33,12 +43,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-async def connect(port: int, timeout_s: float):
+async def connect(port: int, timeout_s: float, subprotocols=SUBPROTOCOLS):
     """A Foxglove WebSocket connection, retried until the server is up (or ``timeout_s``)."""
     end = asyncio.get_running_loop().time() + timeout_s
     while True:
         try:
-            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+            return await websockets.connect(f"ws://127.0.0.1:{port}",
+                                            subprotocols=list(subprotocols))
         except OSError:
             if asyncio.get_running_loop().time() > end:
                 raise
@@ -56,86 +67,192 @@ async def resubscribe_unknown(ws, msg: dict, pending: dict[int, dict]) -> None:
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [pending[cid]]}))
 
 
-async def watch(port: int, timeout_s: float) -> dict:
-    """Connect (retrying until the server is up), subscribe to every channel advertised, and
-    collect ``{topic: [payload, ...]}`` until the race result and the final state arrived."""
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    ws = await connect(port, timeout_s)
-    got = {"subprotocol": ws.subprotocol, "channels": {}, "data": {}}
-    subs: dict[int, str] = {}
-    pending: dict[int, dict] = {}
-    async with ws:
-        while loop.time() < end:
-            frame = await asyncio.wait_for(ws.recv(), end - loop.time())
-            if isinstance(frame, str):
-                msg = json.loads(frame)
-                if msg["op"] == "advertise":
-                    new = []
-                    for ch in msg["channels"]:
-                        got["channels"][ch["topic"]] = ch
-                        subs[len(subs) + 1] = ch["topic"]
-                        new.append({"id": len(subs), "channelId": ch["id"]})
-                        pending[ch["id"]] = new[-1]
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
-                await resubscribe_unknown(ws, msg, pending)
-                continue
-            assert frame[0] == 1  # message data
-            sub_id, _log_ns = struct.unpack_from("<IQ", frame, 1)
-            got["data"].setdefault(subs[sub_id], []).append(bytes(frame[13:]))
-            states = got["data"].get("/car_state", [])
-            if "/race_result" in got["data"] and states and \
-                    deserialize_message(states[-1], CarState).race_finished:
-                return got  # the result and the final state (in either order)
-    raise TimeoutError(f"no race_result within {timeout_s} s; got {list(got['data'])}")
+class Viewer:
+    """One Foxglove client: offers ``subprotocols``, subscribes to every channel advertised,
+    records every frame (per subscription id) until the server closes the connection."""
+
+    def __init__(self, subprotocols: list[str]):
+        self.subprotocols = subprotocols
+        self.info, self.channels, self.times = None, {}, []
+        self.frames: list[tuple[int, str, bytes]] = []  # (subscription id, topic, payload)
+        self.topic_of: dict[int, str] = {}
+        self.pending: dict[int, dict] = {}
+        self.close_code = self.close_reason = self.subprotocol = None
+        self.ws = None
+
+    def data(self, topic: str) -> list[bytes]:
+        return [p for _s, t, p in self.frames if t == topic]
+
+    def states(self) -> list:
+        return [deserialize_message(p, CarState) for p in self.data("/car_state")]
+
+    async def subscribe(self, channel: dict) -> None:
+        sub = {"id": len(self.topic_of) + 1, "channelId": channel["id"]}
+        self.topic_of[sub["id"]] = channel["topic"]
+        self.pending[channel["id"]] = sub
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+
+    async def resubscribe(self, topic: str) -> None:
+        """Unsubscribe ``topic`` and subscribe again (a new subscription id)."""
+        old = [i for i, t in self.topic_of.items() if t == topic][-1]
+        await self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [old]}))
+        await self.subscribe(self.channels[topic])
+
+    async def run(self, port: int, timeout_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        self.ws = await connect(port, timeout_s, self.subprotocols)
+        self.subprotocol = self.ws.subprotocol
+        try:
+            while True:
+                frame = await asyncio.wait_for(self.ws.recv(), end - loop.time())
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg["op"] == "serverInfo":
+                        self.info = msg
+                    elif msg["op"] == "advertise":
+                        for ch in msg["channels"]:
+                            self.channels[ch["topic"]] = ch
+                            await self.subscribe(ch)
+                    await resubscribe_unknown(self.ws, msg, self.pending)
+                elif frame[0] == 1:  # message data
+                    sub_id, _log_ns = struct.unpack_from("<IQ", frame, 1)
+                    self.frames.append((sub_id, self.topic_of[sub_id], bytes(frame[13:])))
+                elif frame[0] == 2:  # time
+                    self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+        except websockets.ConnectionClosed:
+            self.close_code, self.close_reason = self.ws.close_code, self.ws.close_reason
+
+
+async def watch_two(port: int, timeout_s: float) -> tuple[Viewer, Viewer]:
+    """Viewer A from the start (foxglove.sdk.v1); viewer B, an older client offering only
+    foxglove.websocket.v1, joins at lap 5 and re-subscribes car_state three laps later."""
+    a, b = Viewer(["foxglove.sdk.v1"]), Viewer(["foxglove.websocket.v1"])
+    task_a = asyncio.create_task(a.run(port, timeout_s))
+    while not any(s.lap_completed >= 5 for s in a.states()):
+        assert not task_a.done(), task_a
+        await asyncio.sleep(0.01)
+    task_b = asyncio.create_task(b.run(port, timeout_s))
+    while len(b.states()) < 3:
+        assert not task_b.done(), task_b
+        await asyncio.sleep(0.01)
+    await b.resubscribe("/car_state")
+    await asyncio.gather(task_a, task_b)
+    return a, b
+
+
+def assert_each_message_once(viewer: Viewer, published: dict[bytes, int]) -> None:
+    """No subscription got a message twice: a state, command or result is unique per race; a
+    diagnostics array (a node may publish the same one twice) at most as often as the bag
+    holds it (``published``)."""
+    seen: dict[tuple, int] = {}
+    for sub_id, topic, payload in viewer.frames:
+        if topic in ("/car_state", "/strategy_command", "/race_result", "/diagnostics"):
+            key = (sub_id, payload)
+            seen[key] = seen.get(key, 0) + 1
+            most = published.get(payload, 0) if topic == "/diagnostics" else 1
+            assert seen[key] <= most, f"{topic}: a message twice on subscription {sub_id}"
+
+
+def live_port(capsys, done: threading.Event, printed: list[str]) -> int:
+    """The port ``race --live-port 0`` printed (read while the race runs)."""
+    while not done.is_set():
+        printed.append(capsys.readouterr().out)
+        m = re.search(r"live: open ws://127\.0\.0\.1:(\d+) ", "".join(printed))
+        if m:
+            return int(m.group(1))
+        time.sleep(0.02)
+    raise AssertionError("no live URL printed: " + "".join(printed))
 
 
 def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
-    """``fe-strategy race --live --pacing timed --explain``, watched from the start."""
-    port = free_port()
+    """``fe-strategy race --live --live-port 0 --pacing timed --explain``, watched from the
+    start by one viewer and from lap 5 by a second, independent one."""
     rec, js = tmp_path / "race.mcap", tmp_path / "race.json"
     argv = ["race", "--strategist", "baseline", "--t0", "26", "--sc", "15:3", "--pacing",
-            "timed", "--time-scale", "400", "--live", "--live-port", str(port), "--live-wait",
+            "timed", "--time-scale", "400", "--live", "--live-port", "0", "--live-wait",
             "60", "--explain", "--record", str(rec), "--json", str(js), "--logs",
             str(tmp_path / "logs")]
-    result = {}
-    thread = threading.Thread(target=lambda: result.update(rc=main(argv)))
+    result, done, printed = {}, threading.Event(), []
+
+    def race():
+        try:
+            result.update(rc=main(argv))
+        finally:
+            done.set()
+
+    thread = threading.Thread(target=race)
     thread.start()
     try:
-        got = asyncio.run(watch(port, 90.0))
+        port = live_port(capsys, done, printed)
+        assert port != 0
+        a, b = asyncio.run(watch_two(port, 90.0))
     finally:
         thread.join(120)
-    printed = capsys.readouterr().out
+    printed = "".join(printed) + capsys.readouterr().out
     assert result["rc"] == 0, printed
-    assert f"ws://127.0.0.1:{port}" in printed
     assert json.loads(js.read_text())["exit_codes"]["foxglove_bridge"] == 0
-    assert got["subprotocol"] in SUBPROTOCOLS
     assert "even spread of the energy left; margin" in printed  # --explain: a reason per lap
+
+    # both subprotocols; serverInfo's capabilities; the close says why
+    assert (a.subprotocol, b.subprotocol) == ("foxglove.sdk.v1", "foxglove.websocket.v1")
+    with open(rec, "rb") as f:
+        published = collections.Counter(m.data for _s, ch, m in make_reader(f).iter_messages()
+                                        if ch.topic == "/diagnostics")
+    for v in (a, b):
+        assert "time" in v.info["capabilities"] and v.info["supportedEncodings"] == ["cdr"]
+        assert v.close_code == 1001 and v.close_reason.startswith("race finished"), \
+            (v.close_code, v.close_reason)
+        assert_each_message_once(v, published)
 
     # every graph topic advertised with the bag's own schema, CDR-encoded
     with open(rec, "rb") as f:
         summary = make_reader(f).get_summary()
     bag_schema = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
-    for topic in GRAPH_TOPICS:
+    for topic in [*GRAPH_TOPICS, "/diagnostics"]:
         name = topic if topic.startswith("/") else "/" + topic
-        ch = got["channels"][name]
+        ch = a.channels[name]
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
         assert ch["schemaName"] == bag_schema[name].name
         assert ch["schema"] == bag_schema[name].data.decode()
+        assert ch["schema"] == rosbag2_full_text(ch["schemaName"])  # rosbag2's exact text
+
+    # /diagnostics live; the server time is the race clock: every /clock relayed, in order
+    diags = [deserialize_message(p, DiagnosticArray) for p in a.data("/diagnostics")]
+    assert diags and any(s.name.endswith("plant_simulator: race") for d in diags
+                         for s in d.status)
+    clocks = [deserialize_message(p, Clock).clock for p in a.data("/clock")]
+    clock_ns = [t.sec * 10**9 + t.nanosec for t in clocks]
+    assert a.times and a.times == sorted(a.times) and set(a.times) <= set(clock_ns)
+    race_s = json.loads(js.read_text())["race_time_s"]
+    assert (a.times[-1] - a.times[0]) / 1e9 == pytest.approx(race_s, abs=5.0)
 
     # one CarState per lap (the grid state included), decoding to the bag's values
     bag = {m.lap_completed: m for t, m, _ in read_mcap_messages(rec) if t == "/car_state"}
-    live = [deserialize_message(p, CarState) for p in got["data"]["/car_state"]]
-    assert sorted({m.lap_completed for m in live}) == list(range(36)) == sorted(bag)
-    assert len(live) == 36
+    live = a.states()
+    assert [m.lap_completed for m in live] == list(range(36)) == sorted(bag)
     for m in live:
         want = bag[m.lap_completed]
         for field in CAR_STATE_FIELDS:
             assert getattr(m, field) == getattr(want, field), (m.lap_completed, field)
-    assert len(got["data"]["/strategy_command"]) == 35
+    assert len(a.data("/strategy_command")) == 35
+    # the late viewer: the last state at once, then each lap once, and once more only for
+    # its second subscription
+    first, second = sorted({s for s, t, _ in b.frames if t == "/car_state"})
+    laps_b = {sub: [deserialize_message(p, CarState).lap_completed
+                    for s, t, p in b.frames if t == "/car_state" and s == sub]
+              for sub in (first, second)}
+    one, two = laps_b[first], laps_b[second]
+    assert one[0] >= 5 and one == list(range(one[0], one[0] + len(one))), laps_b
+    assert two == list(range(two[0], 36)) and two[0] in (one[-1], one[-1] + 1), laps_b
 
-    # the bag of a live race is a full recording: the track for replays, reasons per command
+    # the bag of a live race is a full recording: the track for replays, reasons per command;
+    # in log-time order (mcap doctor --strict-message-order), and the layout fits it
     assert read_race_metadata(rec)["track_name"] == "marrakesh"
+    assert doctor(rec)["sequences"] == {0}
+    messages, types = bag_messages(rec)
+    assert check_layout(json.loads(resources.config_path("foxglove_race_layout.json")
+                                   .read_text()), messages, types) >= 20
     commands = [m for t, m, _ in read_mcap_messages(rec) if t == "/strategy_command"]
     assert len(commands) == 35 and all(c.reason.note for c in commands)
     # ... and replaying it with its own strategist drives the same race
@@ -143,6 +260,40 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
                  str(tmp_path / "replay"), "--quiet"]) == 0
     report = json.loads((tmp_path / "replay" / "replay.json").read_text())
     assert abs(report["time_won_s"]) <= 1e-9 and report["sc_periods"] == [[15, 3]]
+
+
+@pytest.mark.parametrize("flags, field", [
+    (["--live-port", "{busy}"], "live port = {busy}: already in use"),
+    (["--live-port", "70000"], "live port = 70000: expected an integer in [0, 65535]"),
+    (["--live-host", "0.0.0.0"], "live host = '0.0.0.0': not a loopback address"),
+    (["--live-host", "192.0.2.1", "--live-allow-remote"],
+     "live host = '192.0.2.1': not an address of this machine"),
+    (["--live-host", "no-such-host.invalid"], "live host = 'no-such-host.invalid': not an "
+     "address or name")])
+def test_bad_live_host_or_port_exits_2_before_any_node(tmp_path, capsys, flags, field):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = str(busy.getsockname()[1])
+        flags = [f.format(busy=port) for f in flags]
+        t0 = time.monotonic()
+        rc = main(["race", "--live", *flags, "--record", str(tmp_path / "r.mcap"), "--json",
+                   str(tmp_path / "r.json"), "--logs", str(tmp_path / "logs"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and field.format(busy=port) in err, err
+    assert "Traceback" not in err and time.monotonic() - t0 < 5.0
+    assert not (tmp_path / "logs").exists() and not (tmp_path / "r.json").exists()
+
+
+def test_remote_live_host_warns_that_anyone_on_the_network_sees_the_telemetry(monkeypatch):
+    from fe_strategy_ros.nodes import live_server
+
+    monkeypatch.setattr(live_server, "is_loopback", lambda host: False)
+    live, warnings = live_server.check_live({"host": "127.0.0.1", "port": 0,
+                                             "allow_remote": True})
+    assert live["port"] > 0
+    assert len(warnings) == 1 and f"anyone who can reach port {live['port']} sees" in \
+        warnings[0]
 
 
 async def first_message_on(port: int, topic: str, timeout_s: float):

@@ -26,6 +26,7 @@ from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
+from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 
 #: --car keys -> (CarConfig field, parser)
@@ -134,8 +135,13 @@ def add_live_args(p) -> None:
                         "WebSocket server (open the URL in Foxglove with "
                         "config/foxglove_race_layout.json); best with --pacing timed")
     p.add_argument("--live-host", default="127.0.0.1",
-                   help="address the live server binds to (loopback unless told otherwise)")
-    p.add_argument("--live-port", type=int, default=8765, help="port of the live server")
+                   help="address the live server binds to (loopback unless told otherwise; "
+                        "another address needs --live-allow-remote)")
+    p.add_argument("--live-allow-remote", action="store_true",
+                   help="let --live-host be a non-loopback address: anyone who can reach the "
+                        "port sees the telemetry (an SSH tunnel is the safe way, README)")
+    p.add_argument("--live-port", type=int, default=8765,
+                   help="port of the live server (0: any free port, printed)")
     p.add_argument("--live-wait", type=float, default=0.0, metavar="S",
                    help="hold the race until a Foxglove client subscribes (at most S seconds)")
 
@@ -169,6 +175,7 @@ def config_from_args(args) -> RaceConfig:
         timeout_s=args.timeout, logs_dir=args.logs, namespace=args.namespace,
         cars=cars_from_args(args), root=args.root,
         live={"host": args.live_host, "port": args.live_port,
+              "allow_remote": bool(args.live_allow_remote),
               "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
@@ -177,11 +184,15 @@ def run(args) -> int:
     cfg = config_from_args(args)
     if args.json:
         check_writable(args.json, "json")
-    if cfg.live is not None:
-        print(f"live: open ws://{args.live_host}:{args.live_port} in Foxglove (layout "
+    warnings = []
+    if cfg.live is not None:  # bind-tested now: a bad host or port stops before any node
+        cfg.live, warnings = check_live(cfg.live)
+        for warning in warnings:
+            print(f"fe-strategy race: warning: {warning}", file=sys.stderr, flush=True)
+        print(f"live: open ws://{cfg.live['host']}:{cfg.live['port']} in Foxglove (layout "
               f"config/foxglove_race_layout.json)", flush=True)
     out = run_race(cfg)
-    for note in out.notes:
+    for note in (n for n in out.notes if n not in warnings):  # those printed at the start
         print(f"fe-strategy race: {note}", file=sys.stderr)
     for err in out.errors:
         print(f"fe-strategy race: error: {err}", file=sys.stderr)

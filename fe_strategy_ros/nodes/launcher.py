@@ -49,6 +49,7 @@ from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names o
     validate,
 )
 from fe_strategy_ros.nodes.lifecycle import child_preexec
+from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.rosenv import race_env, released
 
 
@@ -147,10 +148,14 @@ def _ros_args(ns: str, root: str, params_file: Path) -> list[str]:
 def run_race(cfg: RaceConfig) -> RaceOutcome:
     """Run the graph once (validated first: ConfigError before anything starts)."""
     track, track_file, plans = validate(cfg)
+    live_notes = []
+    if cfg.live is not None:  # bind-tested before any node starts; port 0 -> a free port
+        cfg.live, live_notes = check_live(cfg.live)
     try:
         env, claim, notes = race_env(cfg.domain_id)
     except (ValueError, RuntimeError) as exc:  # e.g. ROS_DOMAIN_ID=car23
         raise ConfigError(str(exc)) from None
+    notes = [*live_notes, *notes]
     with released(claim):
         return _run(cfg, track, track_file, plans, env, notes)
 
