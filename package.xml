@@ -23,7 +23,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- mcap, mcap-ros2-support and foxglove-sdk (websockets for the tests) have no rosdep key
+  <!-- mcap, mcap-ros2-support, foxglove-sdk and websockets (the live relay) have no rosdep key
        (rosdistro rosdep/python.yaml): they come
        from pip, through setup.py install_requires / tools/requirements.txt. -->
 

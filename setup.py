@@ -38,9 +38,10 @@ setup(
         "tqdm>=4.65",
         "dask[distributed]>=2024.1",
         "foxglove-sdk>=0.30",
+        "websockets>=14",  # the live relay's front (nodes/ws_front.py)
     ],
     # colcon test runs pytest for an ament_python package whose test dependencies name it
-    extras_require={"test": ["pytest>=8", "rosbags>=0.11", "websockets>=12"]},
+    extras_require={"test": ["pytest>=8", "rosbags>=0.11"]},
     zip_safe=True,
     maintainer="FE Strategy Team",
     maintainer_email="team@fe-strategy.dev",

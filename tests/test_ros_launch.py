@@ -53,13 +53,12 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     strat = [s for s in diag if s.name.endswith(": strategy")]
     assert strat and all("decision_time_s" in {kv.key for kv in s.values} for s in strat)
 
-    # The Foxglove layout for these cars names only topics that are in the bag
-    layout = layout_for(["car23", "car24"])
-    paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])]
-    paths += [c["topicPath"] for c in layout["configById"].values() if "topicPath" in c]
-    paths += [c["topicToRender"] for c in layout["configById"].values()
-              if "topicToRender" in c]
-    assert paths and all(p.split("{")[0].split(".")[0] in topics for p in paths), paths
+    # The Foxglove layout for these cars: every path resolves on the bag, x/y series paired
+    from layout_check import bag_messages, check_layout
+    from mcap_doctor import doctor
+
+    assert check_layout(layout_for(["car23", "car24"]), *bag_messages(rec)) >= 40
+    assert doctor(rec)["messages"] == len(msgs)  # log-time order, CRCs, references
 
 
 def test_two_races_at_once_on_one_domain_each_report_their_own(tmp_path):
