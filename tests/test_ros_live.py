@@ -8,6 +8,7 @@ subscription id, uint64 log time, CDR payload; opcode 2: uint64 server time). Lo
 
 import asyncio
 import collections
+import contextlib
 import json
 import re
 import socket
@@ -378,3 +379,60 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
     assert "/race_result" in seen and not any("fe_other" in t or "fe_run" in t for t in seen)
     got = deserialize_message(payload, CarState)
     assert (got.lap_completed, got.soc, got.battery_temp_c) == (7, 0.625, 41.5)
+
+
+def test_front_relays_to_many_viewers_past_garbage_and_cuts_a_silent_one_at_the_end():
+    """The relay's front with the SDK server and no graph: 20 viewers (either subprotocol)
+    get every message, a client sending garbage changes nothing, one offering no Foxglove
+    subprotocol is refused (HTTP 400), and at the end each viewer gets the close code and
+    reason while one that never answers the close is cut within the front's timeout."""
+    import foxglove
+
+    from fe_strategy_ros.nodes.ws_front import CLOSE_TIMEOUT_S, WsFront
+
+    ctx = foxglove.Context()
+    server = foxglove.start_server(name="t", port=0, context=ctx)
+    front = WsFront("127.0.0.1", 0, server.port)
+    channel = foxglove.Channel("/safety_car", schema=foxglove.Schema(
+        name="std_msgs/msg/Bool", encoding="ros2msg", data=b"bool data\n"),
+        message_encoding="cdr", context=ctx)
+    url = f"ws://127.0.0.1:{front.port}"
+
+    async def viewer(i: int):
+        ws = await websockets.connect(url, subprotocols=[SUBPROTOCOLS[i % 2]])
+        await ws.recv()
+        adv = json.loads(await ws.recv())
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 1, "channelId": adv["channels"][0]["id"]}]}))
+        n = 0
+        with contextlib.suppress(websockets.ConnectionClosed):
+            async for frame in ws:
+                n += not isinstance(frame, str)
+        return n, ws.close_code, ws.close_reason
+
+    async def run():
+        viewers = [asyncio.create_task(viewer(i)) for i in range(20)]
+        silent = await websockets.connect(url, subprotocols=SUBPROTOCOLS, close_timeout=30)
+        silent.transport.pause_reading()  # never reads again: never answers the close
+        with pytest.raises(websockets.InvalidStatus, match="400"):
+            await websockets.connect(url, subprotocols=["chat"])
+        garbage = await websockets.connect(url, subprotocols=SUBPROTOCOLS)
+        for _ in range(200):
+            await garbage.send(b"\xff\x00not a frame")
+            await garbage.send("{not json")
+        await asyncio.sleep(0.5)  # every viewer subscribed
+        for k in range(100):
+            channel.log(b"\x00\x01\x00\x00\x01", log_time=k + 1)
+        await asyncio.sleep(0.5)
+        t0 = time.monotonic()
+        await asyncio.to_thread(front.close_all, "race finished: test")
+        took = time.monotonic() - t0
+        return await asyncio.gather(*viewers), took
+
+    try:
+        got, took = asyncio.run(run())
+    finally:
+        server.stop()
+        front.stop()
+    assert set(got) == {(100, 1001, "race finished: test")}
+    assert took < CLOSE_TIMEOUT_S + 1.5

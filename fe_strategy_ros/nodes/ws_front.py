@@ -18,6 +18,8 @@ import threading
 SDK_SUBPROTOCOL = "foxglove.sdk.v1"
 SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
 GOING_AWAY = 1001
+#: how long a client has to answer the close at the end before its connection is cut [s]
+CLOSE_TIMEOUT_S = 1.5
 #: largest client frame taken (subscribe lists, client messages); the SDK's own limit is larger
 MAX_CLIENT_FRAME_BYTES = 16 * 1024 * 1024
 
@@ -48,7 +50,8 @@ class WsFront:
         from websockets.asyncio.server import serve
 
         return await serve(self._handle, host, port, subprotocols=list(SUBPROTOCOLS),
-                           compression=None, max_size=MAX_CLIENT_FRAME_BYTES)
+                           compression=None, max_size=MAX_CLIENT_FRAME_BYTES,
+                           close_timeout=CLOSE_TIMEOUT_S)
 
     async def _handle(self, client) -> None:
         from websockets.asyncio.client import connect
@@ -82,8 +85,9 @@ class WsFront:
             async for frame in src:
                 await dst.send(frame)
 
-    def close_all(self, reason: str, code: int = GOING_AWAY, timeout_s: float = 3.0) -> None:
-        """Close every client with ``code`` and ``reason`` (new ones too), then stop listening."""
+    def close_all(self, reason: str, code: int = GOING_AWAY) -> None:
+        """Close every client with ``code`` and ``reason`` (new ones too) and stop listening;
+        a client that does not answer the close within CLOSE_TIMEOUT_S is cut."""
         reason = reason.encode()[:120].decode(errors="ignore")  # a close reason: <= 123 bytes
 
         async def close():
@@ -92,17 +96,29 @@ class WsFront:
             conns = list(self._conns)
             if conns:
                 await asyncio.wait([asyncio.create_task(c.close(code, reason)) for c in conns],
-                                   timeout=timeout_s)
-            await self.server.wait_closed()
+                                   timeout=CLOSE_TIMEOUT_S + 0.5)
+            for c in conns:
+                if c.transport is not None and not c.transport.is_closing():
+                    c.transport.abort()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.server.wait_closed(), 1.0)
 
         if self.loop.is_running():
             with contextlib.suppress(Exception):
-                self._call(close(), timeout_s + 2.0)
+                self._call(close(), CLOSE_TIMEOUT_S + 3.0)
 
     def stop(self) -> None:
         self._stop_loop()
 
     def _stop_loop(self) -> None:
+        async def cancel_rest():
+            rest = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for task in rest:
+                task.cancel()
+            await asyncio.wait(rest, timeout=1.0) if rest else None
+
         if self.loop.is_running():
+            with contextlib.suppress(Exception):
+                self._call(cancel_rest(), 2.0)
             self.loop.call_soon_threadsafe(self.loop.stop)
             self._thread.join(5.0)
