@@ -2,6 +2,9 @@
 
 import json
 import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -207,3 +210,38 @@ def test_conditional_hazard_is_closer_to_the_generator_late_in_the_race():
     expected = float(SCHazard.from_distribution(MC_DISTRIBUTION, laps).start_p[lo:hi] @ w)
     assert abs(cond - measured) < abs(expected - measured)
     assert expected < cond < measured * 1.05
+
+
+def _worker_pids(pid: int) -> list[int]:
+    from ros_launch_helpers import children
+
+    return list(children(pid))
+
+
+@pytest.mark.parametrize(("command", "sig"), [
+    (["montecarlo", "--n", "40", "--strategists", "baseline,dp_policy", "--grid", "coarse",
+      "--out", "o"], signal.SIGKILL),
+    (["montecarlo", "--n", "40", "--strategists", "baseline,dp_policy", "--grid", "coarse",
+      "--out", "o"], signal.SIGTERM),
+    (["calibrate", "--swarm", "6", "--iters", "50", "--chunk", "2", "--no-progress",
+      "--out", "p.yaml"], signal.SIGKILL),
+], ids=["montecarlo-kill", "montecarlo-term", "calibrate-kill"])
+def test_no_worker_outlives_its_parent(tmp_path, command, sig):
+    """SIGKILL (the OOM killer) or SIGTERM (a job scheduler) to a ``--workers 2`` study: both
+    workers end with it (parent-death signal), none is left reparented to init."""
+    from ros_launch_helpers import alive, reap, wait_until
+
+    proc = subprocess.Popen([sys.executable, "-m", "fe_strategy_ros.cli.main", *command,
+                             "--workers", "2"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    workers = []
+    try:
+        workers = wait_until(lambda: len(_worker_pids(proc.pid)) >= 2 and
+                             _worker_pids(proc.pid), 120, "two workers")
+        proc.send_signal(sig)
+        proc.wait(30)
+        wait_until(lambda: not any(alive(p) for p in workers), 10, "the workers to end")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        reap(workers)

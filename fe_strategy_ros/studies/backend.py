@@ -9,11 +9,22 @@ futures retry on a lost worker (``retries``), and a local test cluster starts in
 
 Both return results in the order of the inputs: a study cuts its work into the same tasks
 whatever the backend, so the numbers are identical for any backend and number of workers.
-Ctrl-C cancels what is queued and re-raises ``KeyboardInterrupt``.
+Ctrl-C, and SIGTERM / SIGHUP while a map runs (what a job scheduler sends), cancel what is
+queued and raise ``KeyboardInterrupt``.
+
+No worker outlives its parent: a local worker is born with a parent-death signal
+(``prctl(PR_SET_PDEATHSIG, SIGKILL)``), so the kernel ends it when the study's process dies of
+anything, SIGKILL (the OOM killer) included. On a Dask cluster the workers are the cluster's;
+a SIGKILLed client's connection closes and the scheduler releases (cancels) its futures.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import signal
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -21,6 +32,38 @@ from fe_strategy_ros.core.validation import ConfigError
 
 #: Retries of a task whose worker died (Dask); local processes die with the run.
 DASK_RETRIES = 3
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: SIGKILL this process when its parent dies (Linux; elsewhere the
+    pool's own broken-pipe exit remains). A parent already gone: exit at once. The stop
+    signals get their default action back (a forked worker inherits the map's handlers)."""
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+@contextlib.contextmanager
+def stop_signals_interrupt():
+    """SIGTERM / SIGHUP raise KeyboardInterrupt in the main thread while the block runs, so a
+    map cancels its queued work (the workers are stopped, not left running)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 class _NoBar:
@@ -53,30 +96,35 @@ class LocalBackend:
         weights = list(weights) if weights is not None else [1] * len(items)
         bar = _bar(progress, sum(weights), desc)
         try:
-            if self.workers <= 1:
-                out = []
-                for x, w in zip(items, weights, strict=True):
-                    out.append(fn(x))
-                    bar.update(w)
-                return out
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(self.workers)
-            futures = [self._pool.submit(fn, x) for x in items]
-            where = {f: i for i, f in enumerate(futures)}
-            pending = set(futures)
-            try:
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        bar.update(weights[where[f]])
-            except BaseException:
-                for f in pending:
-                    f.cancel()
-                self.close(cancel=True)
-                raise
-            return [f.result() for f in futures]
+            with stop_signals_interrupt():
+                return self._map(fn, items, weights, bar)
         finally:
             bar.close()
+
+    def _map(self, fn, items, weights, bar) -> list:
+        if self.workers <= 1:
+            out = []
+            for x, w in zip(items, weights, strict=True):
+                out.append(fn(x))
+                bar.update(w)
+            return out
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
+        futures = [self._pool.submit(fn, x) for x in items]
+        where = {f: i for i, f in enumerate(futures)}
+        pending = set(futures)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    bar.update(weights[where[f]])
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            self.close(cancel=True)
+            raise
+        return [f.result() for f in futures]
 
     def close(self, cancel: bool = False) -> None:
         if self._pool is not None:
@@ -120,9 +168,10 @@ class DaskBackend:
         futures = self.client.map(fn, list(items), pure=False, retries=self.retries)
         where = {f.key: i for i, f in enumerate(futures)}
         try:
-            for f in as_completed(futures):
-                bar.update(weights[where[f.key]])
-            return self.client.gather(futures)
+            with stop_signals_interrupt():
+                for f in as_completed(futures):
+                    bar.update(weights[where[f.key]])
+                return self.client.gather(futures)
         except BaseException:
             self.client.cancel(futures)
             raise
