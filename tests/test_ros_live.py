@@ -223,10 +223,14 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
     assert diags and any(s.name.endswith("plant_simulator: race") for d in diags
                          for s in d.status)
     clocks = [deserialize_message(p, Clock).clock for p in a.data("/clock")]
+    clocks += [m.clock for t, m, _ in read_mcap_messages(rec) if t == "/clock"]
     clock_ns = [t.sec * 10**9 + t.nanosec for t in clocks]
     assert a.times and a.times == sorted(a.times) and set(a.times) <= set(clock_ns)
     race_s = json.loads(js.read_text())["race_time_s"]
-    assert (a.times[-1] - a.times[0]) / 1e9 == pytest.approx(race_s, abs=5.0)
+    grid = a.states()[0].header.stamp  # the race clock at the start (sim time = epoch + race)
+    start_ns = grid.sec * 10**9 + grid.nanosec
+    assert a.times[0] >= start_ns  # /clock comes every 0.02 s wall = 8 s race at 400x
+    assert (a.times[-1] - start_ns) / 1e9 == pytest.approx(race_s, abs=10.0)
 
     # one CarState per lap (the grid state included), decoding to the bag's values
     bag = {m.lap_completed: m for t, m, _ in read_mcap_messages(rec) if t == "/car_state"}

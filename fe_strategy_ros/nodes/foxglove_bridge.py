@@ -13,9 +13,10 @@ The SDK's server listens on a loopback port of its own; clients reach it through
 :class:`~fe_strategy_ros.nodes.ws_front.WsFront` on ``host:port``, which accepts the
 ``foxglove.sdk.v1`` and ``foxglove.websocket.v1`` subprotocols and, when the bridge stops,
 closes each connection with code 1001 and a reason ("race finished", or why it stopped).
-``serverInfo`` advertises the ``time`` capability and ``cdr``: the server time is the race
-clock (each ``/clock`` message, timed pacing), and a message's log time is the race clock when
-it arrived (wall time before the first ``/clock`` and in lockstep races, which have none).
+``serverInfo`` advertises the ``time`` capability and ``cdr``. The server time and the messages'
+log times come from one clock, as the protocol asks: with ``race_clock`` (timed pacing) the
+race clock, each ``/clock`` message (wall time, and no server time, before the first); without
+(lockstep races have no ``/clock``) the wall clock, sent with each message.
 
 Topics: ``topics`` (relative names, resolved in this node's namespace) are advertised at start;
 with ``discover`` the graph is scanned every ``discovery_period_s`` for any topic under this
@@ -66,6 +67,7 @@ class FoxgloveBridge(Node):
         self._fox = foxglove
         p = self._declare()
         self.discover, self.strip, self.wait_s = p["discover"], p["strip"], p["wait_s"]
+        self.race_clock = p["race_clock"]
         remote = not is_loopback(p["host"])
         if remote and not p["allow_remote"]:
             raise ConfigError(f"host = {p['host']!r}: not a loopback address; set "
@@ -124,6 +126,9 @@ class FoxgloveBridge(Node):
                        "namespace (a launcher's per-run root), as the recorder's "
                        "strip_namespace names the bag's topics, so the layout fits",
                        read_only=True),
+            "race_clock": d(self, "race_clock", True, "server time and log times from /clock "
+                            "(timed pacing); false: the wall clock, sent with each message "
+                            "(lockstep races have no /clock)", read_only=True),
             "wait_s": d(self, "wait_for_client_s", 0.0, "hold the DDS subscriptions until a "
                         "client subscribed, at most this long [s] (0: subscribe at once)", 0.0,
                         3600.0, read_only=True),
@@ -187,11 +192,13 @@ class FoxgloveBridge(Node):
         the first /clock); latched topics to each watching client on its own."""
         key, msg_type = self._wanted[name]
         data = bytes(data)
-        if key == c.CLOCK:
+        if key == c.CLOCK and self.race_clock:
             clock = deserialize_message(data, msg_type).clock
             self.clock_ns = max(self.clock_ns, clock.sec * 1_000_000_000 + clock.nanosec)
             self.server.broadcast_time(self.clock_ns)
         log_ns = self.clock_ns or time.time_ns()
+        if not self.race_clock:  # the server time is the source of the log times: one clock
+            self.server.broadcast_time(log_ns)
         if key not in LATCHED:
             self.channels[name].log(data, log_time=log_ns)
             return

@@ -288,7 +288,7 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
                  namespaces=rel, strip_namespace=True, track_file=track_file)
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
-        doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live)
+        doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)
     for plan in plans:
         plant = dict(plan.plant_params, result_file=str(results[plan.car.name]),
                      publish_clock=True)
