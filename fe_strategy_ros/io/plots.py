@@ -25,6 +25,17 @@ def _save(fig, path, dpi: int = 110) -> Path:
     return Path(path)
 
 
+MARKERS = ("o", "s", "^", "D", "v")
+
+
+def series_styles(n: int) -> list[dict]:
+    """Line styles of ``n`` races drawn on one panel, so that equal values stay visible: the
+    first race on top, thin, the later ones under it, each wider and lighter (a replay over
+    the recorded race over the DP bound)."""
+    return [{"zorder": 3 + n - i, "lw": 1.2 + 1.6 * i, "alpha": 1.0 if i == 0 else 0.6,
+             "marker": MARKERS[i % len(MARKERS)], "ms": 3 + 1.5 * i} for i in range(n)]
+
+
 def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Path:
     """Six panels per lap (BE, TM, AM, lap time, SOC, T) for one or more race dicts.
 
@@ -41,12 +52,12 @@ def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Pat
     for ax, (key, label, is_state) in zip(axes.flat, panels, strict=True):
         for k in np.flatnonzero(sc):
             ax.axvspan(k + 0.5, k + 1.5, color="gold", alpha=0.25, lw=0)
-        for name, race in races.items():  # each on its own laps (a timed race may differ)
-            y = np.asarray(race[key], dtype=float)
+        styles = series_styles(len(races))
+        for (name, race), st in zip(races.items(), styles, strict=True):
+            y = np.asarray(race[key], dtype=float)  # each on its own laps (timed races differ)
             x = np.arange(y.size) if is_state else np.arange(1, y.size + 1)
-            style = "-" if is_state else "-o"
-            ax.plot(x, y, style, ms=3, label=name, drawstyle="default" if is_state else
-                    "steps-mid")
+            ax.plot(x, y, label=name, drawstyle="default" if is_state else "steps-mid",
+                    **{**st, "marker": None if is_state else st["marker"]})
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
@@ -118,9 +129,7 @@ def plot_race_comparison(races: dict[str, dict], path: str | Path, title: str) -
               ("soc", "SOC [-]"), ("battery_temp_c", "T_batt [C]"))
     for ax, (key, ylabel) in zip(axes.ravel(), panels, strict=True):
         for name, race in races.items():
-            y = np.asarray(race[key], dtype=float)
-            if key in ("be_lap_kwh", "thermal_mode", "attack_mode"):  # ignored behind the SC
-                y = np.where(np.asarray(race["safety_car"], dtype=bool), np.nan, y)
+            y = np.asarray(race[key], dtype=float)  # SC laps too: what was driven there
             laps = np.arange(1, y.size + 1) if key not in ("soc", "battery_temp_c") \
                 else np.arange(0, y.size)
             ax.step(laps, y, where="mid", label=name) if key == "attack_mode" \
@@ -150,6 +159,7 @@ def plot_sweep(rows: list[dict], path: Path, title: str) -> None:
         ax2.plot(nt, [r["compute_time_s"] for r in sel], "-o", ms=3, label=f"BE {nb}")
     ax1.set_xlabel("T points")
     ax1.set_ylabel("estimated race time [s]")
+    ax1.ticklabel_format(axis="y", useOffset=False, style="plain")  # seconds, not +2.925e3
     ax2.set_xlabel("T points")
     ax2.set_ylabel("compute time [s]")
     for ax in (ax1, ax2):
