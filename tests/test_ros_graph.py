@@ -58,7 +58,8 @@ def test_lockstep_race_equals_offline_simulator(tmp_path):
 
 def test_cli_race_baseline_writes_json(tmp_path):
     rec, js = tmp_path / "b.mcap", tmp_path / "b.json"
-    env = ros_env(fresh_domain_id())
+    env = dict(ros_env(fresh_domain_id()), TMPDIR=str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
     proc = subprocess.run(
         [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", "--strategist", "baseline",
          "--t0", "22", "--sc", "7:3", "--record", str(rec), "--json", str(js), "--quiet"],
@@ -66,7 +67,7 @@ def test_cli_race_baseline_writes_json(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data = json.loads(js.read_text())
     offline = subprocess.run(
-        [sys.executable, "-m", "fe_strategy_ros.cli.main", "simulate", "--strategy", "baseline",
+        [sys.executable, "-m", "fe_strategy_ros.cli.main", "simulate", "--strategist", "baseline",
          "--t0", "22", "--sc", "7:3", "--json", str(tmp_path / "s.json"), "--quiet"],
         capture_output=True, text=True, timeout=60)
     assert offline.returncode == 0, offline.stderr
@@ -77,7 +78,15 @@ def test_cli_race_baseline_writes_json(tmp_path):
     assert abs(data["race_time_s"] - sim["race_time_s"]) <= 1e-9
     assert data["sc_periods"] == [[7, 3]]
     assert data["fallback_laps"] == [] and len(data["decision_time_s"]) == 35
-    assert "race time" in proc.stdout
+    # "energy deducted" means one thing: the SC laps' deduction (paper rule) as offline
+    assert data["energy_deducted_kwh"] == pytest.approx(sim["energy_deducted_kwh"], abs=1e-9)
+    assert sim["energy_deducted_kwh"] == pytest.approx(3 * 112.91 / 60)
+    for key in ("deductions", "rule_events", "rule_log"):
+        assert data[key] == sim[key], key  # the same formula, the same floats
+    summary = proc.stdout.strip().splitlines()[-2]  # the summary line, then the wall time line
+    assert summary == offline.stdout.strip().splitlines()[-1]
+    assert proc.stdout.count("race time") == 1
+    assert not list((tmp_path / "tmp").iterdir())  # the race went well: no log folder left
 
 
 def test_launcher_fails_fast_naming_the_bad_strategist_field(tmp_path):

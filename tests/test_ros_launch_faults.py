@@ -27,14 +27,14 @@ pytestmark = pytest.mark.ros
 T0 = "25"
 
 
-def timed_race(tmp_path, *extra, record="r.mcap"):
+def timed_race(tmp_path, *extra, record="r.mcap", env=None):
     rec, js = tmp_path / record, tmp_path / "r.json"
     if rec.suffix == ".mcap":
         rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
                       "--time-scale", "300", "--command-timeout", "0.15", "--quiet",
-                      "--record", str(rec), "--json", str(js), *extra)
+                      "--record", str(rec), "--json", str(js), *extra, env=env)
     return proc, rec, js
 
 
@@ -113,7 +113,8 @@ def test_launcher_sigterm_mid_race_stops_every_node_and_keeps_outputs(tmp_path, 
 
 
 def test_plant_killed_mid_race_fails_clearly_and_keeps_outputs(tmp_path):
-    proc, rec, js = timed_race(tmp_path)
+    (tmp_path / "tmp").mkdir()
+    proc, rec, js = timed_race(tmp_path, env=dict(os.environ, TMPDIR=str(tmp_path / "tmp")))
     kids = {}
     try:
         pid = node_pid(proc, "plant_simulator")
@@ -125,6 +126,9 @@ def test_plant_killed_mid_race_fails_clearly_and_keeps_outputs(tmp_path):
     assert proc.returncode == 1 and "plant_simulator failed" in se, se
     assert "Traceback" not in se
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+    kept = list((tmp_path / "tmp").glob("fe_race_*"))  # a node failed: its logs stay, named
+    assert len(kept) == 1 and (kept[0] / "plant_simulator.log").is_file()
+    assert f"the nodes' logs of this failed run are kept in {kept[0]}" in se
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])

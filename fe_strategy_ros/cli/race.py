@@ -16,11 +16,15 @@ import sys
 
 from fe_strategy_ros.cli.args import (
     DEFAULT_TRACK,
+    HelpFormatter,
+    add_regulations_arg,
     parse_sc,
     per_lap_table,
-    reasons_table,
     summary_line,
+    track_with_regulations,
 )
+from fe_strategy_ros.core.plant import CommandFlag
+from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
@@ -65,9 +69,10 @@ def register(sub) -> None:
                     "recording and a JSON summary. ROS_DOMAIN_ID, "
                     "ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS are used as set; "
                     "unset, a free domain and loopback discovery are used.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("--track", default=DEFAULT_TRACK,
                    help="track YAML, or a name in config/tracks/")
+    add_regulations_arg(p)
     p.add_argument("--t0", type=float, default=None, metavar="C",
                    help="initial battery temperature T0 [C] (default: params file, 30)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
@@ -167,7 +172,7 @@ def cars_from_args(args) -> list[CarConfig] | None:
 
 def config_from_args(args) -> RaceConfig:
     return RaceConfig(
-        track=args.track, strategist=args.strategist, t0_c=args.t0,
+        track=args.track, regulations=args.regulations, strategist=args.strategist, t0_c=args.t0,
         sc_periods=sorted(args.sc) or None, random_sc=args.random_sc, seed=args.seed,
         pacing=args.pacing, time_scale=args.time_scale,
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
@@ -204,7 +209,9 @@ def run(args) -> int:
     if out.race is None:
         return 2 if out.rejected else 1
     print(f"race {out.race_id} on ROS domain {out.domain_id}, root namespace {out.root}")
+    track = track_with_regulations(args)
     for name, race in out.races.items():
+        with_sc_lap_deductions(race, track)
         race.update(sc_periods=[list(p) for p in periods_of(race["safety_car"])],
                     mcap=str(args.record), wall_time_s=out.wall_s,
                     exit_codes=out.exit_codes, race_id=out.race_id,
@@ -230,10 +237,59 @@ def _print_car(args, name: str, race: dict) -> None:
         flags = [f"{f:d}" if f else "" for f in race["command_flags"]]
         print(f"{who}{race['strategy'] or args.strategist} through the ROS graph "
               f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
-        print(per_lap_table(race, {"flags": flags, "dec ms": dec}))
-        if args.explain:
-            print(reasons_table(race))
+        print(per_lap_table(race, {"flags": flags, "dec ms": dec}, reasons=args.explain))
+        for line in flag_legend(race["command_flags"]):
+            print(line)
         if race["fallback_laps"]:
             print(f"{who}fallback laps: {race['fallback_laps']}")
     print(f"{who}{summary_line(race)}")
-    print(f"{who}race time {race['race_time_s']:.3f} s")
+
+
+#: What the plant did to a command, per CarState.FLAG_* bit (msg_defs/msg/CarState.msg).
+FLAG_TEXT = {
+    CommandFlag.BE_CLAMPED: "BE_lap clamped to its feasible range",
+    CommandFlag.TM_CLAMPED: "thermal mode clamped to 0..3",
+    CommandFlag.AM_CORRECTED: "attack-mode request not allowed by the rules, corrected",
+    CommandFlag.NAN_REPLACED: "a NaN/inf field of the command replaced by a default",
+    CommandFlag.WRONG_LAP: "the command was for another lap than the one driven",
+    CommandFlag.FALLBACK: "no valid command in time: the fallback policy drove the lap",
+    CommandFlag.SAFETY_CAR: "the lap ran behind the safety car: its energy, TM and AM are the "
+                            "SC lap's, not the command's",
+}
+
+
+def flag_legend(flags: list[int]) -> list[str]:
+    """One line per flag bit that occurs in the race: ``flags 64 = ...``."""
+    seen = 0
+    for f in flags:
+        seen |= int(f)
+    return [f"flags {int(bit)} = {text}" for bit, text in FLAG_TEXT.items() if seen & bit]
+
+
+def with_sc_lap_deductions(race: dict, track) -> dict:
+    """Under the paper's rules the SC deduction is part of each SC lap's energy: the graph's
+    CarState counts only the deductions taken at a restart, the offline race log lists both.
+    Adds the SC laps' entries so that ``energy_deducted_kwh`` and ``deductions`` mean what
+    they mean in ``simulate`` and ``dp``."""
+    if race.get("regulations", "paper") != "paper" or not track.regulations.is_paper:
+        return race
+    sc = track.safety_car
+    per_lap = sc.deduction_kwh_per_min * sc.lap_time_s / 60.0
+    bit = int(RuleEvent.SC_LAP_ENERGY)
+    events = list(race.get("rule_events") or [0] * len(race["safety_car"]))
+    added = []
+    for k, on in enumerate(race["safety_car"]):
+        if on and not events[k] & bit:
+            events[k] |= bit
+            added.append({"after_lap": k + 1, "kwh": per_lap, "at_restart": False,
+                          "why": RuleEvent.describe(RuleEvent.SC_LAP_ENERGY)})
+    if added:
+        race["deductions"] = sorted([*(race.get("deductions") or []), *added],
+                                    key=lambda d: d["after_lap"])
+        race["energy_deducted_kwh"] = float(race.get("energy_deducted_kwh", 0.0)
+                                            + per_lap * len(added))
+        race["rule_events"] = events
+        race["rule_log"] = [{"after_lap": k + 1, "events": int(e),
+                             "why": RuleEvent.describe(RuleEvent(e))}
+                            for k, e in enumerate(events) if e]
+    return race

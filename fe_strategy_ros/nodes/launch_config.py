@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.regulations import for_track
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
@@ -64,6 +65,7 @@ class RaceConfig:
     """One run of the graph. The single-car fields describe the car when ``cars`` is None."""
 
     track: str = "marrakesh"
+    regulations: str | None = None  # a preset replacing the track file's own (None: keep)
     strategist: str = "aecms"
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
@@ -143,6 +145,8 @@ def validate(cfg: RaceConfig) -> tuple:
     """Check the whole run; return ``(track, track_file, [CarPlan])``. Starts nothing."""
     track = load_track(cfg.track)
     track_file = str(resolve_track_path(cfg.track).resolve())
+    if cfg.regulations is not None:  # the launcher writes this track as the nodes' track file
+        track = track.with_changes(regulations=for_track(cfg.regulations, track.regulations))
     _choice(cfg.pacing, "pacing", PACINGS)
     _positive(cfg.time_scale, "time_scale", 100000.0)
     _positive(cfg.timeout_s, "timeout_s")

@@ -163,6 +163,41 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
 def _run(cfg, track, track_file, plans, env, notes) -> RaceOutcome:
     logs_dir = Path(cfg.logs_dir or tempfile.mkdtemp(prefix="fe_race_"))
     logs_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out = _run_in(cfg, track, track_file, plans, env, notes, logs_dir)
+    except BaseException:  # interrupted: nothing failed, nothing to keep
+        _drop_logs(cfg, logs_dir)
+        raise
+    if out.errors or any(code not in (0, None) for code in out.exit_codes.values()):
+        if cfg.logs_dir is None:
+            out.notes.append(f"the nodes' logs of this failed run are kept in {logs_dir}")
+    else:
+        _drop_logs(cfg, logs_dir)
+    return out
+
+
+def _drop_logs(cfg, logs_dir: Path) -> None:
+    """The temporary log folder of a run that went well (a folder given by --logs stays)."""
+    if cfg.logs_dir is None:
+        shutil.rmtree(logs_dir, ignore_errors=True)
+
+
+def _regulated_track_file(cfg, track, track_file: str, plans, logs_dir: Path) -> str:
+    """With ``cfg.regulations``: the track under those rules written for the nodes (the
+    recorder embeds its text in the bag, so replays see the rules the race ran under)."""
+    if cfg.regulations is None:
+        return track_file
+    from fe_strategy_ros.io.files import save_track
+
+    path = save_track(track, logs_dir / f"{track.name}_{cfg.regulations}.yaml",
+                      f"{track_file} under --regulations {cfg.regulations}")
+    for plan in plans:
+        plan.plant_params["track_file"] = str(path)
+    return str(path)
+
+
+def _run_in(cfg, track, track_file, plans, env, notes, logs_dir: Path) -> RaceOutcome:
+    track_file = _regulated_track_file(cfg, track, track_file, plans, logs_dir)
     record_tmp = recording.temp_path(cfg.record, cfg.race_id)
     results = {p.car.name: logs_dir / f"result_{p.car.name or 'car'}.json" for p in plans}
     for path in results.values():
