@@ -74,7 +74,7 @@ def files(tmp_path_factory) -> dict[str, str]:
 # (argv, text the message must contain: the field)
 CLI_CASES = [
     # simulate
-    ("simulate --strategy nosuch", "--strategy"),
+    ("simulate --strategist nosuch", "--strategist"),
     ("simulate --t0 x", "--t0"),
     ("simulate --t0 nan", "--t0"),
     ("simulate --t0 inf", "--t0"),
@@ -86,7 +86,7 @@ CLI_CASES = [
     ("simulate --sc 40:3", "sc_periods[0].start_lap"),
     ("simulate --sc 5:3 --sc 6:2", "overlaps"),
     ("simulate --track nosuch", "track"),
-    ("simulate --track synthetic_street --strategy aecms", "calibrated_track_fingerprint"),
+    ("simulate --track synthetic_street --strategist aecms", "calibrated_track_fingerprint"),
     ("montecarlo --tracks marrakesh,marrakesh", "--tracks"),
     ("montecarlo --tracks ,", "--tracks"),
     ("montecarlo --tracks marrakesh,nosuch --strategists baseline", "track"),
@@ -96,13 +96,13 @@ CLI_CASES = [
     ("simulate --track {dir}", "is a folder"),
     ("simulate --json {out}", "--json"),
     ("simulate --json /proc/nosuch/race.json", "--json"),
-    ("simulate --strategy aecms --params /nonexistent.yaml", "parameter file"),
-    ("simulate --strategy aecms --params {badparams}", "s_t"),
-    ("simulate --strategy aecms --params {unkparams}", "sc_reserve"),
-    ("simulate --strategy aecms --params {dupparams}", "duplicate key"),
-    ("simulate --strategy baseline --no-safety-layer", "safety_layer"),
+    ("simulate --strategist aecms --params /nonexistent.yaml", "parameter file"),
+    ("simulate --strategist aecms --params {badparams}", "s_t"),
+    ("simulate --strategist aecms --params {unkparams}", "sc_reserve"),
+    ("simulate --strategist aecms --params {dupparams}", "duplicate key"),
+    ("simulate --strategist baseline --no-safety-layer", "safety_layer"),
     ("simulate --nosuch-flag", "unrecognized arguments"),
-    ("simulate --strategy dp_policy --set-nothing", "unrecognized arguments"),
+    ("simulate --strategist dp_policy --set-nothing", "unrecognized arguments"),
     # dp
     ("dp --grid 1,2,3 --out {out}", "--grid"),
     ("dp --grid x --out {out}", "--grid"),

@@ -169,7 +169,7 @@ def test_checkpoint_save_past_the_file_size_limit_keeps_the_good_one(tmp_path):
 
 @pytest.mark.parametrize(("argv", "field"), [
     (["dp", "--grid", "100000,100000,1000,100"], "--grid"),
-    (["simulate", "--strategy", "nosuch"], "--strategy"),
+    (["simulate", "--strategist", "nosuch"], "--strategist"),
     (["montecarlo", "--set", "sdp.nosuch=1"], "sdp.nosuch")])
 def test_console_script_exit_code_and_message(argv, field, tmp_path):
     """Through the installed entry point, as a user runs it: exit 2 at once, one message."""

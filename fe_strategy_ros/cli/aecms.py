@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    HelpFormatter,
     add_backend_args,
     add_force_arg,
+    add_overwrite_shipped_arg,
     add_regulations_arg,
     add_track_arg,
     float_arg,
     int_arg,
+    refuse_shipped,
     track_list,
     with_regulations,
 )
@@ -41,7 +43,7 @@ def _params_arg(p) -> None:
 
 
 def register(sub) -> None:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = HelpFormatter
     _register_calibrate(sub, fmt)
     _register_paper(sub, fmt)
 
@@ -62,11 +64,14 @@ def _register_calibrate(sub, fmt) -> None:
     p.add_argument("--iters", type=int_arg(1), default=25,
                    help="iterations (iteration 1 = the random initial swarm)")
     p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the numpy Generator")
-    p.add_argument("--inertia", type=float_arg(0.0), default=1.0)
+    p.add_argument("--inertia", type=float_arg(0.0), default=1.0,
+                   help="PSO inertia weight w of the velocity update")
     p.add_argument("--inertia-damp", type=float_arg(0.0), default=1.0,
                    help="inertia *= this per iter")
-    p.add_argument("--cognitive", type=float_arg(0.0), default=5.0)
-    p.add_argument("--social", type=float_arg(0.0), default=2.0)
+    p.add_argument("--cognitive", type=float_arg(0.0), default=5.0,
+                   help="PSO cognitive weight c1 (pull to each particle's own best)")
+    p.add_argument("--social", type=float_arg(0.0), default=2.0,
+                   help="PSO social weight c2 (pull to the swarm's best)")
     p.add_argument("--vmax-frac", type=float_arg(0.0, 1.0, lo_open=True), default=0.2,
                    help="velocity clamp as a fraction of each coordinate's range, in (0, 1]")
     p.add_argument("--s-t-max", type=float_arg(0.0, 1.0, lo_open=True, hi_open=True),
@@ -94,6 +99,7 @@ def _register_calibrate(sub, fmt) -> None:
                    help="resume from the checkpoint (refused if made for another track, "
                         "scenario set, hyperparameters or options)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_overwrite_shipped_arg(p)
     add_force_arg(p)
     p.set_defaults(func=run_calibrate)
 
@@ -110,7 +116,8 @@ def _register_paper(sub, fmt) -> None:
     p = sub.add_parser("figures", formatter_class=fmt,
                        help="Figs. 8-11: per-lap DP vs A-ECMS at T0 = 26 C, each SC case")
     _params_arg(p)
-    p.add_argument("--no-safety-layer", action="store_true")
+    p.add_argument("--no-safety-layer", action="store_true",
+                   help="run the paper-faithful A-ECMS without the safety layer")
     p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=26.0,
                    help="initial battery temperature [C]")
     p.add_argument("--out", required=True, help="output folder")
@@ -124,7 +131,7 @@ def _register_paper(sub, fmt) -> None:
                    metavar="R",
                    help="also evaluate the safety layer with an R-lap SC energy reserve "
                         "(repeatable)")
-    p.add_argument("--seed", type=int_arg(0), default=0)
+    p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the scenario draw")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_generalise)
 
@@ -134,12 +141,14 @@ GENERALISE_OUTPUTS = ("generalise.json", "generalise.md")
 PSO_S_PER_PARTICLE = 1.2e-3  # 12 races of one particle in a swarm batch (bench, 33 x 31)
 
 
-def _calibrate_paths(out: str | Path, checkpoint: str | None) -> dict[str, Path]:
+def _calibrate_paths(out: str | Path, checkpoint: str | None,
+                     overwrite_shipped: bool = False) -> dict[str, Path]:
     out = Path(out)
     stem = out.with_suffix("")
     paths = {"--out": out, "history": Path(f"{stem}.history.json"), "png": Path(f"{stem}.png"),
              "--checkpoint": Path(checkpoint or f"{stem}.ckpt.npz")}
     for field, path in paths.items():
+        refuse_shipped(path, field, overwrite_shipped)
         check_writable(path, field)
     if paths["--checkpoint"].resolve() in {p.resolve() for k, p in paths.items()
                                            if k != "--checkpoint"}:
@@ -186,8 +195,8 @@ def run_calibrate(args) -> int:
     cfg = PsoConfig(swarm=args.swarm, iters=args.iters, inertia=args.inertia,
                     inertia_damp=args.inertia_damp, cognitive=args.cognitive,
                     social=args.social, vmax_frac=args.vmax_frac, chunk=args.chunk).validate()
-    targets = [(track, t, _calibrate_paths(out, args.checkpoint))  # all checked first
-               for track, t, out in _calibrate_targets(args)]
+    targets = [(track, t, _calibrate_paths(out, args.checkpoint, args.overwrite_shipped))
+               for track, t, out in _calibrate_targets(args)]  # all checked first
     for track, _t, _p in targets:
         if args.weighted and not track.regulations.is_paper:
             raise ConfigError(f"--weighted: the mu_SC-weighted cost is defined for the paper's "

@@ -14,6 +14,34 @@ from fe_strategy_ros.core.validation import ConfigError
 DEFAULT_TRACK = "marrakesh"
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each option's default said once: appended only where the help text does
+    not give it already, and not at all for an empty default (None, False, [])."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
+class DeprecatedAlias(argparse.Action):
+    """An old spelling of an option: still works, warns on stderr, stores into the new option's
+    ``dest``: ``p.add_argument("--old", action=DeprecatedAlias, dest=..., new="--new")``."""
+
+    def __init__(self, option_strings, dest, new: str, **kwargs):
+        kwargs.setdefault("help", argparse.SUPPRESS)
+        super().__init__(option_strings, dest, **kwargs)
+        self.new = new
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
+        print(f"{parser.prog}: warning: {option_string} is deprecated, use {self.new}",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
 def parse_sc(text: str) -> tuple[int, int]:
     """``START:LAPS`` -> (start_lap, laps), e.g. ``15:3`` = SC on laps 15-17."""
     try:
@@ -84,29 +112,37 @@ def track_and_scenario(args) -> tuple[Track, Scenario]:
     return track, scen
 
 
-def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:
-    """Human-readable per-lap table of a race dict (the ``simulate`` JSON)."""
+def per_lap_table(race: dict, extra: dict[str, list] | None = None,
+                  reasons: bool = False) -> str:
+    """Human-readable per-lap table of a race dict (the ``simulate`` JSON); ``reasons``: the
+    strategist's one-line reason as the last column of each lap."""
     head = f"{'lap':>3} {'SC':>2} {'BE kWh':>7} {'TM':>5} {'AM':>2} {'lap s':>8} " \
            f"{'SOC':>6} {'T C':>6}"
     extra = extra or {}
     head += "".join(f" {k:>10}" for k in extra)
-    lines = [head]
+    notes = [reason_note(w) for w in race.get("reasons") or []] if reasons else []
+    lines = [head + ("  reason (what the strategist was trading)" if reasons else "")]
     for k in range(len(race["lap_time_s"])):
         sc = "SC" if race["safety_car"][k] else ""
         line = (f"{k + 1:>3} {sc:>2} {race['be_lap_kwh'][k]:7.3f} {race['thermal_mode'][k]:5.2f} "
                 f"{race['attack_mode'][k]:>2d} {race['lap_time_s'][k]:8.3f} "
                 f"{race['soc'][k + 1]:6.3f} {race['battery_temp_c'][k + 1]:6.2f}")
         line += "".join(f" {v[k]:>10}" for v in extra.values())
+        if reasons:
+            line += "  " + (notes[k] if k < len(notes) else "(no reason recorded)")
         lines.append(line)
     return "\n".join(lines)
 
 
+def reason_note(why: dict | None) -> str:
+    return why["note"] if why and why.get("note") else "(no reason recorded)"
+
+
 def reasons_table(race: dict) -> str:
-    """Per lap, the strategist's reason for its command (``race["reasons"]``, issue 11)."""
+    """Per lap, the strategist's reason for its command (``race["reasons"]``)."""
     lines = ["lap  reason (what the strategist was trading)"]
     for k, why in enumerate(race.get("reasons") or [], start=1):
-        lines.append(f"{k:>3}  " + (why["note"] if why and why.get("note") else
-                                     "(no reason recorded)"))
+        lines.append(f"{k:>3}  " + reason_note(why))
     return "\n".join(lines)
 
 
@@ -116,7 +152,7 @@ def summary_line(race: dict) -> str:
     if "laps_run" in race:
         regs = (f"{race['laps_run']} laps ({race.get('regulations', 'paper')}), energy deducted "
                 f"{race.get('energy_deducted_kwh', 0.0):.2f} kWh, ")
-    return (f"{regs}race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
+    return (f"{regs}race time {race['race_time_s']:.3f} s, final SOC {race['soc'][-1]:.4f}, "
             f"final T {race['battery_temp_c'][-1]:.2f} C, {status}")
 
 
@@ -170,6 +206,29 @@ def int_list(text: str, field: str, lo: int = 1, hi: int | None = None) -> list[
     if not values or any(v < lo or (hi is not None and v > hi) for v in values):
         raise ConfigError(f"{field} = {text!r}: out of range, expected {allowed}")
     return values
+
+
+def add_overwrite_shipped_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite-shipped", action="store_true",
+                   help="allow an output inside the package's own config/ or share folder "
+                        "(replacing a shipped track or table file)")
+
+
+def refuse_shipped(path, field: str, allowed: bool) -> None:
+    """ConfigError when ``path`` lies in a folder the package ships (a shipped track, table or
+    params file), unless ``allowed`` (--overwrite-shipped)."""
+    from pathlib import Path
+
+    from fe_strategy_ros.core.resources import shipped_dirs
+
+    if allowed:
+        return
+    target = Path(path).expanduser().resolve()
+    for folder in shipped_dirs():
+        if target == folder or folder in target.parents:
+            raise ConfigError(f"{field} = {str(path)!r}: inside the package's shipped files "
+                              f"({folder}); write elsewhere (e.g. under out/), or give "
+                              f"--overwrite-shipped to replace a shipped file")
 
 
 def add_force_arg(p: argparse.ArgumentParser) -> None:

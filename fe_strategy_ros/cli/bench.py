@@ -6,15 +6,15 @@ Paper figures (i7-8700, MATLAB): DP 21.2 min on the chosen grid (BE 21, SOC 210,
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import statistics
+import sys
 import time
 import tracemalloc
 
 import numpy as np
 
-from fe_strategy_ros.cli.args import DEFAULT_TRACK, int_arg
+from fe_strategy_ros.cli.args import DEFAULT_TRACK, HelpFormatter, int_arg
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.io.files import check_writable, write_json
@@ -37,7 +37,7 @@ def register(sub) -> None:
         description="Times the DP on the paper and fine grids (the paper's DP case: T0 = 30 C, "
                     "SC laps 15-17), the A-ECMS/PSO and the ROS graph, and prints each against "
                     "the paper's figure as a ratio.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     p.add_argument("--track", default=DEFAULT_TRACK, help="track YAML")
     p.add_argument("--repeats", type=int_arg(1, 100), default=3,
                    help="DP repeats (median reported)")
@@ -46,7 +46,23 @@ def register(sub) -> None:
     p.add_argument("--only", choices=["dp", "aecms", "montecarlo", "ros"], default=None,
                    help="run one section only")
     p.add_argument("--json", default=None, metavar="PATH", help="write the numbers as JSON")
+    p.add_argument("--estimate", action="store_true",
+                   help="print how long the chosen sections take and stop")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+#: Wall seconds of each section on the 2-core development machine (full, --quick): the
+#: estimate printed before the run and the weights of its progress bar.
+NOMINAL_S = {"dp": (15, 15), "aecms": (140, 10), "montecarlo": (230, 50), "ros": (15, 15)}
+
+
+def sections(only: str | None) -> list[str]:
+    return [k for k in NOMINAL_S if only in (None, k)]
+
+
+def estimate_s(only: str | None, quick: bool) -> float:
+    return float(sum(NOMINAL_S[k][1 if quick else 0] for k in sections(only)))
 
 
 def bench_dp(track_path: str, repeats: int) -> dict:
@@ -99,38 +115,63 @@ def run(args) -> int:
     load_track(args.track)  # a bad track is refused before any timing
     if args.json:
         check_writable(args.json, "--json")
+    todo = sections(args.only)
+    est = estimate_s(args.only, args.quick)
+    print(f"bench: {', '.join(todo)}: about {est / 60:.1f} min (2-core development machine; "
+          f"longer when it is busy){'' if args.quick else '; --quick: shorter runs'}",
+          flush=True)
+    if args.estimate:
+        return 0
+    from tqdm import tqdm
+
+    bar = tqdm(total=est, desc="bench", unit="s", disable=args.no_progress,
+               bar_format="{l_bar}{bar}| {elapsed} elapsed, about {remaining} left")
     report: dict = {}
-    if args.only in (None, "dp"):
-        dp = bench_dp(args.track, args.repeats)
-        report["dp"] = dp
-        print("DP (T0 = 30 C, SC laps 15-17). Paper: 21.2 min on its grid; 45.2 min with BE 31 "
-              "(T 31), a smaller grid than our fine one (T 101, TM 21)")
-        for name, r in dp.items():
-            g = r["grid"]
-            print(f"  {name:<6} BE {g['n_be']:>2} SOC {g['n_soc']:>3} T {g['n_temp']:>3} "
-                  f"TM {g['n_tm']:>2}: {r['median_s']:7.3f} s (target < {r['target_s']:g} s, "
-                  f"{'met' if r['meets_target'] else 'MISSED'}), "
-                  f"{r['speedup_vs_paper']:,.0f}x faster than the paper's "
-                  f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
-        pol = bench_policies(args.track)
-        report["policies"] = pol
-        print("DP-based live strategists (built at start-up, then one-lap lookahead per lap)")
-        for name, r in pol.items():
-            print(f"  {name:<9} build {r['build_s']:.2f} s, decision {r['decision_median_ms']:.2f} "
-                  f"ms median")
-    for module, func, label, key in SECTIONS:
-        if args.only not in (None, key):
-            continue
-        fn = getattr(importlib.import_module(module), func)
-        print(f"{label}:")
-        section = fn(args.quick) if key in ("aecms", "montecarlo") else fn()
-        report[key] = section
-        lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
+    for key in todo:
+        bar.set_postfix_str(key)
+        t0 = time.perf_counter()
+        lines = _section(key, args, report)
+        report.setdefault("wall_s", {})[key] = time.perf_counter() - t0
+        bar.update(NOMINAL_S[key][1 if args.quick else 0])
         for line in lines:
-            print(f"  {line}")
+            bar.write(line, file=sys.stdout)
+    bar.close()
     if args.json:
         write_json(args.json, report)
     return 0
+
+
+def _section(key: str, args, report: dict) -> list[str]:
+    """Run one section into ``report``; its printed lines."""
+    if key == "dp":
+        return _dp_section(args, report)
+    module, func, label = next((m, f, lab) for m, f, lab, k in SECTIONS if k == key)
+    fn = getattr(importlib.import_module(module), func)
+    section = fn(args.quick) if key in ("aecms", "montecarlo") else fn()
+    report[key] = section
+    lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
+    return [f"{label}:", *(f"  {line}" for line in lines)]
+
+
+def _dp_section(args, report: dict) -> list[str]:
+    dp = bench_dp(args.track, args.repeats)
+    report["dp"] = dp
+    lines = ["DP (T0 = 30 C, SC laps 15-17). Paper: 21.2 min on its grid; 45.2 min with BE 31 "
+             "(T 31), a smaller grid than our fine one (T 101, TM 21)"]
+    for name, r in dp.items():
+        g = r["grid"]
+        lines.append(f"  {name:<6} BE {g['n_be']:>2} SOC {g['n_soc']:>3} T {g['n_temp']:>3} "
+                     f"TM {g['n_tm']:>2}: {r['median_s']:7.3f} s (target < {r['target_s']:g} s, "
+                     f"{'met' if r['meets_target'] else 'MISSED'}), "
+                     f"{r['speedup_vs_paper']:,.0f}x faster than the paper's "
+                     f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
+    pol = bench_policies(args.track)
+    report["policies"] = pol
+    lines.append("DP-based live strategists (built at start-up, then one-lap lookahead per lap)")
+    for name, r in pol.items():
+        lines.append(f"  {name:<9} build {r['build_s']:.2f} s, decision "
+                     f"{r['decision_median_ms']:.2f} ms median")
+    return lines
 
 
 def _aecms_lines(r: dict) -> list[str]:

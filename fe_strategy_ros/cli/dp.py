@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    HelpFormatter,
     add_force_arg,
+    add_overwrite_shipped_arg,
     add_regulations_arg,
     add_scenario_args,
     add_track_arg,
@@ -19,6 +21,7 @@ from fe_strategy_ros.cli.args import (
     parse_grid,
     parse_sc,
     per_lap_table,
+    refuse_shipped,
     summary_line,
     track_and_scenario,
 )
@@ -29,7 +32,7 @@ from fe_strategy_ros.io.files import check_writable, output_set, save_track, wri
 from fe_strategy_ros.solvers.dp import GRID_PRESETS, solve
 from fe_strategy_ros.strategies.dp_policy import clairvoyant_race
 
-FMT = argparse.ArgumentDefaultsHelpFormatter
+FMT = HelpFormatter
 #: one run's output set; race.mcap is the single-file recording of older versions (removed)
 DP_OUTPUTS = ["result.json", "race.png", "race", "race.mcap"]
 DP_FOLDERS = ("race",)
@@ -83,8 +86,10 @@ def register(sub) -> None:
     f.add_argument("--max-evals", type=int_arg(1, 100000), default=150,
                    help="objective evaluations")
     f.add_argument("--out", default=None, metavar="YAML",
-                   help="fitted track file (default: overwrite --track)")
+                   help="fitted track file (default: out/fit/<track name>.yaml; never a shipped "
+                        "file unless --overwrite-shipped)")
     f.add_argument("--report", default="out/fit/fit_report.json", help="JSON report")
+    add_overwrite_shipped_arg(f)
     add_force_arg(f)
     f.set_defaults(func=run_fit)
 
@@ -106,7 +111,7 @@ def run_dp(args) -> int:
                          members=[n for n in DP_OUTPUTS if n not in DP_FOLDERS])
     est = dp_cost_guard(track, [scen], grid, args.force, value=args.grid)
     bar, progress = _dp_progress(est, not args.quiet, track.laps)
-    print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})")
+    print(f"{track.name}: {scen.label()}, DP grid {grid.label()} ({est.label()})", flush=True)
     res = solve(track, scen, grid, progress=progress, keep_tables=True)
     if bar is not None:
         bar.close()
@@ -193,10 +198,15 @@ def run_fit(args) -> int:
 
     track = load_track(args.track)
     grid = parse_grid(args.grid)
-    out = check_writable(args.out or resolve_track_path(args.track), "--out")
+    out = args.out or Path("out/fit") / f"{track.name}.yaml"
+    refuse_shipped(out, "--out", args.overwrite_shipped)
+    refuse_shipped(args.report, "--report", args.overwrite_shipped)
+    out = check_writable(out, "--out")
     check_writable(args.report, "--report")
-    dp_cost_guard(track, paper_scenarios(), grid, args.force,
-                  runs=args.max_evals * len(paper_scenarios()), value=args.grid)
+    est = dp_cost_guard(track, paper_scenarios(), grid, args.force,
+                        runs=args.max_evals * len(paper_scenarios()), value=args.grid)
+    print(f"fit {track.name} to Table 3's DP column, grid {grid.label()}, {args.max_evals} "
+          f"evaluations: {est.label()}; writes {out}", flush=True)
     meta = track_metadata(args.track, "reconstruction") or {}
     model = _reconstruction_model(LapTimeModel, meta)
     start = FitParams.from_track(track, model)

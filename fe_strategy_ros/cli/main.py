@@ -11,6 +11,7 @@ import argparse
 import datetime as dt
 import importlib
 import os
+import signal
 import sys
 import tempfile
 import traceback
@@ -78,20 +79,67 @@ def log_traceback(argv: list[str]) -> Path | None:
         return None
 
 
+def parse(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """``parser.parse_args``, but an argument the command does not know is reported with that
+    subcommand's usage, not the top-level one."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+def stdout_closed() -> bool:
+    """Is stdout a pipe whose reader has gone (``... | head -1``)?"""
+    import select
+
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), 0)
+        return any(ev & select.POLLERR for _fd, ev in poll.poll(0))
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def quiet_closed_stdout() -> int:
+    """End as Unix tools do when their reader goes: no message, exit 141 (128 + SIGPIPE). Any
+    later flush of stdout (at interpreter exit) goes to /dev/null instead of raising again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):
+        pass
+    return 128 + signal.SIGPIPE
+
+
+def _flushed(code: int) -> int:
+    """``code``, once stdout's buffer is out: a closed pipe shows here, not in the
+    interpreter's exit ("Exception ignored ... BrokenPipeError", exit 120)."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return quiet_closed_stdout()
+    except (AttributeError, OSError, ValueError):
+        pass
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command. Exit 0 ok, 1 failed (infeasible, or an unexpected error: one line and
     the log file of its traceback), 2 bad input (``field = value: what is allowed``), 130
-    interrupted."""
+    interrupted, 141 stdout closed by its reader (as a process killed by SIGPIPE)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("FE_STRATEGY_DEBUG") == "1"
-    parser = build_parser()
     try:
-        args = parser.parse_args([a for a in argv if a != "--debug"])
+        args = parse(build_parser(), [a for a in argv if a != "--debug"])
     except SystemExit as exc:  # argparse's own errors (exit 2) and --help (exit 0)
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+        return _flushed(int(exc.code or 0) if not isinstance(exc.code, str) else 2)
+    except BrokenPipeError:  # --help into a closed pipe
+        return quiet_closed_stdout()
     name = f"fe-strategy {args.command}"
     try:
-        return int(args.func(args) or 0)
+        return _flushed(int(args.func(args) or 0))
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
@@ -100,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: interrupted{done}", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 (the one place that turns a bug into one line)
+        if isinstance(exc, BrokenPipeError) and stdout_closed():
+            return quiet_closed_stdout()
         if debug:
             traceback.print_exc()
             return 1

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    HelpFormatter,
     add_backend_args,
     add_force_arg,
     add_track_arg,
@@ -26,7 +26,7 @@ OUTPUTS = ["montecarlo.json", "montecarlo.md", "montecarlo.png"]
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "montecarlo", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "montecarlo", formatter_class=HelpFormatter,
         help="strategists vs clairvoyant DP on N seeded random scenarios (+ the paper's 12)",
         description="Draws N random scenarios (T0, 0-3 SC periods of up to 6 laps, F1 "
                     "statistics), solves the clairvoyant DP of each (mu_SC = 1) in parallel, "

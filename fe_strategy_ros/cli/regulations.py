@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
+from fe_strategy_ros.cli.args import HelpFormatter
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
 from fe_strategy_ros.core.track import load_track
@@ -18,7 +17,7 @@ DEFAULT_TRACK = {"paper12": "marrakesh", "valencia": "valencia_synthetic", "rand
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "regulations", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "regulations", formatter_class=HelpFormatter,
         help="DP optimum and strategists under each race format (paper, s6, s7, s8, gen3)",
         description="Solve the clairvoyant DP (mu_SC = 1) of every scenario of a set under "
                     "each preset, run the strategists on the same races, and write "
@@ -29,14 +28,17 @@ def register(sub) -> None:
     p.add_argument("--track", default=None,
                    help="track (default: marrakesh; valencia_synthetic for --scenarios valencia)")
     p.add_argument("--presets", default="paper,s6", help="comma-separated presets")
-    p.add_argument("--strategists", default="baseline,aecms,dp_policy,sdp")
+    p.add_argument("--strategists", default="baseline,aecms,dp_policy,sdp",
+                   help="comma-separated strategists run on every race of the set, each "
+                        "against the DP reference")
     p.add_argument("--n", type=int, default=40, help="random scenarios")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument("--grid", default="paper", help="DP grid of the references")
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. dp_policy.reserve_sc_laps=4")
     p.add_argument("--tag", default="", help="suffix of the output files (SET-TAG.json)")
-    p.add_argument("--out", default="out/regulations", metavar="DIR")
+    p.add_argument("--out", default="out/regulations", metavar="DIR",
+                   help="output folder (DIR/SET.json and DIR/SET.md)")
     p.set_defaults(func=run)
 
 

@@ -9,13 +9,12 @@ DIR/replay.png. Works on bags of ``fe-strategy race``, ``fe-strategy dp``, and o
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import yaml
 
-from fe_strategy_ros.cli.args import reasons_table
+from fe_strategy_ros.cli.args import HelpFormatter, reasons_table
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata, track_from_bag
@@ -27,7 +26,7 @@ from fe_strategy_ros.studies import replay as study
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "replay", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "replay", formatter_class=HelpFormatter,
         help="re-run a recorded race's conditions with another strategist, side by side",
         description=__doc__.split("\n\n", 1)[1])
     p.add_argument("bag", metavar="BAG", help="recording of the race: an MCAP file or a rosbag2 "

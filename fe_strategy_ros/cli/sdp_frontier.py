@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import add_backend_args, add_track_arg, tqdm_bar
+from fe_strategy_ros.cli.args import HelpFormatter, add_backend_args, add_track_arg, tqdm_bar
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, write_csv, write_json
@@ -13,7 +12,7 @@ from fe_strategy_ros.io.files import check_writable, write_csv, write_json
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "sdp-frontier", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "sdp-frontier", formatter_class=HelpFormatter,
         help="SDP: unfinished-but-finishable rate vs mean gap, per lever (penalty, reserve)",
         description="Draws N Monte Carlo scenarios, solves their clairvoyant DP references "
                     "once, runs the SDP at every point of the sweep (terminal penalty alone; "

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from fe_strategy_ros.cli.args import (
+    DeprecatedAlias,
+    HelpFormatter,
     add_force_arg,
     add_regulations_arg,
     add_scenario_args,
@@ -28,12 +29,13 @@ def register(sub) -> None:
         "simulate", help="simulate one race with a strategy (no ROS), print it per lap",
         description="Simulate one race lap by lap through the reduced-order plant model "
                     "(Table 1, eq. 1-2) under a strategy that sees only the current state.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     add_track_arg(p)
     add_regulations_arg(p)
     add_scenario_args(p)
-    p.add_argument("--strategy", default="baseline",
-                   help=f"strategy name ({', '.join(registry.names())})")
+    p.add_argument("--strategist", default="baseline",
+                   help=f"strategist name ({', '.join(registry.names())})")
+    p.add_argument("--strategy", action=DeprecatedAlias, dest="strategist", new="--strategist")
     p.add_argument("--params", default=None,
                    help="parameter file for strategies that need one (A-ECMS tables)")
     p.add_argument("--no-safety-layer", action="store_true",
@@ -47,10 +49,10 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def check_strategy_name(name: str, field: str = "--strategy") -> str:
+def check_strategy_name(name: str, field: str = "--strategist") -> str:
     names = registry.names()
     if name not in names:
-        raise ConfigError(f"{field} = {name!r}: unknown strategy, expected one of "
+        raise ConfigError(f"{field} = {name!r}: unknown strategist, expected one of "
                           f"{', '.join(names)}")
     return name
 
@@ -62,12 +64,12 @@ def run(args) -> int:
         opts["safety_layer"] = False
     if args.allow_track_mismatch:
         opts["allow_track_mismatch"] = True
-    check_strategy_name(args.strategy)
-    registry.builder(args.strategy).validate(opts)
-    policy_cost_guard(args.strategy, opts, track, args.force)
+    check_strategy_name(args.strategist)
+    registry.builder(args.strategist).validate(opts)
+    policy_cost_guard(args.strategist, opts, track, args.force)
     if args.json:
         check_writable(args.json, "--json")
-    strategy = registry.make_strategy(args.strategy, track, **opts)
+    strategy = registry.make_strategy(args.strategist, track, **opts)
     batch = ScenarioBatch.from_scenarios([scen], scenario_laps(track))
     log = simulate(track, batch, strategy)
     race = log.race(0)

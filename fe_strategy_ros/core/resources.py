@@ -36,6 +36,20 @@ def config_dir() -> Path:
     return candidates[-1]
 
 
+def shipped_dirs() -> list[Path]:
+    """Folders that hold what the package ships (its ``config/`` wherever it is found, the
+    share directory, the package's own code), resolved: no command writes there by default."""
+    dirs = [config_dir(), Path(sys.prefix) / "share" / PACKAGE,
+            Path(__file__).resolve().parents[2] / "config", Path(__file__).resolve().parents[1]]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        dirs.append(Path(get_package_share_directory(PACKAGE)))
+    except Exception:  # no AMENT_PREFIX_PATH, or the package is not in the index
+        pass
+    return sorted({d.resolve() for d in dirs})
+
+
 def config_path(*parts: str) -> Path:
     """A file under :func:`config_dir`, e.g. ``config_path("tracks", "marrakesh.yaml")``."""
     return config_dir().joinpath(*parts)

@@ -36,10 +36,10 @@ def number(value: Any, field: str, lo: float | None = None, hi: float | None = N
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ConfigError(f"{field} = {value!r}: wrong type {type(value).__name__}, "
                           f"expected {allowed}")
+    if not math.isfinite(float(value)):  # before int(): int(nan) would raise ValueError
+        raise ConfigError(f"{field} = {value!r}: not finite, expected {allowed}")
     if integer and float(value) != int(value):
         raise ConfigError(f"{field} = {value!r}: expected {allowed}")
-    if not math.isfinite(float(value)):
-        raise ConfigError(f"{field} = {value!r}: not finite, expected {allowed}")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ConfigError(f"{field} = {value!r}: out of range, expected {allowed}")
     return int(value) if integer else float(value)
