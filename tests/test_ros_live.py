@@ -145,13 +145,13 @@ async def watch_two(port: int, timeout_s: float) -> tuple[Viewer, Viewer]:
 def assert_each_message_once(viewer: Viewer, published: dict[bytes, int]) -> None:
     """No subscription got a message twice: a state, command or result is unique per race; a
     diagnostics array (a node may publish the same one twice) at most as often as the bag
-    holds it (``published``)."""
+    holds it (``published``; once if the recorder, done after the result, never saw it)."""
     seen: dict[tuple, int] = {}
     for sub_id, topic, payload in viewer.frames:
         if topic in ("/car_state", "/strategy_command", "/race_result", "/diagnostics"):
             key = (sub_id, payload)
             seen[key] = seen.get(key, 0) + 1
-            most = published.get(payload, 0) if topic == "/diagnostics" else 1
+            most = max(published.get(payload, 0), 1) if topic == "/diagnostics" else 1
             assert seen[key] <= most, f"{topic}: a message twice on subscription {sub_id}"
 
 
