@@ -440,3 +440,27 @@ def test_front_relays_to_many_viewers_past_garbage_and_cuts_a_silent_one_at_the_
         front.stop()
     assert set(got) == {(100, 1001, "race finished: test")}
     assert took < CLOSE_TIMEOUT_S + 1.5
+
+
+def test_a_hand_started_bridge_refuses_a_remote_host_unless_allowed():
+    """The node's own check (the launcher checks first): 0.0.0.0 without allow_remote is a
+    ConfigError before any server starts; with it, the server runs."""
+    import os
+
+    from rclpy.parameter import Parameter
+    from ros_helpers import private_rclpy
+
+    from fe_strategy_ros.core.validation import ConfigError
+    from fe_strategy_ros.nodes.foxglove_bridge import FoxgloveBridge
+
+    with private_rclpy(int(os.environ.get("ROS_DOMAIN_ID", "0"))) as ctx:
+        with pytest.raises(ConfigError, match="host = '0.0.0.0': not a loopback address"):
+            FoxgloveBridge(context=ctx, parameter_overrides=[
+                Parameter("host", value="0.0.0.0"), Parameter("port", value=0)])
+        node = FoxgloveBridge(context=ctx, parameter_overrides=[
+            Parameter("host", value="0.0.0.0"), Parameter("port", value=0),
+            Parameter("allow_remote", value=True), Parameter("discover", value=False)])
+        try:
+            assert node.url.startswith("ws://0.0.0.0:") and node.front.port > 0
+        finally:
+            node.destroy_node()
