@@ -25,15 +25,15 @@ from dataclasses import replace
 import numpy as np
 
 from fe_strategy_ros.core.regulations import PRESETS, Regulations, RuleEvent
+from fe_strategy_ros.core.rule_kinds import (  # noqa: F401  (public here as before)
+    _EPS,
+    PLANNED_EXTRA_MINUTES,
+    base_laps,
+    deduction_rate,
+    nominal_lap_time_s,
+    timed_laps,
+)
 from fe_strategy_ros.core.track import Track
-
-_EPS = 1e-9
-
-
-def deduction_rate(track: Track, regs: Regulations) -> float:
-    """kWh per full minute neutralised (the rules' 1 kWh unless overridden)."""
-    r = regs.deduction_kwh_per_min
-    return track.safety_car.deduction_kwh_per_min if r is None else float(r)
 
 
 def neutral_lap_time_s(track: Track, regs: Regulations, fcy) -> np.ndarray:
@@ -47,54 +47,19 @@ def neutral_lap_energy_kwh(track: Track, regs: Regulations, fcy) -> np.ndarray:
     """Energy drawn on a neutralised lap: driving, plus the deduction under the paper rule."""
     t = neutral_lap_time_s(track, regs, fcy)
     drive = track.safety_car.drive_energy_kwh_per_lap
-    if regs.energy_rule == "per_neutralised_lap":
-        return drive + deduction_rate(track, regs) * t / 60.0
-    return drive + 0.0 * t
-
-
-def base_laps(track: Track, regs: Regulations) -> int:
-    return track.laps if regs.laps is None else int(regs.laps)
-
-
-def nominal_lap_time_s(track: Track) -> float:
-    """The green lap a strategist plans with before it knows better: the even energy share
-    of the battery (BE = battery / laps, clipped), thermal mode 0."""
-    be = np.clip(track.battery_kwh / track.laps, track.be_lap_min_kwh, track.be_lap_max_kwh)
-    return float(track.lap_time(be, track.thermal_mode_min))
-
-
-def timed_laps(duration_s: float, lap_s: float, extra_laps: int) -> int:
-    """Laps of a timed race run at a constant lap time: the lap that passes the clock, + extra."""
-    return int(np.ceil(duration_s / lap_s - _EPS)) + extra_laps
+    return drive + regs.energy.neutral_lap_extra_kwh(deduction_rate(track, regs), t)
 
 
 def horizon_laps(track: Track, regs: Regulations) -> int:
     """Upper bound on the laps any race can run (the length of the batched arrays)."""
-    n = base_laps(track, regs)
-    if regs.length_rule == "fixed_laps":
-        return n
-    if regs.length_rule == "laps_plus_neutralised":
-        return n + (n if regs.max_added_laps is None else regs.max_added_laps)
-    fastest = float(np.min(track.lap_time.lap_time_s)) * track.attack.time_mult
-    if regs.leader_lap_time_s is not None:
-        fastest = min(fastest, regs.leader_lap_time_s)
-    extra = regs.extra_time_s_per_min * regs.extra_time_cutoff_s / 60.0
-    return timed_laps(regs.race_duration_s + extra, fastest, regs.extra_laps) + 1
-
-
-#: Extra Time the strategists' horizon makes room for: two typical 3-lap periods' worth (s8)
-PLANNED_EXTRA_MINUTES = 10
+    return regs.length.horizon_laps(track, regs)
 
 
 def planning_laps(track: Track, regs: Regulations) -> int:
     """The strategists' horizon: laps of a race without neutralisation at the nominal pace,
     plus room for ``PLANNED_EXTRA_MINUTES`` of Extra Time where the rules give it (a longer
     race than the horizon is planned as if it had the horizon's laps left)."""
-    if regs.length_rule != "timed":
-        return base_laps(track, regs)
-    lap_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
-    extra_s = regs.extra_time_s_per_min * PLANNED_EXTRA_MINUTES
-    return timed_laps(regs.race_duration_s + extra_s, lap_s, regs.extra_laps)
+    return regs.length.planning_laps(track, regs)
 
 
 def planning_track(track: Track, regs: Regulations | None = None) -> Track:
@@ -136,24 +101,9 @@ def planning_sc_energy_kwh(track: Track, regs: Regulations) -> np.ndarray:
 def _planned_sc_extra_kwh(track: Track, regs: Regulations) -> float:
     """Energy of a neutralised lap beyond its driving, in the laps-to-go frame (see
     :func:`planning_track`)."""
-    scm = track.safety_car
-    minutes_per_lap = scm.lap_time_s / 60.0
-    if regs.energy_rule == "per_neutralised_lap":
-        ded_per_lap = deduction_rate(track, regs) * minutes_per_lap
-    elif regs.energy_rule == "full_minutes_at_restart":
-        typical = 3
-        ded_per_lap = deduction_rate(track, regs) * np.floor(typical * minutes_per_lap + _EPS) \
-            / typical
-    else:
-        ded_per_lap = 0.0
-    if regs.length_rule == "fixed_laps":
-        share = 1.0
-    elif regs.length_rule == "laps_plus_neutralised":
-        share = 0.0
-    else:
-        earned_s = regs.extra_time_s_per_min * minutes_per_lap
-        green_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
-        share = min(max((scm.lap_time_s - earned_s) / green_s, 0.0), 1.0)
+    minutes_per_lap = track.safety_car.lap_time_s / 60.0
+    ded_per_lap = regs.energy.planned_per_lap_kwh(deduction_rate(track, regs), minutes_per_lap)
+    share = regs.length.distance_share(track, regs)
     return float(ded_per_lap + (1.0 - share) * track.be_lap_min_kwh)
 
 
@@ -173,20 +123,11 @@ class RuleState:
         self.nominal_s = regs.leader_lap_time_s or nominal_lap_time_s(track)
         self.fastest_s = np.full(batch, np.inf)  # fastest green lap so far
         self.base = base_laps(track, regs)
+        self.length, self.energy = regs.length, regs.energy  # the rule kinds, selected once
 
     def laps_left_estimate(self) -> np.ndarray:
         """Laps still to run as known after ``laps_run`` laps (>= 1 while racing)."""
-        r = self.regs
-        if r.length_rule == "fixed_laps":
-            left = self.base - self.laps_run
-        elif r.length_rule == "laps_plus_neutralised":
-            left = self.base + self.added_laps - self.laps_run
-        else:
-            remaining = r.race_duration_s + self._extra_s() - self.clock_s
-            more = np.ceil(np.maximum(remaining, 0.0) / self.green_pace_s() - _EPS) \
-                + r.extra_laps
-            left = np.where(self.final_lap > 0, self.final_lap - self.laps_run, more)
-        return np.maximum(left, 1).astype(np.int64)
+        return np.maximum(self.length.laps_left(self), 1).astype(np.int64)
 
     def green_pace_s(self) -> np.ndarray:
         """The leader's green lap as the distance estimate counts it: the fastest green lap so far,
@@ -215,54 +156,24 @@ class RuleState:
         green = active & ~neutral
         self.fastest_s = np.where(green, np.minimum(self.fastest_s, lt), self.fastest_s)
         events = np.zeros(self.b, dtype=np.int64)
-        if r.energy_rule == "per_neutralised_lap":
-            events |= np.where(neutral, RuleEvent.SC_LAP_ENERGY, 0)
+        events |= self.energy.lap_events(neutral)
         self.period_s = np.where(neutral, self.period_s + lt, self.period_s)
         early = np.clip(np.minimum(self.clock_s, r.extra_time_cutoff_s) - start, 0.0, None)
         self.period_early_s = np.where(neutral, self.period_early_s + early, self.period_early_s)
         if r.extra_time_s_per_min > 0:
             events |= np.where(neutral & (early < lt - _EPS), RuleEvent.EXTRA_TIME_CUTOFF, 0)
-        if r.length_rule == "laps_plus_neutralised":
-            cap = np.inf if r.max_added_laps is None else r.max_added_laps
-            add = neutral & (self.added_laps < cap)
-            self.added_laps = self.added_laps + add
-            events |= np.where(add, RuleEvent.LAP_ADDED, 0)
-        events |= self._check_flag(lap, active)
+        events |= self.length.add_laps(self, neutral)
+        events |= self.length.check_flag(self, lap, active)
         ded, ev = self._period_end(neutral & (~np.asarray(neutral_next, bool) | self.done))
         return ded, events | ev
-
-    def _check_flag(self, lap: int, active) -> np.ndarray:
-        r = self.regs
-        if r.length_rule == "fixed_laps":
-            ends = np.full(self.b, lap >= self.base)
-        elif r.length_rule == "laps_plus_neutralised":
-            ends = lap >= self.base + self.added_laps
-        else:
-            expired = (self.final_lap == 0) & active & \
-                (self.clock_s >= r.race_duration_s + self._extra_s() - _EPS)
-            self.final_lap = np.where(expired, lap + r.extra_laps, self.final_lap)
-            ends = (self.final_lap > 0) & (lap >= self.final_lap)
-            self.done = self.done | (active & ends)
-            return np.where(expired, RuleEvent.CLOCK_EXPIRED, 0)
-        self.done = self.done | (active & ends)
-        return np.zeros(self.b, dtype=np.int64)
 
     def _period_end(self, ending) -> tuple[np.ndarray, np.ndarray]:
         """Deduction and Extra Time for the periods whose last lap this was."""
         r = self.regs
         events = np.zeros(self.b, dtype=np.int64)
-        ded = np.zeros(self.b)
-        if r.energy_rule == "full_minutes_at_restart":
-            minutes = np.floor(self.period_s / 60.0 + _EPS)
-            late = np.zeros(self.b, bool) if r.deduction_cutoff_s is None else \
-                self.clock_s > r.deduction_cutoff_s + _EPS
-            waived_end = ending & self.done & (minutes > 0)
-            waived_late = ending & ~self.done & late & (minutes > 0)
-            apply = ending & ~self.done & ~late & (minutes > 0)
-            ded = np.where(apply, self.rate * minutes, 0.0)
-            events |= np.where(apply, RuleEvent.DEDUCTED, 0)
-            events |= np.where(waived_end, RuleEvent.WAIVED_RACE_ENDED, 0)
-            events |= np.where(waived_late, RuleEvent.WAIVED_LATE, 0)
+        ded, ev = self.energy.at_restart(self.rate, self.period_s, self.clock_s,
+                                         r.deduction_cutoff_s, ending, self.done)
+        events |= ev
         if r.extra_time_s_per_min > 0:
             earned = r.extra_time_s_per_min * np.floor(self.period_early_s / 60.0 + _EPS)
             self.added_s = np.where(ending, self.added_s + earned, self.added_s)

@@ -13,68 +13,78 @@ a constant SC lap). The Formula E rules of the seasons it belongs to were differ
 * ``gen3`` (2023-): a number of laps, plus one lap per lap run under SC/FCY. The car model stays
   the track's Gen2 model: a labelled placeholder until Gen3 car data exist.
 
-This module is data and validation only; the per-lap bookkeeping is :mod:`.race_rules`.
+This module is data and validation only: each rule kind is an object of :mod:`.rule_kinds`,
+the per-lap bookkeeping is :mod:`.race_rules`.
 Assumptions where the rules are silent are listed in docs/regulations.md.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
-from enum import IntFlag
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from fe_strategy_ros.core.rule_kinds import ENERGY_RULES as ENERGY_RULE_KINDS
+from fe_strategy_ros.core.rule_kinds import LENGTH_RULES as LENGTH_RULE_KINDS
+from fe_strategy_ros.core.rule_kinds import (  # noqa: F401  (RuleEvent: public here too)
+    EnergyRule,
+    LengthRule,
+    RuleEvent,
+)
 from fe_strategy_ros.core.validation import ConfigError, number
 
-LENGTH_RULES = ("fixed_laps", "timed", "laps_plus_neutralised")
-ENERGY_RULES = ("per_neutralised_lap", "full_minutes_at_restart", "none")
+LENGTH_RULES = tuple(LENGTH_RULE_KINDS)
+ENERGY_RULES = tuple(ENERGY_RULE_KINDS)
 
 
-class RuleEvent(IntFlag):
-    """What the regulations did after a lap (per-lap bits in the race log)."""
+def _num(default, lo: float, hi: float, integer: bool = False, optional: bool = False):
+    """A number field a regulations mapping may set, in [lo, hi] (None allowed if optional)."""
+    return field(default=default, metadata={"number": dict(lo=lo, hi=hi, integer=integer,
+                                                           optional=optional)})
 
-    DEDUCTED = 1  # energy deducted at this restart (full minutes of the period just ended)
-    WAIVED_RACE_ENDED = 2  # the race ended neutralised: no restart, no deduction
-    WAIVED_LATE = 4  # s7: the period ended after the cut-off (40th minute): no deduction
-    EXTRA_TIME = 8  # s8: time added to the race duration for the period just ended
-    EXTRA_TIME_CUTOFF = 16  # s8: some of the period ran after the cut-off and earned nothing
-    LAP_ADDED = 32  # gen3: this neutralised lap added a lap to the race distance
-    CLOCK_EXPIRED = 64  # timed race: the leader's clock passed the race duration on this lap
-    SC_LAP_ENERGY = 128  # paper rule: the deduction is part of this SC lap's energy
 
-    @classmethod
-    def describe(cls, bits: int) -> str:
-        text = {
-            cls.DEDUCTED: "energy deducted at the restart (full minutes neutralised)",
-            cls.WAIVED_RACE_ENDED: "no deduction: the race ended neutralised",
-            cls.WAIVED_LATE: "no deduction: the period ended after the cut-off",
-            cls.EXTRA_TIME: "time added to the race duration (extra time)",
-            cls.EXTRA_TIME_CUTOFF: "neutralisation after the extra-time cut-off earns nothing",
-            cls.LAP_ADDED: "neutralised lap added to the race distance",
-            cls.CLOCK_EXPIRED: "race clock expired: the next lap(s) are the last",
-            cls.SC_LAP_ENERGY: "deduction drawn with the SC lap (paper rule)",
-        }
-        return "; ".join(v for k, v in text.items() if int(bits) & k)
+def _choice(default: str, choices: dict):
+    """A field a regulations mapping may set to a key of ``choices`` (a table of rule kinds)."""
+    return field(default=default, metadata={"choices": choices})
 
 
 @dataclass(frozen=True)
 class Regulations:
-    """One race format. ``None`` fields take the track's value (laps, SC deduction rate)."""
+    """One race format. ``None`` fields take the track's value (laps, SC deduction rate).
+    Each field is declared once, here, with what a regulations mapping may set it to."""
 
     name: str = "paper"
-    length_rule: str = "fixed_laps"
-    laps: int | None = None  # fixed_laps / laps_plus_neutralised: base distance [laps]
-    race_duration_s: float = 2700.0  # timed: 45 min
-    extra_laps: int = 1  # timed: laps after the clock expires (45 min + 1 lap)
-    max_added_laps: int | None = None  # laps_plus_neutralised: cap (None: no cap)
-    energy_rule: str = "per_neutralised_lap"
-    deduction_kwh_per_min: float | None = None  # None: the track's safety_car value
-    deduction_cutoff_s: float | None = None  # s7: 2400 (a period ending later: nothing)
-    extra_time_s_per_min: float = 0.0  # s8: 45 s per full minute neutralised
-    extra_time_cutoff_s: float = 2340.0  # s8: none during/after the 40th minute (from 39:00)
-    leader_lap_time_s: float | None = None  # green-lap pace of the leader; None: our car
-    fcy_lap_time_s: float | None = None  # FCY lap [s]; None: the SC lap (ASSUMPTION)
+    length_rule: str = _choice("fixed_laps", LENGTH_RULE_KINDS)
+    #: fixed_laps / laps_plus_neutralised: base distance [laps]
+    laps: int | None = _num(None, 1, 500, integer=True, optional=True)
+    race_duration_s: float = _num(2700.0, 60.0, 36000.0)  # timed: 45 min
+    #: timed: laps after the clock expires (45 min + 1 lap)
+    extra_laps: int = _num(1, 0, 10, integer=True)
+    #: laps_plus_neutralised: cap (None: no cap)
+    max_added_laps: int | None = _num(None, 0, 500, integer=True, optional=True)
+    energy_rule: str = _choice("per_neutralised_lap", ENERGY_RULE_KINDS)
+    #: None: the track's safety_car value
+    deduction_kwh_per_min: float | None = _num(None, 0.0, 10.0, optional=True)
+    #: s7: 2400 (a period ending later: nothing)
+    deduction_cutoff_s: float | None = _num(None, 0.0, 36000.0, optional=True)
+    extra_time_s_per_min: float = _num(0.0, 0.0, 600.0)  # s8: 45 s per full minute neutralised
+    #: s8: none during/after the 40th minute (from 39:00)
+    extra_time_cutoff_s: float = _num(2340.0, 0.0, 36000.0)
+    #: green-lap pace of the leader; None: our car
+    leader_lap_time_s: float | None = _num(None, 1.0, 3600.0, optional=True)
+    #: FCY lap [s]; None: the SC lap (ASSUMPTION)
+    fcy_lap_time_s: float | None = _num(None, 1.0, 3600.0, optional=True)
     car_model: str = "track"  # "track" = the track file's car; gen3 = Gen2 placeholder
-    note: str = ""
+    note: str = field(default="", metadata={"text": True})
+
+    @property
+    def length(self) -> LengthRule:
+        """The race-length rule kind (:mod:`.rule_kinds`)."""
+        return LENGTH_RULE_KINDS[self.length_rule]
+
+    @property
+    def energy(self) -> EnergyRule:
+        """The energy rule kind (:mod:`.rule_kinds`)."""
+        return ENERGY_RULE_KINDS[self.energy_rule]
 
     @property
     def is_paper(self) -> bool:
@@ -121,20 +131,10 @@ PRESETS: dict[str, Regulations] = {
         note="Gen3 (2023-): laps + one per neutralised lap; Gen2 car model as a PLACEHOLDER"),
 }
 
-_FIELDS = {
-    "laps": dict(lo=1, hi=500, integer=True, optional=True),
-    "race_duration_s": dict(lo=60.0, hi=36000.0),
-    "extra_laps": dict(lo=0, hi=10, integer=True),
-    "max_added_laps": dict(lo=0, hi=500, integer=True, optional=True),
-    "deduction_kwh_per_min": dict(lo=0.0, hi=10.0, optional=True),
-    "deduction_cutoff_s": dict(lo=0.0, hi=36000.0, optional=True),
-    "extra_time_s_per_min": dict(lo=0.0, hi=600.0),
-    "extra_time_cutoff_s": dict(lo=0.0, hi=36000.0),
-    "leader_lap_time_s": dict(lo=1.0, hi=3600.0, optional=True),
-    "fcy_lap_time_s": dict(lo=1.0, hi=3600.0, optional=True),
-}
-_CHOICES = {"length_rule": LENGTH_RULES, "energy_rule": ENERGY_RULES}
-_TEXT = ("note",)
+_FIELDS = {f.name: f.metadata["number"] for f in fields(Regulations) if "number" in f.metadata}
+_CHOICES = {f.name: f.metadata["choices"] for f in fields(Regulations)
+            if "choices" in f.metadata}
+_TEXT = tuple(f.name for f in fields(Regulations) if f.metadata.get("text"))
 
 
 def preset(name: str) -> Regulations:
@@ -183,8 +183,9 @@ def regulations_from_dict(d: Any, where: str = "regulations") -> Regulations:
                 raise ConfigError(f"{where}.{key} = {d[key]!r}: expected one of "
                                   f"{', '.join(choices)}")
             changes[key] = d[key]
-    if "note" in d:
-        changes["note"] = str(d["note"])
+    for key in _TEXT:
+        if key in d:
+            changes[key] = str(d[key])
     if changes:
         changes.setdefault("name", f"{base.name}+custom")
     return replace(base, **changes)

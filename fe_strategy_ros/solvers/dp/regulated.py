@@ -40,36 +40,36 @@ def neutral_masks(scenario: Scenario, laps: int) -> tuple[np.ndarray, np.ndarray
 def lap_plan(track: Track, scenario: Scenario, regs: Regulations, n: int,
              clock_s: np.ndarray) -> LapPlan:
     """Neutralised laps of an ``n``-lap race and what each costs; ``clock_s[k]`` = the
-    leader's clock after lap k+1 (for the s7 cut-off)."""
+    leader's clock after lap k+1 (for the s7 cut-off). A period's restart deduction is drawn
+    on its last lap, by the rule the simulator applies (``EnergyRule.at_restart``)."""
     neutral, fcy = neutral_masks(scenario, n)
     energy = np.array(race_rules.neutral_lap_energy_kwh(track, regs, fcy), dtype=float)
     t = np.array(race_rules.neutral_lap_time_s(track, regs, fcy), dtype=float)
-    if regs.energy_rule == "full_minutes_at_restart":
-        rate = race_rules.deduction_rate(track, regs)
-        k = 0
-        while k < n:
-            if not neutral[k]:
-                k += 1
-                continue
-            j = k
-            while j + 1 < n and neutral[j + 1]:
-                j += 1
-            minutes = np.floor(t[k:j + 1].sum() / 60.0 + 1e-9)
-            late = regs.deduction_cutoff_s is not None and \
-                clock_s[j] > regs.deduction_cutoff_s + 1e-9
-            if j < n - 1 and not late:  # a restart follows, before the cut-off
-                energy[j] += rate * minutes
-            k = j + 1
+    rate = race_rules.deduction_rate(track, regs)
+    k = 0
+    while k < n:
+        if not neutral[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < n and neutral[j + 1]:
+            j += 1
+        ded, _events = regs.energy.at_restart(
+            rate, np.array([t[k:j + 1].sum()]), np.array([clock_s[j]]),
+            regs.deduction_cutoff_s, np.array([True]), np.array([j == n - 1]))
+        energy[j] += ded[0]  # nothing when the race ends neutralised (no restart follows)
+        k = j + 1
     return LapPlan(neutral, energy, t, np.ones(n))
 
 
 def lap_count_range(track: Track, scenario: Scenario, regs: Regulations) -> tuple[int, int]:
-    """Fewest and most laps the race can run (slowest and fastest constant green pace)."""
-    if regs.length_rule == "fixed_laps":
-        n = race_rules.base_laps(track, regs)
-        return n, n
+    """Fewest and most laps the race can run (slowest and fastest constant green pace; the
+    laps themselves where the neutralised laps decide them)."""
     h = race_rules.horizon_laps(track, regs)
     neutral, fcy = neutral_masks(scenario, h)
+    known = regs.length.known_laps(track, regs, neutral)
+    if known is not None:
+        return known, known
     lt = track.lap_time.lap_time_s
     paces = np.array([float(np.max(lt)), float(np.min(lt)) * track.attack.time_mult])
     rules = race_rules.RuleState(track, regs, paces.size)
@@ -121,8 +121,6 @@ def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: D
     larger N was tried before."""
     t_start = time.perf_counter()
     n_lo, n_hi = lap_count_range(track, scenario, regs)
-    if regs.length_rule == "laps_plus_neutralised":
-        n_lo = n_hi = _extended_laps(track, scenario, regs)
     tried, best, reason = [], None, ""
     for n in range(n_hi, n_lo - 1, -1):
         out = _candidate(track, scenario, regs, grid, refine, n)
@@ -170,7 +168,7 @@ def _candidate(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid
         if ran != n or abs(plan.energy_kwh[plan.neutral].sum() - drawn) < 1e-6:
             break
         clock = np.cumsum(log.lap_time_s[0, :n])  # the cut-off moved: re-plan on the clock
-    timed_by_us = regs.length_rule == "timed" and regs.leader_lap_time_s is None
+    timed_by_us = regs.length.by_clock and regs.leader_lap_time_s is None
     if timed_by_us and ran > n:  # too fast: it would run n + 1 laps on n laps' energy
         d_s = regs.race_duration_s + float(log.extra["extra_time_s"][0])
         out = _slow_down(track, scenario, regs, grid, refine, n, plan, n - 1, d_s) or out
@@ -268,17 +266,3 @@ def _rank(o: dict) -> tuple:
     """Finished first, then most laps, then least time."""
     log = o["log"]
     return (not log.feasible[0], -int(log.laps_run[0]), float(log.race_time_s[0]))
-
-
-def _extended_laps(track: Track, scenario: Scenario, regs: Regulations) -> int:
-    """gen3 distance: base laps plus the neutralised laps run within it (a fixed point)."""
-    base = race_rules.base_laps(track, regs)
-    cap = base if regs.max_added_laps is None else regs.max_added_laps
-    neutral, _ = neutral_masks(scenario, race_rules.horizon_laps(track, regs))
-    n = base
-    for _ in range(len(neutral)):
-        nxt = base + min(int(neutral[:n].sum()), cap)
-        if nxt == n:
-            break
-        n = nxt
-    return n
