@@ -260,17 +260,15 @@ def parse_grid(text: str, field: str = "--grid"):
 
 
 def policy_cost_guard(name: str, options: dict, track: Track, force: bool) -> None:
-    """The value tables a DP-based strategist builds at start-up, estimated before building
-    (``--set dp_policy.grid=...``)."""
+    """The tables a DP-sized strategist builds at start-up (its builder's ``build_cost``),
+    estimated before building (``--set dp_policy.grid=...``)."""
     from fe_strategy_ros.solvers.dp import cost
     from fe_strategy_ros.strategies import registry
 
-    if name not in ("dp_policy", "sdp"):
-        return
-    values = registry.builder(name).validate(options)
-    grid = parse_grid(values["grid"], f"{name}.grid")
-    est = cost.estimate(track, Scenario(values["t_ref_c"]), grid, values["temp_floor_c"])
-    cost.check(est, force, f"{name}.grid", values["grid"])
+    found = registry.builder(name).estimate(track, options)
+    if found is not None:
+        est, field, value = found
+        cost.check(est, force, field, value)
 
 
 def add_backend_args(p: argparse.ArgumentParser, workers: int = 2) -> None:

@@ -96,7 +96,7 @@ def bench_policies(track_path: str) -> dict:
 
     track = load_track(track_path)
     out = {}
-    for name in ("dp_policy", "sdp"):
+    for name in [b.name for b in registry.builders() if b.dp_sized]:
         t0 = time.perf_counter()
         strat = registry.make_strategy(name, track)
         build = time.perf_counter() - t0

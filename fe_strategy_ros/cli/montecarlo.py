@@ -35,8 +35,9 @@ def register(sub) -> None:
     add_track_arg(p)
     p.add_argument("--n", type=int_arg(1, 100000), default=200, help="random scenarios")
     p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the scenario draw")
-    p.add_argument("--strategists", default="aecms,dp_policy,sdp",
-                   help="comma-separated strategist names")
+    p.add_argument("--strategists", default=None,
+                   help="comma-separated strategist names (default: the registry's Monte "
+                        "Carlo set)")
     p.add_argument("--tracks", default=None, metavar="A,B,...",
                    help="several tracks in one call (names or YAMLs): one report per track in "
                         "OUT/<track>/; the same seed draws each track's scenarios")
@@ -103,10 +104,14 @@ def _run_track(args, plan: dict, backend) -> None:
 def strategist_options(strategists: str, sets: list[str], params: str | None, track):
     """``--strategists`` and ``--set NAME.KEY=VALUE`` checked against each strategist's
     declared options before any work (unknown names and keys refused); the strategists that
-    are cheap to make (baseline, A-ECMS: its params file) are made once here to check them."""
+    are cheap to make (not DP-sized: baseline, A-ECMS with its params file) are made once here
+    to check them. ``strategists`` None: the registry's Monte Carlo set; ``params``: the
+    params file of every strategist that reads one (a ``params`` option)."""
     from fe_strategy_ros.core.validation import load_yaml_text
     from fe_strategy_ros.strategies import registry
 
+    if strategists is None:
+        strategists = ",".join(registry.default_set("montecarlo"))
     names = [s.strip() for s in strategists.split(",") if s.strip()]
     if not names:
         raise ConfigError(f"--strategists = {strategists!r}: expected comma-separated names "
@@ -118,7 +123,8 @@ def strategist_options(strategists: str, sets: list[str], params: str | None, tr
         if name not in registry.names():
             raise ConfigError(f"--strategists = {strategists!r}: unknown strategist {name!r}, "
                               f"expected names from {', '.join(registry.names())}")
-    opts: dict[str, dict] = {"aecms": {"params": params}} if params else {}
+    opts: dict[str, dict] = {n: {"params": params} for n in names if params and any(
+        o.name == "params" for o in registry.builder(n).options)}
     for item in sets:
         try:
             key, value = item.split("=", 1)
@@ -131,6 +137,6 @@ def strategist_options(strategists: str, sets: list[str], params: str | None, tr
         opts.setdefault(name, {})[opt] = load_yaml_text(value, f"--set {item!r}")
     for name in names:
         registry.builder(name).validate(opts.get(name, {}))
-        if name in ("baseline", "aecms"):
+        if not registry.builder(name).dp_sized:
             registry.make_strategy(name, track, **opts.get(name, {}))
     return names, {k: v for k, v in opts.items() if k in names}

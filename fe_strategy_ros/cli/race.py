@@ -32,6 +32,7 @@ from fe_strategy_ros.io.files import check_writable, write_json
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
+from fe_strategy_ros.strategies import registry
 
 #: --car keys -> (CarConfig field, parser)
 CAR_KEYS = {
@@ -86,7 +87,7 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=None,
                    help="timed pacing: sim seconds per wall second (default: params file, 50)")
     p.add_argument("--strategist", default="aecms",
-                   help="aecms, or any registered strategy name (baseline, dp_policy, sdp)")
+                   help="registered strategist (" + ", ".join(registry.names()) + ")")
     p.add_argument("--params", default=None, metavar="YAML",
                    help="strategist parameter file (default for aecms: "
                         "config/aecms_marrakesh.yaml)")

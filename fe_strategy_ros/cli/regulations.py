@@ -28,9 +28,9 @@ def register(sub) -> None:
     p.add_argument("--track", default=None,
                    help="track (default: marrakesh; valencia_synthetic for --scenarios valencia)")
     p.add_argument("--presets", default="paper,s6", help="comma-separated presets")
-    p.add_argument("--strategists", default="baseline,aecms,dp_policy,sdp",
+    p.add_argument("--strategists", default=None,
                    help="comma-separated strategists run on every race of the set, each "
-                        "against the DP reference")
+                        "against the DP reference (default: the registry's set of this study)")
     p.add_argument("--n", type=int, default=40, help="random scenarios")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument("--grid", default="paper", help="DP grid of the references")
@@ -45,6 +45,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
+    from fe_strategy_ros.strategies import registry
     from fe_strategy_ros.studies import regulations as study
 
     presets = [s.strip() for s in args.presets.split(",") if s.strip()]
@@ -62,7 +63,8 @@ def run(args) -> int:
         scens = valencia_like_scenarios()
     else:
         scens = study.random_scenarios(track, args.n, np.random.default_rng(args.seed))
-    names = [s.strip() for s in args.strategists.split(",") if s.strip()]
+    names = (registry.default_set("regulations") if args.strategists is None
+             else [s.strip() for s in args.strategists.split(",") if s.strip()])
     opts = _options(args.set)
     report = {}
     for name in presets:

@@ -75,7 +75,7 @@ def run(args) -> int:
     race = log.race(0)
     race.update(track=track.name, t0_c=scen.t0_c, sc_periods=[list(p) for p in scen.sc_periods],
                 fcy_periods=[list(p) for p in scen.fcy_periods])
-    warnings = list(getattr(strategy, "warnings", []))
+    warnings = list(strategy.warnings)
     if warnings:
         race["warnings"] = warnings
     for warning in warnings:

@@ -27,16 +27,15 @@ from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable
 from fe_strategy_ros.nodes.rosenv import parse_domain_id
 
-#: strategist name -> (node name, console script, module); other names use the generic node.
-STRATEGIST_NODES = {
-    "aecms": ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
-    "dp_policy": ("dp_policy_strategist", "dp_policy_strategist",
-                  "fe_strategy_ros.nodes.dp_strategist"),
-    "sdp": ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
-}
+GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
+#: strategist node name (a builder's ``node``) -> (node name, console script, module)
+STRATEGIST_NODES = {spec[0]: spec for spec in (
+    GENERIC_STRATEGIST,
+    ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
+    ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
+)}
 #: nodes whose ``strategy`` parameter selects the registered strategy by name
 BY_NAME_NODES = ("strategist", "dp_policy_strategist")
-GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
 PLANT = ("plant_simulator", "plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
 RECORDER = ("mcap_recorder", "mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
 BRIDGE = ("foxglove_bridge", "foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge")
@@ -138,7 +137,7 @@ def _choice(value, name: str, allowed) -> None:
 def strategist_names() -> list[str]:
     from fe_strategy_ros.strategies import registry
 
-    return sorted(set(registry.names()) | set(STRATEGIST_NODES))
+    return registry.names()
 
 
 def validate(cfg: RaceConfig) -> tuple:
@@ -221,20 +220,27 @@ def _section(doc: dict, node: str) -> dict:
 
 
 def strategist_node(name: str) -> tuple[str, str, str]:
+    """The node that runs strategist ``name`` (its builder's ``node``; the generic node if that
+    node is not installed)."""
     import importlib.util
 
-    node = STRATEGIST_NODES.get(name)
+    from fe_strategy_ros.strategies import registry
+
+    node = STRATEGIST_NODES.get(registry.builder(name).node)
     if node and importlib.util.find_spec(node[2]) is not None:
         return node
     return GENERIC_STRATEGIST
 
 
 def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str], track) -> dict:
+    from fe_strategy_ros.strategies import registry
+
     s_node = node[0]
     strat_p = _section(base, s_node)
     tables = car.strategist_params
-    if tables is None and car.strategist == "aecms":  # the shipped tables of track and format
-        tables = resources.default_aecms_params(track.name, track.regulations.preset)
+    shipped = registry.builder(car.strategist).default_params
+    if tables is None and shipped:  # the shipped tables of track and format
+        tables = shipped(track.name, track.regulations.preset)
     if tables is not None:
         if s_node == GENERIC_STRATEGIST[0]:
             _read_mapping(tables, "strategist params file")

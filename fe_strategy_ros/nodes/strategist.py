@@ -68,7 +68,7 @@ class StrategistNode(Node):
                       opt.lo if ranged else None, opt.hi if ranged else None)
         self.track = load_track(self.track_file)
         self.strategy = self.build_strategy(self.strategy_values())
-        for warning in getattr(self.strategy, "warnings", []):
+        for warning in self.strategy.warnings:
             self.get_logger().warning(warning)
         self._next_strategy = None
         self.add_on_set_parameters_callback(self._on_set)
@@ -91,7 +91,7 @@ class StrategistNode(Node):
     # -- strategy and its parameters --------------------------------------------------------
     @property
     def label(self) -> str:
-        return str(getattr(self.strategy, "name", type(self.strategy).__name__))
+        return str(self.strategy.name)
 
     def strategy_values(self, overrides: dict | None = None) -> dict:
         """The strategist's options from the current parameters, with ``overrides`` applied
@@ -173,9 +173,8 @@ class StrategistNode(Node):
 
     def _reason(self, obs, cmd) -> dict | None:
         """The strategy's ``explain`` (issue 11); a failing explanation never holds a command."""
-        explain = getattr(self.strategy, "explain", None)
         try:
-            return explain(self.track, obs, cmd) if explain else None
+            return self.strategy.explain(self.track, obs, cmd)
         except Exception as exc:  # noqa: BLE001 (the command matters more than its reason)
             self.get_logger().warning(f"no reason for lap {obs.lap}: {exc}")
             return None

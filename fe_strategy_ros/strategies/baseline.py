@@ -8,10 +8,11 @@ from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies import reasons
+from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
 
-class EvenSpreadStrategy:
+class EvenSpreadStrategy(Strategist):
     """Honest heuristic with no foresight and no attack mode.
 
     BE_lap = (remaining energy - reserve) / laps left, clipped to the BE range; TM is the lowest
@@ -48,4 +49,4 @@ class EvenSpreadStrategy:
 BUILDER = Builder("baseline", (
     Option("reserve_kwh", "float", 0.0, "energy held back to the flag [kWh]", 0.0, 1000.0),
 ), lambda track, reserve_kwh: EvenSpreadStrategy(reserve_kwh),
-    "even energy spread, TM just enough for T_max, no attack mode")
+    "even energy spread, TM just enough for T_max, no attack mode", studies=("regulations",))

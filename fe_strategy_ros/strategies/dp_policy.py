@@ -22,13 +22,14 @@ from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
 from fe_strategy_ros.strategies import reasons
+from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
 #: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
 POLICY_GRID = DPGrid(21, 210, 61, 7)
 
 
-class TablePolicyStrategy:
+class TablePolicyStrategy(Strategist):
     """One-lap lookahead on precomputed value tables (lookup speed, batched)."""
 
     name = "table_policy"
@@ -177,10 +178,21 @@ _COMMON = (
     Option("refine", "int", 4, "the lookahead searches a control set this many times finer",
            1, 16),
 )
+def table_cost(track: Track, values: dict):
+    """The value tables a DP policy builds at start-up, estimated before building:
+    ``(Cost, option)`` for the cost guard (``--set dp_policy.grid=...``)."""
+    from fe_strategy_ros.solvers.dp import cost
+
+    est = cost.estimate(track, Scenario(values["t_ref_c"]), DPGrid.parse(values["grid"]),
+                        values["temp_floor_c"])
+    return est, "grid"
+
+
 DP_POLICY = Builder("dp_policy", _COMMON + (
     Option("reserve_sc_laps", "float", 0.0, "energy held back for this many SC laps", 0.0,
            100.0),
-), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future")
+), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future",
+    context=("regulations",), build_cost=table_cost, node="dp_policy_strategist")
 SDP = Builder("sdp", _COMMON + (
     Option("penalty_s", "float", SDP_PENALTY_S, "price of not finishing [s] (plus 50 s per "
            "kWh or C of violation)", 0.0, 1e6),
@@ -191,4 +203,5 @@ SDP = Builder("sdp", _COMMON + (
            "(the Monte Carlo draws at most 6; 10 = untruncated F1 statistics)", 1, 10),
     Option("reserve_sc_laps", "float", 0.0, "chance constraint: energy held back for an SC "
            "of this many laps from the next lap on (fewer as laps run out)", 0.0, 100.0),
-), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)")
+), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)",
+    context=("regulations", "sc_energy_kwh"), build_cost=table_cost, node="dp_policy_strategist")

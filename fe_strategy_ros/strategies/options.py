@@ -83,14 +83,64 @@ class Option:
         return value
 
 
+#: what :func:`~.registry.make_strategy` can hand a build besides its options: the race's
+#: rules, the real track when the build gets its planning track, a neutralised lap's energy
+CONTEXT = ("regulations", "binding_track", "sc_energy_kwh")
+#: studies whose default strategist set a builder can be part of
+STUDIES = ("montecarlo", "regulations")
+#: the generic strategist node (any registered name, by its ``strategy`` parameter)
+GENERIC_NODE = "strategist"
+
+
 @dataclass(frozen=True)
 class Builder:
-    """A strategist: its registry name, options, and ``build(track, **options) -> Strategy``."""
+    """A strategist: its registry name, options, ``build(track, **options) -> Strategist`` and
+    what it offers, declared here so no caller checks a name:
+
+    - ``context``: which of :data:`CONTEXT` ``build`` takes;
+    - ``build_cost``: a DP-sized build: ``build_cost(track, values) -> (Cost, option)``
+      estimates it from the validated option values, ``option`` the one that sizes it
+      (:meth:`estimate`); None: cheap (made at once to check it);
+    - ``default_params``: ``(track name, preset) -> path`` of the shipped params file it reads
+      when none is given (its ``params`` option); None: it needs none;
+    - ``node``: the ROS node that runs it (default: the generic ``strategist`` node);
+    - ``studies``: the studies of :data:`STUDIES` that run it by default.
+    """
 
     name: str
     options: tuple[Option, ...]
     build: Callable[..., Any]
     description: str = ""
+    context: tuple[str, ...] = ()
+    build_cost: Callable[..., Any] | None = None
+    default_params: Callable[[str, str], Any] | None = None
+    node: str = GENERIC_NODE
+    studies: tuple[str, ...] = STUDIES
+
+    def __post_init__(self):
+        for what, given, allowed in (("context", self.context, CONTEXT),
+                                     ("studies", self.studies, STUDIES)):
+            bad = [x for x in given if x not in allowed]
+            if bad:
+                raise ValueError(f"{self.name}.{what} = {bad[0]!r}: expected one of "
+                                 f"{', '.join(allowed)}")
+
+    @property
+    def dp_sized(self) -> bool:
+        """Whether making it solves DP tables (its cost is estimated first)."""
+        return self.build_cost is not None
+
+    def estimate(self, track: Track, given: Mapping[str, Any]):
+        """``(Cost, "<name>.<option>", value)`` of building it with ``given`` (None if not
+        :attr:`dp_sized`); an invalid option is a ConfigError naming ``<name>.<option>``."""
+        if self.build_cost is None:
+            return None
+        values = self.validate(given)
+        try:
+            est, option = self.build_cost(track, values)
+        except ConfigError as exc:  # e.g. "grid = 'x': ..." from the option's own parser
+            raise ConfigError(f"{self.name}.{exc}") from None
+        return est, f"{self.name}.{option}", values[option]
 
     def option(self, name: str) -> Option:
         for o in self.options:

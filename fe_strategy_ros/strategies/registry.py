@@ -3,13 +3,14 @@
 The registry names each strategist's :class:`~.options.Builder` as a ``"module:attribute"``
 string and imports it on demand: nothing registers itself on import (no import cycles), and a
 DP policy builds its tables only when it is made. The CLI (``--strategy``, ``--set``), the studies
-and the ROS strategist nodes all make strategists through :func:`make_strategy`.
+and the ROS strategist nodes all make strategists through :func:`make_strategy`, and ask the
+builder what a strategist offers (its cost guard, default study sets, params file, node):
+adding a strategist is its module and one line here.
 """
 
 from __future__ import annotations
 
 import importlib
-import inspect
 from typing import Any
 
 from fe_strategy_ros.core import race_rules
@@ -39,29 +40,54 @@ def builder(name: str):
     return getattr(importlib.import_module(module), attr)
 
 
+def builders() -> list:
+    """Every :class:`~.options.Builder`, in registry order."""
+    return [builder(name) for name in BUILDERS]
+
+
+def default_set(study: str) -> list[str]:
+    """The strategists ``study`` (one of :data:`~.options.STUDIES`) runs by default, in
+    registry order."""
+    return [b.name for b in builders() if study in b.studies]
+
+
+def on_node(node: str) -> list[str]:
+    """The strategists that ROS node ``node`` runs (sorted)."""
+    return sorted(b.name for b in builders() if b.node == node)
+
+
 def make_strategy(name: str, track: Track, regulations: Regulations | None = None,
                   **options: Any):
     """Build strategist ``name`` for ``track``; every option is validated first.
 
     Under regulations other than the paper's (default: the track's) the strategist plans on
     :func:`~fe_strategy_ros.core.race_rules.planning_track` and is wrapped in
-    :class:`~.regulated.PlanningFrameStrategy`. A builder whose function takes them also gets
+    :class:`~.regulated.PlanningFrameStrategy`. A builder gets what its ``context`` declares of
     the rules (``regulations``), the per-lap price of a neutralised lap (``sc_energy_kwh``)
     and the real track (``binding_track``: A-ECMS checks its tables' binding against it).
     """
     b = builder(name)
     regs = regulations or track.regulations
-    accepted = inspect.signature(b.build).parameters
     if regs.is_paper:
-        extra = {"regulations": regs} if "regulations" in accepted else {}
-        return b.build(track, **b.validate(options), **extra)
+        context = {"regulations": regs}
+        return _checked(b, b.build(track, **b.validate(options), **_given(b, context)))
     from fe_strategy_ros.strategies.regulated import PlanningFrameStrategy
 
     plan = race_rules.planning_track(track, regs)
     context = {"regulations": regs, "binding_track": track,
                "sc_energy_kwh": race_rules.planning_sc_energy_kwh(track, regs)}
-    extra = {k: v for k, v in context.items() if k in accepted}
-    inner = b.build(plan, **b.validate(options), **extra)
-    wrapped = PlanningFrameStrategy(inner, plan)
-    wrapped.warnings = list(getattr(inner, "warnings", []))
-    return wrapped
+    inner = _checked(b, b.build(plan, **b.validate(options), **_given(b, context)))
+    return PlanningFrameStrategy(inner, plan)
+
+
+def _given(b, context: dict) -> dict:
+    return {k: v for k, v in context.items() if k in b.context}
+
+
+def _checked(b, strategy):
+    from fe_strategy_ros.strategies.interface import Strategist
+
+    if not isinstance(strategy, Strategist):
+        raise TypeError(f"{b.name}: build returned {type(strategy).__name__}, expected a "
+                        f"strategies.interface.Strategist")
+    return strategy

@@ -17,8 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from fe_strategy_ros.core.plant import Command, PlantState
-from fe_strategy_ros.core.race import Observation, Strategy
+from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.interface import Strategist
 
 _STATE_FIELDS = ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
                  "am_last", "race_time_s", "weighted_cost_s", "energy_used_kwh")
@@ -29,12 +30,13 @@ def take_state(state: PlantState, idx: np.ndarray, lap: int) -> PlantState:
     return PlantState(lap=lap, **{f: getattr(state, f)[idx] for f in _STATE_FIELDS})
 
 
-class PlanningFrameStrategy:
+class PlanningFrameStrategy(Strategist):
     """Wraps ``inner`` (built for ``plan_track``) for races whose distance is not fixed."""
 
-    def __init__(self, inner: Strategy, plan_track: Track):
+    def __init__(self, inner: Strategist, plan_track: Track):
         self.inner, self.plan_track = inner, plan_track
-        self.name = getattr(inner, "name", type(inner).__name__)
+        self.name = inner.name
+        self.warnings = list(inner.warnings)
 
     def planning_lap(self, obs: Observation) -> np.ndarray:
         """Lap of the planning track with the same laps to go (1..its laps), per race."""
@@ -51,9 +53,7 @@ class PlanningFrameStrategy:
             idx = np.flatnonzero(mapped == m)
             sub = Observation(int(m), self.plan_track.laps, take_state(obs.state, idx, int(m) - 1),
                               sc_now[idx])
-            inner = (self.inner.for_races(idx, b) if hasattr(self.inner, "for_races")
-                     else self.inner)
-            yield idx, inner, sub
+            yield idx, self.inner.for_races(idx, b), sub
 
     def decide(self, track: Track, obs: Observation) -> Command:
         b = obs.state.batch
@@ -73,5 +73,4 @@ class PlanningFrameStrategy:
             raise ValueError("explain: the races are on different planning laps; explain them "
                              "one planning lap at a time")
         _idx, inner, sub = groups[0]
-        why = getattr(inner, "explain", None)
-        return why(self.plan_track, sub, cmd) if why else None
+        return inner.explain(self.plan_track, sub, cmd)

@@ -140,6 +140,7 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
     from fe_strategy_ros.core.scenarios import ScenarioBatch
     from fe_strategy_ros.solvers.dp import DPGrid
     from fe_strategy_ros.strategies import registry
+    from fe_strategy_ros.strategies.dp_policy import TablePolicyStrategy
     from fe_strategy_ros.studies.backend import LocalBackend
     from fe_strategy_ros.studies.montecarlo import (
         MC_DISTRIBUTION,
@@ -167,18 +168,18 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
         "feasibility_agrees": bool(np.array_equal(new_ok[idx], old_ok)),
         "compared_on": len(sub)}, "strategists": {}}
     batch = ScenarioBatch.from_scenarios(scen, track.laps)
-    for name in ("aecms", "dp_policy", "sdp"):
+    for name in (names := registry.default_set("montecarlo")):
         strat = registry.make_strategy(name, track)
         row = {}
-        for label, s in (("new", strat), ("today", _corner_strategy(strat)
-                                            if hasattr(strat, "refine") else strat)):
+        today = _corner_strategy(strat) if isinstance(strat, TablePolicyStrategy) else strat
+        for label, s in (("new", strat), ("today", today)):
             t = time.perf_counter()
             simulate(track, batch, s)
             row[f"{label}_races_per_s"] = _races_per_s(n, time.perf_counter() - t)
         out["strategists"][name] = row
     for workers in (1, 2):
         with LocalBackend(workers) as b:
-            rep = run_montecarlo(track, n, seed, ["aecms", "dp_policy", "sdp"], grid, backend=b)
+            rep = run_montecarlo(track, n, seed, names, grid, backend=b)
         out[f"end_to_end_{workers}_workers_races_per_s"] = rep["timing"]["races_per_s"]
     st = out["strategists"]
     today_s = old_ref_s + sum(1.0 / st[k]["today_races_per_s"] for k in st)

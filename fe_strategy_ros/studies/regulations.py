@@ -22,7 +22,6 @@ from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import solve
 from fe_strategy_ros.strategies import registry
 
-STRATEGISTS = ("baseline", "aecms", "dp_policy", "sdp")
 #: Random scenarios: the Monte Carlo benchmark's model (F1 statistics, SC of 1-6 laps) with a
 #: share of the periods run as FCY (no Formula E statistics: an assumption, issue 12).
 RANDOM_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6, fcy_share=0.25)
@@ -47,10 +46,12 @@ def dp_references(track: Track, regs: Regulations, scenarios: list[Scenario],
 
 
 def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
-               strategists=STRATEGISTS, grid: str = "paper", options: dict | None = None,
+               strategists=None, grid: str = "paper", options: dict | None = None,
                progress=None, dps: list | None = None) -> dict:
     """DP reference and every strategist on ``scenarios`` under ``regs`` (``dps``: the
-    :func:`dp_references` already solved, e.g. to run strategists with several options)."""
+    :func:`dp_references` already solved, e.g. to run strategists with several options;
+    ``strategists`` None: the registry's default set of this study)."""
+    strategists = registry.default_set("regulations") if strategists is None else strategists
     ref = race_time_track(track)
     dps = dps or dp_references(track, regs, scenarios, grid, progress)
     batch = ScenarioBatch.from_scenarios(scenarios, race_rules.horizon_laps(ref, regs))
@@ -58,7 +59,7 @@ def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
     for name in strategists:  # built for the track as it is (mu_SC plays no part in them)
         strat = registry.make_strategy(name, track, regulations=regs,
                                        **(options or {}).get(name, {}))
-        warnings[name] = list(getattr(strat, "warnings", []))
+        warnings[name] = list(strat.warnings)
         logs[name] = simulate(ref, batch, strat, regulations=regs)
     races = [_race_row(s, dps[i], {n: (lg, i) for n, lg in logs.items()})
              for i, s in enumerate(scenarios)]

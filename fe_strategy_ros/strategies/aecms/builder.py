@@ -65,8 +65,7 @@ def build(track: Track, params: str, allow_track_mismatch: bool,
     bound = binding_track or track
     regs = regulations or bound.regulations
     if params or not tables_given:
-        mapping = read_params_mapping(params or resources.default_aecms_params(bound.name,
-                                                                               regs.preset))
+        mapping = read_params_mapping(params or BUILDER.default_params(bound.name, regs.preset))
         mapping.update(given)
     elif len(tables_given) != len(TABLE_KEYS):
         missing = [k for k in TABLE_KEYS if k not in given]
@@ -116,4 +115,6 @@ def check_regulations(regs: Regulations, opts: dict) -> list[str]:
             f"{regs.preset} ...'"]
 
 
-BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables")
+BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables",
+                  context=("regulations", "binding_track"),
+                  default_params=resources.default_aecms_params, node="aecms_strategist")

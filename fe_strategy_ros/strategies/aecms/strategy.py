@@ -35,6 +35,7 @@ from fe_strategy_ros.strategies.aecms.controller import (
 )
 from fe_strategy_ros.strategies.aecms.explain import explain
 from fe_strategy_ros.strategies.aecms.tables import S_MAX, EquivalenceTables, interpolate
+from fe_strategy_ros.strategies.interface import Strategist
 
 _GRID_CACHE: dict[tuple, CandidateGrid] = {}
 
@@ -54,7 +55,7 @@ def candidate_grid(track: Track, n_be: int = N_BE_DEFAULT,
     return _GRID_CACHE[key]
 
 
-class AecmsStrategy:
+class AecmsStrategy(Strategist):
     """Eq. 6 controller; ``tables`` may hold P table pairs for a batch of P * k races."""
 
     name = "aecms"
