@@ -83,6 +83,35 @@ def test_output_into_a_closed_pipe_ends_quietly(index, closed_stdout, capsys):
     _quiet(main_into_closed_pipe(argv), capsys, closed_stdout)
 
 
+def test_replay_into_a_closed_pipe_ends_quietly(closed_stdout, capsys):
+    tmp = closed_stdout
+    assert main(["dp", "--grid", "5,50,5,3", "--out", str(tmp / "dp"), "--quiet"]) == 0
+    capsys.readouterr()
+    _quiet(main_into_closed_pipe(["replay", str(tmp / "dp" / "race"), "--strategist",
+                                  "baseline", "--grid", "5,50,5,3", "--out", str(tmp / "r")]),
+           capsys, tmp)
+
+
+@pytest.mark.ros
+def test_a_team_race_into_a_closed_pipe_ends_quietly_after_recording_it(tmp_path):
+    """``fe-strategy race --cars 2 | head`` once head has quit."""
+    from fe_strategy_ros.nodes.rosenv import fresh_domain_id, ros_env
+
+    (tmp_path / "tmp").mkdir()
+    env = dict(ros_env(fresh_domain_id()), XDG_CACHE_HOME=str(tmp_path),
+               TMPDIR=str(tmp_path / "tmp"), PYTHONUNBUFFERED="")
+    r, w = os.pipe()
+    os.close(r)
+    proc = subprocess.run([sys.executable, "-m", "fe_strategy_ros.cli", "race", "--cars", "2",
+                           "--strategist", "baseline", "--record", str(tmp_path / "t.mcap"),
+                           "--json", str(tmp_path / "t.json")], stdout=w,
+                          stderr=subprocess.PIPE, text=True, env=env, timeout=120)
+    os.close(w)
+    assert (proc.returncode, proc.stderr) == (141, "")
+    assert not list(tmp_path.rglob("crash-*")) and not list((tmp_path / "tmp").iterdir())
+    assert (tmp_path / "t.mcap").is_file()  # the race itself was done and recorded
+
+
 def test_a_real_process_into_a_closed_pipe_exits_141_without_a_word(tmp_path):
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
     for unbuffered in ("", "1"):  # block-buffered stdout (a user's pipe) and unbuffered
