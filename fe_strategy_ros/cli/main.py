@@ -139,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
         return quiet_closed_stdout()
     name = f"fe-strategy {args.command}"
     try:
+        from fe_strategy_ros.io.files import check_outputs_of
+
+        check_outputs_of(args)  # an output that is one of the inputs: refused before any work
         return _flushed(int(args.func(args) or 0))
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

@@ -12,16 +12,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import yaml
-
 from fe_strategy_ros.cli.args import HelpFormatter, reasons_table
 from fe_strategy_ros.core.track import load_track, resolve_track_path
-from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata, track_from_bag
-from fe_strategy_ros.io.files import check_writable, write_json, write_text
-from fe_strategy_ros.io.messages import race_from_messages
+from fe_strategy_ros.core.validation import ConfigError, load_yaml_text
+from fe_strategy_ros.io.bag import track_from_bag
+from fe_strategy_ros.io.bag_reader import read_recording
+from fe_strategy_ros.io.files import check_writable, output_set, write_json, write_text
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies import replay as study
+
+REPLAY_OUTPUTS = ("replay.json", "replay.md", "replay.png")
 
 
 def register(sub) -> None:
@@ -39,6 +39,10 @@ def register(sub) -> None:
                    help="strategist option, repeatable, e.g. penalty_s=300")
     p.add_argument("--track", default=None,
                    help="track YAML or name (default: the one recorded in the bag)")
+    p.add_argument("--car", default=None, metavar="NAME",
+                   help="the car to replay when the bag records a team (its namespace, e.g. "
+                        "car2); refused with the list of cars when there are several and none "
+                        "is named")
     p.add_argument("--graph", action="store_true",
                    help="also run the replay through the ROS 2 graph (plant, strategist, "
                         "recorder processes) and compare it with the offline replay")
@@ -56,31 +60,28 @@ def options_of(args) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        opts[key.strip()] = yaml.safe_load(value)
+        opts[key.strip()] = load_yaml_text(value, f"--set {item!r}")
     return opts
 
 
-def load_recording(path: str, track_arg: str | None):
-    """(track, track file or None, recorded race dict); ConfigError naming what is missing."""
-    if not Path(path).exists():
-        raise ConfigError(f"bag = {path}: no such file or bag directory")
-    try:
-        race = race_from_messages(read_mcap_messages(path), require_result=False)
-    except ValueError as exc:
-        raise ConfigError(f"bag = {path}: {exc}") from None
+def load_recording(path: str, track_arg: str | None, car: str | None = None):
+    """(track, track file or None, recorded race dict, race metadata record); every damage
+    of the bag a ConfigError naming it (:mod:`fe_strategy_ros.io.bag_reader`)."""
+    race, meta = read_recording(path, car)
     if track_arg is not None:
-        return load_track(track_arg), resolve_track_path(track_arg), race
-    track = track_from_bag(path)
+        return load_track(track_arg), resolve_track_path(track_arg), race, meta
+    track = track_from_bag(path, meta)
     if track is None:
         raise ConfigError(f"bag = {path}: records no track (metadata "
                           f"{'fe_strategy_race'!r}); pass --track")
-    return track, None, race
+    return track, None, race, meta
 
 
 def run(args) -> int:
-    out = check_writable(args.out, "--out", folder=True)
+    out = check_writable(args.out, "--out", folder=True, members=REPLAY_OUTPUTS)
     opts = options_of(args)
-    track, track_file, recorded = load_recording(args.bag, args.track)
+    track, track_file, recorded, meta = load_recording(args.bag, args.track,
+                                                       getattr(args, "car", None))
     regs = study.rules_of(track, recorded)
     scen = study.conditions(track, recorded, regs)
     registry.builder(args.strategist).validate(opts)  # bad options: exit 2 before any work
@@ -94,7 +95,8 @@ def run(args) -> int:
     report = study.compare(track, scen, recorded, replayed, dp)
     report["bag"] = str(args.bag)
     if args.graph:
-        report["graph"] = graph_replay(args, track, track_file, scen, opts, out, replayed)
+        report["graph"] = graph_replay(args, track, track_file, scen, opts, out, replayed,
+                                       meta)
     write_outputs(out, report, recorded, replayed, dp, track, scen)
     if not args.quiet:
         print(lap_table(report))
@@ -105,13 +107,14 @@ def run(args) -> int:
     return 0
 
 
-def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict) -> dict:
+def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict,
+                 meta: dict) -> dict:
     """The replay through the ROS graph; compared with the offline replay lap by lap."""
     from fe_strategy_ros.nodes.launcher import RaceConfig, run_race, strategist_node
 
     if track_file is None:  # the bag's own track: hand the nodes a file of it
         track_file = out / "track.yaml"
-        write_text(track_file, read_race_metadata(args.bag)["track_yaml"])
+        write_text(track_file, meta["track_yaml"])
     node = strategist_node(args.strategist)[0]
     typed = registry.builder(args.strategist).validate(opts)  # ROS parameters are typed
     given = {k: typed[k] for k in opts if k != "params"}
@@ -136,13 +139,14 @@ def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict) 
 def write_outputs(out: Path, report, recorded, replayed, dp, track, scen) -> None:
     from fe_strategy_ros.io.plots import plot_races
 
-    write_json(out / "replay.json", report)
-    write_text(out / "replay.md", markdown(report))
     races = {f"recorded ({recorded.get('strategy') or 'bag'})": recorded,
              f"replay ({replayed['strategy']})": replayed}
     if dp["feasible"]:
         races["clairvoyant DP bound"] = dp
-    plot_races(races, out / "replay.png", f"What-if replay, {track.name}, {scen.label()}")
+    with output_set(out, REPLAY_OUTPUTS) as tmp:  # one set: all three or none
+        write_json(tmp["replay.json"], report)
+        write_text(tmp["replay.md"], markdown(report))
+        plot_races(races, tmp["replay.png"], f"What-if replay, {track.name}, {scen.label()}")
 
 
 def lap_table(report: dict) -> str:

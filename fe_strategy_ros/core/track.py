@@ -16,6 +16,7 @@ from fe_strategy_ros.core.validation import (
     ConfigError,
     check_keys,
     number,
+    path_name,
     read_yaml,
     require,
     vector,
@@ -117,8 +118,7 @@ def _check_structure(d: Any) -> tuple[Any, Any, Any]:
     """Required mappings present, no unknown keys anywhere, a non-empty string name."""
     name = require(d, "name", "track")
     check_keys(d, TRACK_KEYS, "track")
-    if not isinstance(name, str) or not name.strip():
-        raise ConfigError(f"name = {name!r}: expected a non-empty string")
+    path_name(name, "name")  # it names output files (aecms_<name>.yaml) and reaches terminals
     for key in ("description", "source"):
         if not isinstance(d.get(key, ""), str):
             raise ConfigError(f"{key} = {d[key]!r}: expected a string")

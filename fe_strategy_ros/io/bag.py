@@ -41,11 +41,17 @@ from fe_strategy_ros.io.bag_format import (
     dump_yaml,
     metadata_record,
     metadata_yaml,
-    parse_metadata_yaml,
     qos_yaml,
     schema_text,
     type_hash,
     type_name_of,
+)
+from fe_strategy_ros.io.bag_reader import (
+    METADATA_FILE,
+    PART_SUFFIX,
+    RACE_METADATA,
+    inside,
+    metadata_paths,
 )
 from fe_strategy_ros.io.files import write_text
 
@@ -54,10 +60,6 @@ __all__ = ["SEPARATOR", "BagWriter", "bag_files", "part_path", "qos_yaml", "race
            "write_race_mcap"]
 
 RECORDER_LIBRARY = "fe_strategy_ros io.bag"
-#: MCAP metadata record of the race's conditions a replay needs: the track, as YAML text
-RACE_METADATA = "fe_strategy_race"
-METADATA_FILE = "metadata.yaml"
-PART_SUFFIX = ".part"
 
 
 # -- paths ----------------------------------------------------------------------------------
@@ -106,8 +108,8 @@ def bag_files(path: str | Path) -> list[Path]:
     if not p.is_dir():
         return [p]
     meta = p / METADATA_FILE
-    if meta.is_file():
-        return [p / f for f in parse_metadata_yaml(meta.read_text())["relative_file_paths"]]
+    if meta.is_file():  # each name checked: a bag never reads outside its directory
+        return [inside(p, f) for f in metadata_paths(p)]
     files = sorted(p.glob("*.mcap"))
     if not files:
         raise FileNotFoundError(f"{p}: no {METADATA_FILE} and no .mcap file (a recording cut "
@@ -225,12 +227,20 @@ def read_race_metadata(path: str | Path) -> dict[str, str]:
     return {}
 
 
-def track_from_bag(path: str | Path):
-    """The track recorded in the bag (RACE_METADATA), or None."""
+def track_from_bag(path: str | Path, meta: dict[str, str] | None = None):
+    """The track recorded in the bag (RACE_METADATA, or ``meta`` read before), or None. Its
+    YAML is read within the loader's limits and checked like a track file."""
     from fe_strategy_ros.core.track import track_from_dict
+    from fe_strategy_ros.core.validation import load_yaml_text, printable
 
-    text = read_race_metadata(path).get("track_yaml")
-    return track_from_dict(yaml.safe_load(text)) if text else None
+    text = (read_race_metadata(path) if meta is None else meta).get("track_yaml")
+    if not text:
+        return None
+    where = f"bag = {printable(path, 300)}: {RACE_METADATA} track_yaml"
+    try:
+        return track_from_dict(load_yaml_text(str(text), where))
+    except ConfigError as exc:
+        raise ConfigError(str(exc) if str(exc).startswith(where) else f"{where}: {exc}") from None
 
 
 def write_race_mcap(path: str | Path, track, race: dict, strategist: str,

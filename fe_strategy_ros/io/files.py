@@ -3,6 +3,13 @@ and is renamed into place, so a failed or interrupted run leaves the previous go
 
 ``atomic_path(path)`` yields a temporary path for writers that want a file name (numpy,
 matplotlib, the MCAP writer); the rename happens only when the block ends without an exception.
+
+What an output path may be (:func:`output_target`, checked by :func:`check_writable` before the
+work and again by every writer): a regular file or nothing; a device node, a named pipe or a
+socket is refused (``--json /dev/null`` never replaces the device); a symlink is followed (the
+file it points to is replaced, the link stays; a dangling link is refused, like ``cp``); every
+name at most the file system's NAME_MAX and the path at most PATH_MAX; never one of the
+command's inputs (:func:`check_not_input`).
 """
 
 from __future__ import annotations
@@ -13,13 +20,14 @@ import io
 import json
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from fe_strategy_ros.core.validation import ConfigError
+from fe_strategy_ros.core.validation import ConfigError, file_kind
 
 
 def _default_mode(path: Path) -> None:
@@ -30,13 +38,73 @@ def _default_mode(path: Path) -> None:
         os.chmod(path, 0o666 & ~umask)
 
 
+def output_target(path: str | Path, field: str = "output") -> Path:
+    """The file an output path writes: ``path``, or the file a symlink points to. Refuses a
+    device, pipe or socket, a dangling link and a name or path too long (ConfigError)."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    probe = parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        name_max = os.pathconf(probe, "PC_NAME_MAX")
+        path_max = os.pathconf(probe, "PC_PATH_MAX")
+    except (OSError, ValueError):
+        name_max, path_max = 255, 4096
+    long = next((part for part in p.parts if len(os.fsencode(part)) > name_max), None)
+    if long is not None or len(os.fsencode(os.path.abspath(p))) >= path_max:
+        what = (f"the name {long[:40]!r}... is {len(os.fsencode(long))} bytes" if long else
+                f"the path is {len(os.fsencode(os.path.abspath(p)))} bytes")
+        raise ConfigError(f"{field} = {str(p)[:80]!r}...: {what}, expected at most "
+                          f"{name_max} bytes a name and {path_max} a path")
+    if p.is_symlink():
+        real = Path(os.path.realpath(p))
+        if not real.exists():
+            raise ConfigError(f"{field} = {str(p)!r}: a symlink to {str(real)!r}, which does "
+                              f"not exist (a dangling link is not written through)")
+        p = real
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        return p
+    except OSError as exc:
+        raise ConfigError(f"{field} = {str(p)!r}: cannot check ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode) and not stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"{field} = {str(path)!r}: is {file_kind(st.st_mode)}, expected a "
+                          f"regular file (or a new name) to write")
+    return p
+
+
+def check_not_input(outputs: dict[str, object], inputs: dict[str, object]) -> None:
+    """Refuse an output that is one of the inputs (``--json X.yaml`` where X.yaml is the
+    ``--track``), or an input inside an output folder that the command replaces. Values may be
+    None (an option not given) or a list of paths."""
+    def paths(value):
+        items = value if isinstance(value, (list, tuple)) else [value]
+        return [Path(v) for v in items if v not in (None, "")]
+
+    real_in = {os.path.realpath(p): (f, p) for f, v in inputs.items() for p in paths(v)
+               if p.exists()}
+    for field, value in outputs.items():
+        for out in paths(value):
+            real = os.path.realpath(out)
+            hit = real_in.get(real)
+            if hit is not None:
+                raise ConfigError(f"{field} = {str(out)!r}: is the input {hit[0]} "
+                                  f"({str(hit[1])!r}); writing it would destroy the input, "
+                                  f"expected another path")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
-    """A temporary sibling of ``path``; renamed onto ``path`` if the block succeeds."""
-    dest = Path(path)
+    """A temporary sibling of ``path`` (of the file a symlink points to); renamed onto it if
+    the block succeeds. A device or other non-regular file is refused, never replaced."""
+    dest = output_target(path)
+    if dest.is_dir():
+        raise ConfigError(f"output = {str(path)!r}: is a folder, expected a file path")
     dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=suffix or dest.suffix or ".tmp",
-                               dir=dest.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name[:80]}.",
+                               suffix=suffix or dest.suffix[:20] or ".tmp", dir=dest.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -61,14 +129,19 @@ def output_set(folder: str | Path, names: list[str] | tuple[str, ...]) -> Iterat
     stage = Path(tempfile.mkdtemp(prefix=".staging.", dir=dest))
     try:
         yield {n: stage / n for n in names}
+        targets = {n: output_target(dest / n, n) for n in names  # all checked before any move
+                   if (stage / n).is_file() and not (dest / n).is_dir()}
         for n in names:
             if (stage / n).is_dir():  # a folder member (a rosbag2 bag directory)
                 _remove(dest / n)
                 os.replace(stage / n, dest / n)
+            elif n in targets and targets[n].parent.resolve() != dest.resolve():
+                with atomic_path(targets[n]) as tmp:  # a symlink out of the folder: followed
+                    shutil.copyfile(stage / n, tmp)
             elif (stage / n).is_file():
                 if (dest / n).is_dir():
                     shutil.rmtree(dest / n)
-                os.replace(stage / n, dest / n)
+                os.replace(stage / n, targets.get(n, dest / n))
             else:
                 _remove(dest / n)
     finally:
@@ -126,6 +199,9 @@ def check_writable(path: str | Path, field: str, folder: bool = False,
     file names it will put there, none of which may be a folder).
     """
     p = Path(path)
+    output_target(p, field)
+    for name in members:
+        output_target(p / name, f"{field} ({name})")
     if folder:
         if p.exists() and not p.is_dir():
             raise ConfigError(f"{field} = {str(p)!r}: exists and is not a folder, expected a "
@@ -167,3 +243,34 @@ def save_track(track, path: str | Path, header: str = "", extra: dict | None = N
     from fe_strategy_ros.core.track import track_yaml
 
     return write_text(path, track_yaml(track, header, extra))
+
+
+#: Options that name outputs / inputs, by argparse ``dest`` (checked for every command).
+OUTPUT_OPTIONS = ("json", "out", "record", "report", "logs")
+INPUT_OPTIONS = ("track", "tracks", "params", "race_params", "bag")
+#: (command, output, input) pairs where writing the input is the command's job.
+IN_PLACE = {("fit", "out", "track")}
+
+
+def check_outputs_of(args) -> None:
+    """:func:`check_not_input` on a parsed command line (a track name resolved to its file;
+    ``--checkpoint`` is an input with ``--resume``, else an output)."""
+    from fe_strategy_ros.core.track import resolve_track_path
+
+    def value(dest):
+        v = getattr(args, dest, None)
+        if dest == "tracks" and isinstance(v, str):
+            v = [x.strip() for x in v.split(",") if x.strip()]
+        if dest in ("track", "tracks") and v:
+            v = [str(resolve_track_path(x)) for x in (v if isinstance(v, list) else [v])]
+        return v
+
+    command = getattr(args, "command", "")
+    resume = bool(getattr(args, "resume", False))
+    ins = {f"--{d.replace('_', '-')}": value(d) for d in INPUT_OPTIONS}
+    outs = {f"--{d.replace('_', '-')}": value(d) for d in OUTPUT_OPTIONS}
+    (ins if resume else outs)["--checkpoint"] = getattr(args, "checkpoint", None)
+    for cmd, out, inp in IN_PLACE:
+        if cmd == command and outs.get(f"--{out}") is not None:
+            ins.pop(f"--{inp}", None)
+    check_not_input(outs, ins)
