@@ -25,8 +25,10 @@ from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of, write_race
 from fe_strategy_ros.strategies import registry
 
 TRACK = load_track("marrakesh")
-BOMB = "".join(f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi"))
-BOMB = 'a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]\n' + BOMB
+#: A 342-byte "billion laughs": 9 ** 9 strings once its aliases are expanded.
+BOMB = 'a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]\n' + "".join(
+    f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi",
+                                                                 strict=True))
 
 
 @pytest.fixture(scope="module")
