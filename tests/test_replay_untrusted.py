@@ -53,7 +53,7 @@ def write_bag(path: Path, race: dict, cars=("",), strategist="aecms", edit=None,
                   messages.race_to_messages(TRACK, race, strategist, 10**18)]
     if edit is not None:
         items = edit(items)
-    for topic, msg, stamp in items:
+    for topic, msg, stamp in sorted(items, key=lambda x: x[2]):  # bags are in log-time order
         if topic not in bag.channels:
             name = topic.rsplit("/", 1)[-1]
             qos = messages.GRAPH_TOPICS.get(name, (None, messages.LATCHED_QOS))[1]
