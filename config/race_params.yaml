@@ -41,7 +41,7 @@
 /**/mcap_recorder:
   ros__parameters:
     output: out/race.mcap
-    topics: [car_state, strategy_command, safety_car, race_result, /diagnostics]
+    # topics: the node's default, every graph topic but /clock (nodes/mcap_recorder.py)
     record_clock: false            # the launcher sets true for timed pacing
     chunk_size_bytes: 1            # 1 = every message in its own flushed chunk (SIGKILL-safe)
     stop_on_race_result: false     # the launcher sets true

@@ -2,6 +2,7 @@
 
 import array
 import os
+import re
 import sys
 
 import pytest
@@ -124,18 +125,18 @@ def test_round_trip_every_field(msg_type, make, fields):
     assert back == msg
 
 
-def test_car_state_constants():
-    flags = {
-        "FLAG_BE_CLAMPED": 1,
-        "FLAG_TM_CLAMPED": 2,
-        "FLAG_AM_CORRECTED": 4,
-        "FLAG_NAN_REPLACED": 8,
-        "FLAG_WRONG_LAP": 16,
-        "FLAG_FALLBACK": 32,
-        "FLAG_SAFETY_CAR": 64,
-    }
-    for name, value in flags.items():
-        assert getattr(CarState, name) == value, name
+def test_command_flags_are_the_car_state_constants():
+    """core.plant.CommandFlag and CarState's FLAG_* constants (the .msg source and the generated
+    class) name the same bits: a flag added on one side only fails here."""
+    from pathlib import Path
+
+    from fe_strategy_ros.core.plant import CommandFlag
+
+    text = (Path(__file__).resolve().parents[1] / "msg_defs/msg/CarState.msg").read_text()
+    in_msg = {m[1]: int(m[2]) for m in re.finditer(r"^uint32 FLAG_(\w+)=(\d+)", text, re.M)}
+    assert in_msg == {f.name: int(f.value) for f in CommandFlag}
+    assert {n: getattr(CarState, f"FLAG_{n}") for n in in_msg} == in_msg
+    assert len(in_msg) == 7 and in_msg["FALLBACK"] == 32
     assert CarState.get_fields_and_field_types()["command_flags"] == "uint32"
 
 

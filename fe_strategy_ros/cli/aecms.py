@@ -20,6 +20,7 @@ from fe_strategy_ros.cli.args import (
     with_regulations,
 )
 from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.scenarios import T0_RANGE_C
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import (
@@ -118,7 +119,7 @@ def _register_paper(sub, fmt) -> None:
     _params_arg(p)
     p.add_argument("--no-safety-layer", action="store_true",
                    help="run the paper-faithful A-ECMS without the safety layer")
-    p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=26.0,
+    p.add_argument("--t0", type=float_arg(*T0_RANGE_C), default=26.0,
                    help="initial battery temperature [C]")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_figures)

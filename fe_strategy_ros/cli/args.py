@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 
-from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core import race_rules, resources
 from fe_strategy_ros.core.regulations import PRESETS, for_track
-from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario
 from fe_strategy_ros.core.track import Track, load_track
 from fe_strategy_ros.core.validation import ConfigError
 
-DEFAULT_TRACK = "marrakesh"
+DEFAULT_TRACK = resources.DEFAULT_TRACK
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -93,7 +93,7 @@ def scenario_laps(track: Track) -> int:
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0, metavar="C",
+    p.add_argument("--t0", type=float_arg(*T0_RANGE_C), default=30.0, metavar="C",
                    help="initial battery temperature T0 [C] (default 30, the paper's DP case)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")

@@ -25,7 +25,7 @@ from fe_strategy_ros.cli.args import (
     summary_line,
     track_and_scenario,
 )
-from fe_strategy_ros.core.scenarios import Scenario, paper_scenarios
+from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario, paper_scenarios
 from fe_strategy_ros.core.track import load_track, resolve_track_path, track_metadata
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, output_set, save_track, write_json
@@ -64,7 +64,7 @@ def register(sub) -> None:
         description="Race time and compute time of the DP over the paper's grid sweep "
                     "(BE points x T points, SOC = 10 x BE, TM = ceil(T/5)).")
     add_track_arg(s)
-    s.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0,
+    s.add_argument("--t0", type=float_arg(*T0_RANGE_C), default=30.0,
                    help="T0 [C] (paper's DP case: 30)")
     s.add_argument("--sc", default="15:3", help="SC period START:LAPS, or 'none'")
     s.add_argument("--be-points", default="6,11,16,21,26,31", help="BE point counts")

@@ -29,6 +29,7 @@ from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable, write_json
+from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
@@ -96,7 +97,7 @@ def register(sub) -> None:
                         "config/race_params.yaml)")
     p.add_argument("--command-timeout", type=float, default=None, metavar="S",
                    help="plant: wait this long for a command, then fallback")
-    p.add_argument("--fallback", choices=("baseline", "safe"), default=None,
+    p.add_argument("--fallback", choices=FALLBACKS, default=None,
                    help="plant's fallback policy when no command came in time")
     add_team_args(p)
     p.add_argument("--record", default="out/race.mcap", metavar="PATH",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fe_strategy_ros.cli.args import HelpFormatter
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
 from fe_strategy_ros.core.track import load_track
@@ -12,7 +13,8 @@ from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, write_json, write_text
 
 SETS = ("paper12", "valencia", "random")
-DEFAULT_TRACK = {"paper12": "marrakesh", "valencia": "valencia_synthetic", "random": "marrakesh"}
+DEFAULT_TRACK = {"paper12": resources.DEFAULT_TRACK, "valencia": "valencia_synthetic",
+                 "random": resources.DEFAULT_TRACK}
 
 
 def register(sub) -> None:

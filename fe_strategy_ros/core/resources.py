@@ -36,6 +36,10 @@ def config_dir() -> Path:
     return candidates[-1]
 
 
+#: the track every command and node runs when none is given
+DEFAULT_TRACK = "marrakesh"
+
+
 def shipped_dirs() -> list[Path]:
     """Folders that hold what the package ships (its ``config/`` wherever it is found, the
     share directory, the package's own code), resolved: no command writes there by default."""
@@ -59,7 +63,7 @@ def tracks_dir() -> Path:
     return config_path("tracks")
 
 
-def default_aecms_params(track: str = "marrakesh", preset: str = "paper") -> Path:
+def default_aecms_params(track: str = DEFAULT_TRACK, preset: str = "paper") -> Path:
     """The shipped A-ECMS tables for a track and race format (issue 12):
     ``aecms_<track>_<preset>.yaml`` (``preset``: the regulations' preset,
     ``Regulations.preset``), else the track's paper-rules tables ``aecms_<track>.yaml``, else

@@ -14,6 +14,10 @@ import numpy as np
 
 from fe_strategy_ros.core.validation import ConfigError
 
+#: initial battery temperatures T0 a scenario may start from [C] (CLI, nodes, options)
+T0_RANGE_C = (-30.0, 80.0)
+T0_RANGE_TEXT = f"[{T0_RANGE_C[0]:g}, {T0_RANGE_C[1]:g}]"
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -47,9 +51,10 @@ class Scenario:
     def validate(self, laps: int) -> Scenario:
         """Raise naming the field when a period is outside the race or periods overlap."""
         if isinstance(self.t0_c, bool) or not isinstance(self.t0_c, (int, float, np.number)):
-            raise ConfigError(f"t0_c = {self.t0_c!r}: expected a number in [-30, 80]")
-        if not np.isfinite(self.t0_c) or not -30.0 <= self.t0_c <= 80.0:
-            raise ConfigError(f"t0_c = {self.t0_c!r}: out of range, expected a number in [-30, 80]")
+            raise ConfigError(f"t0_c = {self.t0_c!r}: expected a number in {T0_RANGE_TEXT}")
+        if not np.isfinite(self.t0_c) or not T0_RANGE_C[0] <= self.t0_c <= T0_RANGE_C[1]:
+            raise ConfigError(f"t0_c = {self.t0_c!r}: out of range, expected a number in "
+                              f"{T0_RANGE_TEXT}")
         last_end = 0
         for i, (start, n) in enumerate(sorted(self.sc_periods + self.fcy_periods)):
             if not 1 <= start <= laps:

@@ -44,11 +44,12 @@ from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for t
     state_mismatch,
     state_to_msg,
 )
+from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.lifecycle import StopFlag
 from fe_strategy_ros.nodes.rosenv import default_loopback
 from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
-FALLBACK_POLICIES = ("baseline", "safe")
+FALLBACK_POLICIES = FALLBACKS
 
 #: ROS convention: one absolute /diagnostics topic, status names say which node (the launcher
 #: remaps it to ``<run root>/diagnostics`` so runs sharing a domain stay apart).

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.regulations import for_track
-from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.scenarios import T0_RANGE_TEXT, Scenario
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
 from fe_strategy_ros.io.bag import check_bag_target
@@ -40,6 +40,7 @@ PLANT = ("plant_simulator", "plant_simulator", "fe_strategy_ros.nodes.plant_simu
 RECORDER = ("mcap_recorder", "mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
 BRIDGE = ("foxglove_bridge", "foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge")
 PACINGS = ("lockstep", "timed")
+#: the plant's fallback policies (nodes/common.fallback_command)
 FALLBACKS = ("baseline", "safe")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -63,7 +64,7 @@ class CarConfig:
 class RaceConfig:
     """One run of the graph. The single-car fields describe the car when ``cars`` is None."""
 
-    track: str = "marrakesh"
+    track: str = resources.DEFAULT_TRACK
     regulations: str | None = None  # a preset replacing the track file's own (None: keep)
     strategist: str = "aecms"
     t0_c: float | None = None
@@ -188,7 +189,7 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         periods = car.sc_periods if car.sc_periods is not None else \
             _pairs(plant_p.get("sc_periods") or [])
         if isinstance(t0, bool) or not isinstance(t0, (int, float)):
-            raise ConfigError(f"t0_c = {t0!r}: expected a number in [-30, 80]")
+            raise ConfigError(f"t0_c = {t0!r}: expected a number in {T0_RANGE_TEXT}")
         Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
         node = strategist_node(car.strategist)
         strat_p = _strategist_params(car, base, node, track)

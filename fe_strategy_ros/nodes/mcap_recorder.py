@@ -41,7 +41,8 @@ from fe_strategy_ros.io.bag import (
 )
 from fe_strategy_ros.nodes import common as c
 
-DEFAULT_TOPICS = [c.CAR_STATE, c.STRATEGY_COMMAND, c.SAFETY_CAR, c.RACE_RESULT, c.DIAGNOSTICS]
+#: every recordable topic but /clock (recorded with record_clock)
+DEFAULT_TOPICS = [t for t in c.RECORDABLE if t != c.CLOCK]
 STAMPED = {c.CAR_STATE, c.STRATEGY_COMMAND, c.RACE_RESULT}
 
 

@@ -31,11 +31,11 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from fe_strategy_ros.core import plant
+from fe_strategy_ros.core import plant, resources
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.race_session import RaceSession
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioDistribution
+from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario, ScenarioDistribution
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import write_json
@@ -102,10 +102,10 @@ class PlantSimulator(Node):
     def _declare_parameters(self) -> dict:
         d = c.declare
         p = {
-            "track_file": d(self, "track_file", "marrakesh",
+            "track_file": d(self, "track_file", resources.DEFAULT_TRACK,
                             "track YAML (config/tracks/*.yaml)", read_only=True),
-            "t0_c": d(self, "t0_c", 30.0, "battery temperature at the start T0 [C]", -30.0,
-                      80.0, read_only=True),
+            "t0_c": d(self, "t0_c", 30.0, "battery temperature at the start T0 [C]",
+                      *T0_RANGE_C, read_only=True),
             "sc_periods": d(self, "sc_periods", Parameter.Type.INTEGER_ARRAY,
                             "safety-car periods as a flat list [start_lap, laps, start_lap, "
                             "laps, ...] (1-based; empty = no SC)", read_only=True),

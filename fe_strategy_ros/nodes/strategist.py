@@ -26,6 +26,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
@@ -49,7 +50,7 @@ class StrategistNode(Node):
 
     def __init__(self, node_name: str = "strategist", **kwargs):
         super().__init__(node_name, **kwargs)
-        self.track_file = c.declare(self, "track_file", "marrakesh",
+        self.track_file = c.declare(self, "track_file", resources.DEFAULT_TRACK,
                                     "track YAML the strategy plans for", read_only=True)
         c.declare(self, "min_command_subscribers", 1, "hold the first command until "
                   "strategy_command has this many subscribers (plant + recorder)", 0, 100)

@@ -13,7 +13,12 @@ import numpy as np
 
 from fe_strategy_ros.core.plant import Command, lap_step, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation, simulate
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
+from fe_strategy_ros.core.scenarios import (
+    T0_RANGE_C,
+    Scenario,
+    ScenarioBatch,
+    ScenarioDistribution,
+)
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.dp.forward import rank_commands
@@ -172,9 +177,9 @@ def clairvoyant_race(track: Track, scenario: Scenario, tables: ValueTables, refi
 _COMMON = (
     Option("grid", "str", "21,210,61,7", "DP grid of the value tables: a preset (paper, fine, "
            "coarse) or BE,SOC,T,TM point counts"),
-    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", -30.0, 80.0),
+    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", *T0_RANGE_C),
     Option("temp_floor_c", "float", 5.0, "coldest battery temperature the tables cover [C]",
-           -30.0, 80.0),
+           *T0_RANGE_C),
     Option("refine", "int", 4, "the lookahead searches a control set this many times finer",
            1, 16),
 )

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.solvers.pso import PsoConfig, run_pso
 from fe_strategy_ros.studies.aecms_cost import SwarmCost, default_bounds
@@ -32,7 +33,7 @@ def bench_aecms(quick: bool = False, track_file: str | None = None, seed: int = 
     ``quick``: the PSO is run at swarm 250 x 3 iterations and extrapolated to 5000 x 25
     (labelled ``pso_extrapolated``); otherwise the full 125 000 particle evaluations are run.
     """
-    track = load_track(track_file or "marrakesh")
+    track = load_track(track_file or resources.DEFAULT_TRACK)
     cost = SwarmCost(track)
     x = _particles(track, 260, seed)
     cost(x[:1])  # warm-up: candidate grid, imports
@@ -149,7 +150,7 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
         run_montecarlo,
     )
 
-    track = load_track(track_file or "marrakesh")
+    track = load_track(track_file or resources.DEFAULT_TRACK)
     n = n or (60 if quick else 300)
     grid = DPGrid.parse("paper")
     scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps)
