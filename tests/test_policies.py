@@ -75,7 +75,7 @@ def test_sc_reserve_holds_energy_back(track):
 
 
 def test_policies_are_registered(track):
-    assert {"baseline", "dp_policy", "sdp"} <= set(registry.names())
+    assert registry.names() == ["aecms", "baseline", "dp_policy", "sdp"]
 
 
 def finishable(track, laps_done, soc, temp_c, sc_next=None):
@@ -91,7 +91,7 @@ def finishable(track, laps_done, soc, temp_c, sc_next=None):
         (temp_c + heat_c <= track.battery_temp_max_c + 1e-9)
 
 
-@pytest.mark.parametrize("name", ["aecms", "dp_policy", "sdp"])
+@pytest.mark.parametrize("name", registry.default_set("montecarlo"))
 def test_every_strategist_keeps_the_race_finishable(track, name):
     """No strategist ever chooses a command that makes the end constraints unreachable with
     what it knows (the SC laps announced so far). Only an SC it could not foresee can do that,

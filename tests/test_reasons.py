@@ -17,10 +17,10 @@ SCEN = [Scenario(30.0, ((15, 3),)), Scenario(24.0, ((4, 2), (28, 5)))]
 def logs():
     batch = ScenarioBatch.from_scenarios(SCEN, TRACK.laps)
     return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK), explain=True)
-            for name in ("baseline", "aecms", "dp_policy", "sdp")}
+            for name in registry.names()}
 
 
-@pytest.mark.parametrize("name", ["baseline", "aecms", "dp_policy", "sdp"])
+@pytest.mark.parametrize("name", registry.names())
 def test_every_lap_has_its_reason_and_margins_match_the_race(logs, name):
     log = logs[name]
     assert len(log.explanations) == TRACK.laps
