@@ -5,13 +5,41 @@ from __future__ import annotations
 import argparse
 import math
 
-from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core import race_rules, resources
 from fe_strategy_ros.core.regulations import PRESETS, for_track
-from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario
 from fe_strategy_ros.core.track import Track, load_track
 from fe_strategy_ros.core.validation import ConfigError
 
-DEFAULT_TRACK = "marrakesh"
+DEFAULT_TRACK = resources.DEFAULT_TRACK
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each option's default said once: appended only where the help text does
+    not give it already, and not at all for an empty default (None, False, [])."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
+class DeprecatedAlias(argparse.Action):
+    """An old spelling of an option: still works, warns on stderr, stores into the new option's
+    ``dest``: ``p.add_argument("--old", action=DeprecatedAlias, dest=..., new="--new")``."""
+
+    def __init__(self, option_strings, dest, new: str, **kwargs):
+        kwargs.setdefault("help", argparse.SUPPRESS)
+        super().__init__(option_strings, dest, **kwargs)
+        self.new = new
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
+        print(f"{parser.prog}: warning: {option_string} is deprecated, use {self.new}",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
 
 
 def parse_sc(text: str) -> tuple[int, int]:
@@ -65,7 +93,7 @@ def scenario_laps(track: Track) -> int:
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--t0", type=float_arg(-30.0, 80.0), default=30.0, metavar="C",
+    p.add_argument("--t0", type=float_arg(*T0_RANGE_C), default=30.0, metavar="C",
                    help="initial battery temperature T0 [C] (default 30, the paper's DP case)")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
@@ -84,29 +112,37 @@ def track_and_scenario(args) -> tuple[Track, Scenario]:
     return track, scen
 
 
-def per_lap_table(race: dict, extra: dict[str, list] | None = None) -> str:
-    """Human-readable per-lap table of a race dict (the ``simulate`` JSON)."""
+def per_lap_table(race: dict, extra: dict[str, list] | None = None,
+                  reasons: bool = False) -> str:
+    """Human-readable per-lap table of a race dict (the ``simulate`` JSON); ``reasons``: the
+    strategist's one-line reason as the last column of each lap."""
     head = f"{'lap':>3} {'SC':>2} {'BE kWh':>7} {'TM':>5} {'AM':>2} {'lap s':>8} " \
            f"{'SOC':>6} {'T C':>6}"
     extra = extra or {}
     head += "".join(f" {k:>10}" for k in extra)
-    lines = [head]
+    notes = [reason_note(w) for w in race.get("reasons") or []] if reasons else []
+    lines = [head + ("  reason (what the strategist was trading)" if reasons else "")]
     for k in range(len(race["lap_time_s"])):
         sc = "SC" if race["safety_car"][k] else ""
         line = (f"{k + 1:>3} {sc:>2} {race['be_lap_kwh'][k]:7.3f} {race['thermal_mode'][k]:5.2f} "
                 f"{race['attack_mode'][k]:>2d} {race['lap_time_s'][k]:8.3f} "
                 f"{race['soc'][k + 1]:6.3f} {race['battery_temp_c'][k + 1]:6.2f}")
         line += "".join(f" {v[k]:>10}" for v in extra.values())
+        if reasons:
+            line += "  " + (notes[k] if k < len(notes) else "(no reason recorded)")
         lines.append(line)
     return "\n".join(lines)
 
 
+def reason_note(why: dict | None) -> str:
+    return why["note"] if why and why.get("note") else "(no reason recorded)"
+
+
 def reasons_table(race: dict) -> str:
-    """Per lap, the strategist's reason for its command (``race["reasons"]``, issue 11)."""
+    """Per lap, the strategist's reason for its command (``race["reasons"]``)."""
     lines = ["lap  reason (what the strategist was trading)"]
     for k, why in enumerate(race.get("reasons") or [], start=1):
-        lines.append(f"{k:>3}  " + (why["note"] if why and why.get("note") else
-                                     "(no reason recorded)"))
+        lines.append(f"{k:>3}  " + reason_note(why))
     return "\n".join(lines)
 
 
@@ -116,7 +152,7 @@ def summary_line(race: dict) -> str:
     if "laps_run" in race:
         regs = (f"{race['laps_run']} laps ({race.get('regulations', 'paper')}), energy deducted "
                 f"{race.get('energy_deducted_kwh', 0.0):.2f} kWh, ")
-    return (f"{regs}race time {race['race_time_s']:.2f} s, final SOC {race['soc'][-1]:.4f}, "
+    return (f"{regs}race time {race['race_time_s']:.3f} s, final SOC {race['soc'][-1]:.4f}, "
             f"final T {race['battery_temp_c'][-1]:.2f} C, {status}")
 
 
@@ -172,6 +208,29 @@ def int_list(text: str, field: str, lo: int = 1, hi: int | None = None) -> list[
     return values
 
 
+def add_overwrite_shipped_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite-shipped", action="store_true",
+                   help="allow an output inside the package's own config/ or share folder "
+                        "(replacing a shipped track or table file)")
+
+
+def refuse_shipped(path, field: str, allowed: bool) -> None:
+    """ConfigError when ``path`` lies in a folder the package ships (a shipped track, table or
+    params file), unless ``allowed`` (--overwrite-shipped)."""
+    from pathlib import Path
+
+    from fe_strategy_ros.core.resources import shipped_dirs
+
+    if allowed:
+        return
+    target = Path(path).expanduser().resolve()
+    for folder in shipped_dirs():
+        if target == folder or folder in target.parents:
+            raise ConfigError(f"{field} = {str(path)!r}: inside the package's shipped files "
+                              f"({folder}); write elsewhere (e.g. under out/), or give "
+                              f"--overwrite-shipped to replace a shipped file")
+
+
 def add_force_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="run even when the memory/time estimate is past the limit")
@@ -201,17 +260,15 @@ def parse_grid(text: str, field: str = "--grid"):
 
 
 def policy_cost_guard(name: str, options: dict, track: Track, force: bool) -> None:
-    """The value tables a DP-based strategist builds at start-up, estimated before building
-    (``--set dp_policy.grid=...``)."""
+    """The tables a DP-sized strategist builds at start-up (its builder's ``build_cost``),
+    estimated before building (``--set dp_policy.grid=...``)."""
     from fe_strategy_ros.solvers.dp import cost
     from fe_strategy_ros.strategies import registry
 
-    if name not in ("dp_policy", "sdp"):
-        return
-    values = registry.builder(name).validate(options)
-    grid = parse_grid(values["grid"], f"{name}.grid")
-    est = cost.estimate(track, Scenario(values["t_ref_c"]), grid, values["temp_floor_c"])
-    cost.check(est, force, f"{name}.grid", values["grid"])
+    found = registry.builder(name).estimate(track, options)
+    if found is not None:
+        est, field, value = found
+        cost.check(est, force, field, value)
 
 
 def add_backend_args(p: argparse.ArgumentParser, workers: int = 2) -> None:

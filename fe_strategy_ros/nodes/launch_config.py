@@ -19,27 +19,28 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from fe_strategy_ros.core import resources
-from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.regulations import for_track
+from fe_strategy_ros.core.scenarios import T0_RANGE_TEXT, Scenario
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
 from fe_strategy_ros.io.bag import check_bag_target
 from fe_strategy_ros.io.files import check_writable
 from fe_strategy_ros.nodes.rosenv import parse_domain_id
 
-#: strategist name -> (node name, console script, module); other names use the generic node.
-STRATEGIST_NODES = {
-    "aecms": ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
-    "dp_policy": ("dp_policy_strategist", "dp_policy_strategist",
-                  "fe_strategy_ros.nodes.dp_strategist"),
-    "sdp": ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
-}
+GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
+#: strategist node name (a builder's ``node``) -> (node name, console script, module)
+STRATEGIST_NODES = {spec[0]: spec for spec in (
+    GENERIC_STRATEGIST,
+    ("aecms_strategist", "aecms_strategist", "fe_strategy_ros.nodes.aecms_strategist"),
+    ("dp_policy_strategist", "dp_policy_strategist", "fe_strategy_ros.nodes.dp_strategist"),
+)}
 #: nodes whose ``strategy`` parameter selects the registered strategy by name
 BY_NAME_NODES = ("strategist", "dp_policy_strategist")
-GENERIC_STRATEGIST = ("strategist", "strategist", "fe_strategy_ros.nodes.strategist")
 PLANT = ("plant_simulator", "plant_simulator", "fe_strategy_ros.nodes.plant_simulator")
 RECORDER = ("mcap_recorder", "mcap_recorder", "fe_strategy_ros.nodes.mcap_recorder")
 BRIDGE = ("foxglove_bridge", "foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge")
 PACINGS = ("lockstep", "timed")
+#: the plant's fallback policies (nodes/common.fallback_command)
 FALLBACKS = ("baseline", "safe")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -63,7 +64,8 @@ class CarConfig:
 class RaceConfig:
     """One run of the graph. The single-car fields describe the car when ``cars`` is None."""
 
-    track: str = "marrakesh"
+    track: str = resources.DEFAULT_TRACK
+    regulations: str | None = None  # a preset replacing the track file's own (None: keep)
     strategist: str = "aecms"
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
@@ -136,13 +138,15 @@ def _choice(value, name: str, allowed) -> None:
 def strategist_names() -> list[str]:
     from fe_strategy_ros.strategies import registry
 
-    return sorted(set(registry.names()) | set(STRATEGIST_NODES))
+    return registry.names()
 
 
 def validate(cfg: RaceConfig) -> tuple:
     """Check the whole run; return ``(track, track_file, [CarPlan])``. Starts nothing."""
     track = load_track(cfg.track)
     track_file = str(resolve_track_path(cfg.track).resolve())
+    if cfg.regulations is not None:  # the launcher writes this track as the nodes' track file
+        track = track.with_changes(regulations=for_track(cfg.regulations, track.regulations))
     _choice(cfg.pacing, "pacing", PACINGS)
     _positive(cfg.time_scale, "time_scale", 100000.0)
     _positive(cfg.timeout_s, "timeout_s")
@@ -185,7 +189,7 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         periods = car.sc_periods if car.sc_periods is not None else \
             _pairs(plant_p.get("sc_periods") or [])
         if isinstance(t0, bool) or not isinstance(t0, (int, float)):
-            raise ConfigError(f"t0_c = {t0!r}: expected a number in [-30, 80]")
+            raise ConfigError(f"t0_c = {t0!r}: expected a number in {T0_RANGE_TEXT}")
         Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
         node = strategist_node(car.strategist)
         strat_p = _strategist_params(car, base, node, track)
@@ -217,20 +221,27 @@ def _section(doc: dict, node: str) -> dict:
 
 
 def strategist_node(name: str) -> tuple[str, str, str]:
+    """The node that runs strategist ``name`` (its builder's ``node``; the generic node if that
+    node is not installed)."""
     import importlib.util
 
-    node = STRATEGIST_NODES.get(name)
+    from fe_strategy_ros.strategies import registry
+
+    node = STRATEGIST_NODES.get(registry.builder(name).node)
     if node and importlib.util.find_spec(node[2]) is not None:
         return node
     return GENERIC_STRATEGIST
 
 
 def _strategist_params(car: CarConfig, base: dict, node: tuple[str, str, str], track) -> dict:
+    from fe_strategy_ros.strategies import registry
+
     s_node = node[0]
     strat_p = _section(base, s_node)
     tables = car.strategist_params
-    if tables is None and car.strategist == "aecms":  # the shipped tables of track and format
-        tables = resources.default_aecms_params(track.name, track.regulations.preset)
+    shipped = registry.builder(car.strategist).default_params
+    if tables is None and shipped:  # the shipped tables of track and format
+        tables = shipped(track.name, track.regulations.preset)
     if tables is not None:
         if s_node == GENERIC_STRATEGIST[0]:
             _read_mapping(tables, "strategist params file")
@@ -288,7 +299,7 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
                  namespaces=rel, strip_namespace=True, track_file=track_file)
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
-        doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live)
+        doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)
     for plan in plans:
         plant = dict(plan.plant_params, result_file=str(results[plan.car.name]),
                      publish_clock=True)

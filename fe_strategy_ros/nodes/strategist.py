@@ -26,6 +26,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
@@ -49,7 +50,7 @@ class StrategistNode(Node):
 
     def __init__(self, node_name: str = "strategist", **kwargs):
         super().__init__(node_name, **kwargs)
-        self.track_file = c.declare(self, "track_file", "marrakesh",
+        self.track_file = c.declare(self, "track_file", resources.DEFAULT_TRACK,
                                     "track YAML the strategy plans for", read_only=True)
         c.declare(self, "min_command_subscribers", 1, "hold the first command until "
                   "strategy_command has this many subscribers (plant + recorder)", 0, 100)
@@ -68,7 +69,7 @@ class StrategistNode(Node):
                       opt.lo if ranged else None, opt.hi if ranged else None)
         self.track = load_track(self.track_file)
         self.strategy = self.build_strategy(self.strategy_values())
-        for warning in getattr(self.strategy, "warnings", []):
+        for warning in self.strategy.warnings:
             self.get_logger().warning(warning)
         self._next_strategy = None
         self.add_on_set_parameters_callback(self._on_set)
@@ -91,7 +92,7 @@ class StrategistNode(Node):
     # -- strategy and its parameters --------------------------------------------------------
     @property
     def label(self) -> str:
-        return str(getattr(self.strategy, "name", type(self.strategy).__name__))
+        return str(self.strategy.name)
 
     def strategy_values(self, overrides: dict | None = None) -> dict:
         """The strategist's options from the current parameters, with ``overrides`` applied
@@ -173,9 +174,8 @@ class StrategistNode(Node):
 
     def _reason(self, obs, cmd) -> dict | None:
         """The strategy's ``explain`` (issue 11); a failing explanation never holds a command."""
-        explain = getattr(self.strategy, "explain", None)
         try:
-            return explain(self.track, obs, cmd) if explain else None
+            return self.strategy.explain(self.track, obs, cmd)
         except Exception as exc:  # noqa: BLE001 (the command matters more than its reason)
             self.get_logger().warning(f"no reason for lap {obs.lap}: {exc}")
             return None

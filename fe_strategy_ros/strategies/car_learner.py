@@ -35,6 +35,7 @@ import numpy as np
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.interface import Strategist
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ class _Filter:
         return np.sqrt(np.maximum(var, 0.0))
 
 
-class CarLearner:
+class CarLearner(Strategist):
     """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
 
     def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None):
@@ -227,6 +228,9 @@ class CarLearner:
         self._last = (obs.lap, be, tm, sc)
         self._view = view
         return cmd
+
+    def learnt_history(self) -> list:
+        return self.bias_history
 
     def learnt(self) -> dict[str, np.ndarray]:
         """Per race: the bias estimates, their standard deviations and the margins kept."""

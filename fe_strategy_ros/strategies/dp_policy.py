@@ -13,7 +13,12 @@ import numpy as np
 
 from fe_strategy_ros.core.plant import Command, lap_step, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation, simulate
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
+from fe_strategy_ros.core.scenarios import (
+    T0_RANGE_C,
+    Scenario,
+    ScenarioBatch,
+    ScenarioDistribution,
+)
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.dp.forward import rank_commands
@@ -22,13 +27,14 @@ from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import ValueTables, backward
 from fe_strategy_ros.solvers.dp.stochastic import SCHazard, backward_stochastic
 from fe_strategy_ros.strategies import reasons
+from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
 #: Default policy grid: the paper grid with twice the T resolution (closed-loop states wander).
 POLICY_GRID = DPGrid(21, 210, 61, 7)
 
 
-class TablePolicyStrategy:
+class TablePolicyStrategy(Strategist):
     """One-lap lookahead on precomputed value tables (lookup speed, batched)."""
 
     name = "table_policy"
@@ -171,16 +177,27 @@ def clairvoyant_race(track: Track, scenario: Scenario, tables: ValueTables, refi
 _COMMON = (
     Option("grid", "str", "21,210,61,7", "DP grid of the value tables: a preset (paper, fine, "
            "coarse) or BE,SOC,T,TM point counts"),
-    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", -30.0, 80.0),
+    Option("t_ref_c", "float", 26.0, "T0 the value tables are solved for [C]", *T0_RANGE_C),
     Option("temp_floor_c", "float", 5.0, "coldest battery temperature the tables cover [C]",
-           -30.0, 80.0),
+           *T0_RANGE_C),
     Option("refine", "int", 4, "the lookahead searches a control set this many times finer",
            1, 16),
 )
+def table_cost(track: Track, values: dict):
+    """The value tables a DP policy builds at start-up, estimated before building:
+    ``(Cost, option)`` for the cost guard (``--set dp_policy.grid=...``)."""
+    from fe_strategy_ros.solvers.dp import cost
+
+    est = cost.estimate(track, Scenario(values["t_ref_c"]), DPGrid.parse(values["grid"]),
+                        values["temp_floor_c"])
+    return est, "grid"
+
+
 DP_POLICY = Builder("dp_policy", _COMMON + (
     Option("reserve_sc_laps", "float", 0.0, "energy held back for this many SC laps", 0.0,
            100.0),
-), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future")
+), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future",
+    context=("regulations",), build_cost=table_cost, node="dp_policy_strategist")
 SDP = Builder("sdp", _COMMON + (
     Option("penalty_s", "float", SDP_PENALTY_S, "price of not finishing [s] (plus 50 s per "
            "kWh or C of violation)", 0.0, 1e6),
@@ -191,4 +208,5 @@ SDP = Builder("sdp", _COMMON + (
            "(the Monte Carlo draws at most 6; 10 = untruncated F1 statistics)", 1, 10),
     Option("reserve_sc_laps", "float", 0.0, "chance constraint: energy held back for an SC "
            "of this many laps from the next lap on (fewer as laps run out)", 0.0, 100.0),
-), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)")
+), sdp_policy, "one-lap lookahead on the stochastic DP's tables (SC as a Markov event)",
+    context=("regulations", "sc_energy_kwh"), build_cost=table_cost, node="dp_policy_strategist")

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.solvers.pso import PsoConfig, run_pso
 from fe_strategy_ros.studies.aecms_cost import SwarmCost, default_bounds
@@ -32,7 +33,7 @@ def bench_aecms(quick: bool = False, track_file: str | None = None, seed: int = 
     ``quick``: the PSO is run at swarm 250 x 3 iterations and extrapolated to 5000 x 25
     (labelled ``pso_extrapolated``); otherwise the full 125 000 particle evaluations are run.
     """
-    track = load_track(track_file or "marrakesh")
+    track = load_track(track_file or resources.DEFAULT_TRACK)
     cost = SwarmCost(track)
     x = _particles(track, 260, seed)
     cost(x[:1])  # warm-up: candidate grid, imports
@@ -140,6 +141,7 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
     from fe_strategy_ros.core.scenarios import ScenarioBatch
     from fe_strategy_ros.solvers.dp import DPGrid
     from fe_strategy_ros.strategies import registry
+    from fe_strategy_ros.strategies.dp_policy import TablePolicyStrategy
     from fe_strategy_ros.studies.backend import LocalBackend
     from fe_strategy_ros.studies.montecarlo import (
         MC_DISTRIBUTION,
@@ -148,7 +150,7 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
         run_montecarlo,
     )
 
-    track = load_track(track_file or "marrakesh")
+    track = load_track(track_file or resources.DEFAULT_TRACK)
     n = n or (60 if quick else 300)
     grid = DPGrid.parse("paper")
     scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps)
@@ -167,18 +169,18 @@ def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: i
         "feasibility_agrees": bool(np.array_equal(new_ok[idx], old_ok)),
         "compared_on": len(sub)}, "strategists": {}}
     batch = ScenarioBatch.from_scenarios(scen, track.laps)
-    for name in ("aecms", "dp_policy", "sdp"):
+    for name in (names := registry.default_set("montecarlo")):
         strat = registry.make_strategy(name, track)
         row = {}
-        for label, s in (("new", strat), ("today", _corner_strategy(strat)
-                                            if hasattr(strat, "refine") else strat)):
+        today = _corner_strategy(strat) if isinstance(strat, TablePolicyStrategy) else strat
+        for label, s in (("new", strat), ("today", today)):
             t = time.perf_counter()
             simulate(track, batch, s)
             row[f"{label}_races_per_s"] = _races_per_s(n, time.perf_counter() - t)
         out["strategists"][name] = row
     for workers in (1, 2):
         with LocalBackend(workers) as b:
-            rep = run_montecarlo(track, n, seed, ["aecms", "dp_policy", "sdp"], grid, backend=b)
+            rep = run_montecarlo(track, n, seed, names, grid, backend=b)
         out[f"end_to_end_{workers}_workers_races_per_s"] = rep["timing"]["races_per_s"]
     st = out["strategists"]
     today_s = old_ref_s + sum(1.0 / st[k]["today_races_per_s"] for k in st)

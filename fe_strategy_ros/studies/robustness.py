@@ -70,7 +70,7 @@ def _race_task(args) -> dict:
     rows = np.arange(log.batch)
     soc_end = log.soc[rows, n]
     temp_end = log.battery_temp_c[rows, n]
-    est = getattr(strat, "bias_history", None)
+    est = strat.learnt_history()
     at10 = (est[9] if est is not None and len(est) >= 10 else np.full(log.batch, np.nan))
     return {"ids": np.asarray(ids), "race_time_s": log.race_time_s, "feasible": log.feasible,
             "energy_out": soc_end < -1e-9,
