@@ -40,7 +40,7 @@ def readme_commands() -> list[list[str]]:
     spans += [ln for block in parts[1::2] for ln in block.splitlines()]
     out = []
     for span in spans:
-        span = span.split("#")[0].strip()
+        span = span.split("#")[0].split(" | ")[0].strip()  # a comment, a shell pipe: not args
         m = re.search(r"(?:^|/| )(fe-strategy|fe-race|tools/dev\.sh race)( .*)?$", span)
         if m is None or span.startswith("bash tools/dev.sh run"):
             continue
