@@ -27,10 +27,15 @@ def start_race(*args: str, env: dict | None = None) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
 
 
-def offline(strategy: str, t0: float, sc=()) -> dict:
+def offline(strategy: str, t0: float, sc=(), car: str | None = None, seed: int = 0) -> dict:
+    """The race offline; ``car``: on that profile's car, drawn as the plant node draws it."""
+    from fe_strategy_ros.core import car as car_model
+
     scen = Scenario(float(t0), tuple(sc))
     batch = ScenarioBatch.from_scenarios([scen], TRACK.laps)
-    return simulate(TRACK, batch, registry.make_strategy(strategy, TRACK)).race(0)
+    real = None if car is None else car_model.draw(car_model.load_profile(car), [0], TRACK.laps,
+                                                   seed)
+    return simulate(TRACK, batch, registry.make_strategy(strategy, TRACK), car=real).race(0)
 
 
 def children(pid: int) -> dict[int, str]:

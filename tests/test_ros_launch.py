@@ -24,13 +24,21 @@ def assert_equals_offline(race: dict, off: dict) -> None:
 
 
 def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_path):
+    """car23 drives a real (typical) car that its strategist learns live: the graph race equals
+    the offline race of the same car and seed, and the bag keeps the truth beside the reports."""
     rec = tmp_path / "team.mcap"
-    cars = [CarConfig(name="car23", strategist="sdp", t0_c=26.0, sc_periods=[(15, 3)]),
+    cars = [CarConfig(name="car23", strategist="sdp", t0_c=26.0, sc_periods=[(15, 3)],
+                      car_profile="typical", seed=11),
             CarConfig(name="car24", strategist="baseline", t0_c=31.0, sc_periods=[(5, 2)])]
     out = run_race(RaceConfig(cars=cars, record=rec, logs_dir=tmp_path / "logs"))
     assert out.ok, (out.errors, out.exit_codes, out.notes)
     assert set(out.races) == {"car23", "car24"}
-    assert_equals_offline(out.races["car23"], offline("sdp", 26.0, ((15, 3),)))
+    real = out.races["car23"]
+    assert_equals_offline(real, offline("sdp", 26.0, ((15, 3),), car="typical", seed=11))
+    np.testing.assert_allclose(real["soc_reported"], offline(
+        "sdp", 26.0, ((15, 3),), car="typical", seed=11)["soc_reported"], rtol=0, atol=1e-12)
+    assert real["soc"] != real["soc_reported"]
+    assert real["reasons"][-1]["energy_bias_est"] is not None
     assert_equals_offline(out.races["car24"], offline("baseline", 31.0, ((5, 2),)))
     assert out.races["car23"]["strategy"] != out.races["car24"]["strategy"]
 
@@ -38,7 +46,8 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     msgs = read_mcap_messages(rec)
     topics = {t for t, _, _ in msgs}
     assert {"/car23/car_state", "/car24/car_state", "/car23/strategy_command",
-            "/car24/race_result", "/diagnostics"} <= topics
+            "/car24/race_result", "/diagnostics", "/car23/car_truth"} <= topics
+    assert "/car24/car_truth" not in topics  # the model's car: nothing to tell apart
     for car, t0 in (("car23", 26.0), ("car24", 31.0)):
         states = [m for t, m, _ in car_messages(msgs, "/" + car) if t == "/car_state"]
         assert [s.lap_completed for s in states] == list(range(TRACK.laps + 1))

@@ -42,11 +42,15 @@ CAR_KEYS = {
     "random_sc": ("random_sc", lambda v: v.lower() in ("1", "true", "yes")),
     "seed": ("seed", int), "params": ("strategist_params", str),
     "fallback": ("fallback_policy", str), "command_timeout": ("command_timeout_s", float),
+    "profile": ("car_profile", str),
 }
 
 
 def parse_car(text: str) -> dict:
-    """``name=car23,strategist=sdp,t0=26,sc=15:3+20:2`` -> CarConfig fields."""
+    """``name=car23,strategist=sdp,t0=26,sc=15:3+20:2`` -> CarConfig fields; a bare name
+    (``--car typical``) is the real car's profile (every car's, see ``--car-set``)."""
+    if text and "=" not in text and "," not in text:
+        return {"car_profile": text, "_profile_only": True}
     out = {}
     for item in (x.strip() for x in text.split(",") if x.strip()):
         key, sep, value = item.partition("=")
@@ -81,7 +85,11 @@ def register(sub) -> None:
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
     p.add_argument("--random-sc", action="store_true",
                    help="draw the SC periods from the random scenario model (--seed)")
-    p.add_argument("--seed", type=int, default=None, help="seed of --random-sc")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of --random-sc and of the real car's draws (--car PROFILE)")
+    p.add_argument("--car-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one field of the car profile, repeatable, e.g. "
+                        "energy_bias=0.02")
     p.add_argument("--pacing", choices=("lockstep", "timed"), default="lockstep",
                    help="lockstep: next lap as soon as the command arrives; timed: laps take "
                         "lap_time / time_scale wall seconds and /clock is published")
@@ -129,7 +137,9 @@ def add_team_args(p) -> None:
     p.add_argument("--car", type=parse_car, action="append", default=[], metavar="SPEC",
                    help="one car, repeatable: comma-separated KEY=VALUE with KEY in "
                         f"{', '.join(CAR_KEYS)}; sc periods joined by '+' (sc=15:3+25:2); "
-                        "unset keys take the common options above")
+                        "unset keys take the common options above. A bare PROFILE (--car "
+                        "typical) is the real car every car drives: a profile of config/cars/ "
+                        "or a YAML path (default exact: the model itself), drawn from --seed")
     p.add_argument("--root", default=None, metavar="NS",
                    help="root namespace of the run (default /fe_<race id>, unique per run so "
                         "runs sharing a domain never cross-talk; '/' = none)")
@@ -153,10 +163,18 @@ def add_live_args(p) -> None:
                    help="hold the race until a Foxglove client subscribes (at most S seconds)")
 
 
+def car_profile(args) -> str | None:
+    """The profile of ``--car PROFILE`` (the last one given), None if none."""
+    named = [c["car_profile"] for c in args.car if c.get("_profile_only")]
+    return named[-1] if named else None
+
+
 def cars_from_args(args) -> list[CarConfig] | None:
     common = dict(strategist=args.strategist, t0_c=args.t0, sc_periods=sorted(args.sc) or None,
                   random_sc=args.random_sc, seed=args.seed, strategist_params=args.params,
-                  fallback_policy=args.fallback, command_timeout_s=args.command_timeout)
+                  fallback_policy=args.fallback, command_timeout_s=args.command_timeout,
+                  car_profile=car_profile(args), car_set=list(args.car_set) or None)
+    args.car = [c for c in args.car if not c.get("_profile_only")]
     n = args.cars if args.cars is not None else len(args.car)
     if args.cars is not None and not 1 <= args.cars <= 16:
         raise ConfigError(f"--cars = {args.cars}: expected an integer in [1, 16]")
@@ -173,7 +191,9 @@ def cars_from_args(args) -> list[CarConfig] | None:
 
 
 def config_from_args(args) -> RaceConfig:
+    profile = car_profile(args)
     return RaceConfig(
+        car_profile=profile, car_set=list(args.car_set) or None,
         track=args.track, regulations=args.regulations, strategist=args.strategist, t0_c=args.t0,
         sc_periods=sorted(args.sc) or None, random_sc=args.random_sc, seed=args.seed,
         pacing=args.pacing, time_scale=args.time_scale,
@@ -244,7 +264,24 @@ def _print_car(args, name: str, race: dict) -> None:
             print(line)
         if race["fallback_laps"]:
             print(f"{who}fallback laps: {race['fallback_laps']}")
+        for line in learnt_lines(race):
+            print(f"{who}{line}")
     print(f"{who}{summary_line(race)}")
+
+
+def learnt_lines(race: dict) -> list[str]:
+    """What the strategist learnt of the car, from its last recorded reason."""
+    last = next((r for r in reversed(race.get("reasons") or []) if r), None)
+    if not last or last.get("energy_bias_est") is None:
+        return []
+    soc_gap = max(abs(a - b) for a, b in zip(race["soc"], race.get("soc_reported", race["soc"]),
+                                                strict=True))
+    truth = " (the car's true SOC is in the recording's car_truth)" if soc_gap > 0 else ""
+    return [f"learnt of the car: energy bias m = {100 * last['energy_bias_est']:+.2f} +- "
+            f"{100 * last['energy_bias_sd']:.2f} %, heating bias h = "
+            f"{100 * last['heat_bias_est']:+.2f} +- {100 * last['heat_bias_sd']:.2f} %, margin "
+            f"kept {last['car_energy_margin_kwh']:.3f} kWh / {last['car_thermal_margin_c']:.2f} "
+            f"C{truth}"]
 
 
 #: What the plant did to a command, per CarState.FLAG_* bit (msg_defs/msg/CarState.msg).

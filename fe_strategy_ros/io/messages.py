@@ -28,7 +28,7 @@ SAFETY_CAR = "safety_car"
 RACE_RESULT = "race_result"
 #: the simulator's truth of a real car (what the plant keeps; car_state is what the car reports).
 #: Strategists never subscribe to it; the recorder and the live view do.
-GROUND_TRUTH = "ground_truth/car_state"
+GROUND_TRUTH = "car_truth"
 CLOCK = "/clock"
 
 #: Latched state: a late joiner gets the last value at once (nav2 style).
@@ -313,7 +313,7 @@ def race_from_messages(messages, require_result: bool = True) -> dict:
     states, truths, commands, result = {}, {}, {}, None
     for topic, msg, _t in messages:
         name = topic.rsplit("/", 1)[-1]
-        if name == "car_state" and topic.rstrip("/").endswith(GROUND_TRUTH):
+        if name == GROUND_TRUTH:
             truths[int(msg.lap_completed)] = msg
         elif name == "car_state":
             states[int(msg.lap_completed)] = msg

@@ -16,6 +16,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -30,6 +31,7 @@ from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for t
     COMMAND_QOS,
     COMMAND_SUB_QOS,
     GRAPH_TOPICS,
+    GROUND_TRUTH,
     LATCHED_QOS,
     RACE_RESULT,
     SAFETY_CAR,
@@ -58,6 +60,36 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
 #: what the recorder can record: the graph's topics and /diagnostics
+def race_car(track: Track, profile: str, overrides, seed: int):
+    """The real car a plant node races (``None``: the model itself), drawn as offline: race 0
+    of ``seed`` (``fe-strategy simulate --car PROFILE --car-seed SEED`` is the same car)."""
+    from fe_strategy_ros.core import car as car_model
+    from fe_strategy_ros.core import race_rules
+
+    prof = car_model.load_profile(profile or "exact", list(overrides or []), track=track.name)
+    if prof.is_exact:
+        return None
+    return car_model.draw(prof, [0], race_rules.horizon_laps(track, track.regulations), seed)
+
+
+def declare_car(node) -> dict:
+    """The plant's real-car parameters (its ``seed`` seeds the car's draws too)."""
+    return {"car_profile": declare(node, "car_profile", "exact", "the real car: a profile of "
+                                   "config/cars/ or a YAML path (exact = the model)",
+                                   read_only=True),
+            "car_set": declare(node, "car_set", Parameter.Type.STRING_ARRAY,
+                               "KEY=VALUE overrides of the car profile", read_only=True)}
+
+
+def publish_truth(pub, track: Track, state, common: dict, done: bool):
+    """The plant's truth of the car on :data:`GROUND_TRUTH` (what the recorder keeps beside
+    what the car reported); returns the message."""
+    msg = state_to_msg(track, state, **common)
+    msg.race_finished = done
+    pub.publish(msg)
+    return msg
+
+
 RECORDABLE = {**GRAPH_TOPICS, DIAGNOSTICS: (DiagnosticArray, DIAGNOSTICS_QOS)}
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}

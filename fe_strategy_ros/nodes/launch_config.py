@@ -58,6 +58,8 @@ class CarConfig:
     strategist_params: str | Path | None = None
     fallback_policy: str | None = None
     command_timeout_s: float | None = None
+    car_profile: str | None = None  # the real car (config/cars/; None: the model itself)
+    car_set: list[str] | None = None  # KEY=VALUE overrides of the profile
 
 
 @dataclass
@@ -77,6 +79,8 @@ class RaceConfig:
     fallback_policy: str | None = None
     race_params: str | Path | None = None  # None: the package's config/race_params.yaml
     strategist_params: str | Path | None = None
+    car_profile: str | None = None
+    car_set: list[str] | None = None
     record: str | Path = "out/race.mcap"
     timeout_s: float | None = None
     logs_dir: str | Path | None = None
@@ -191,6 +195,10 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         if isinstance(t0, bool) or not isinstance(t0, (int, float)):
             raise ConfigError(f"t0_c = {t0!r}: expected a number in {T0_RANGE_TEXT}")
         Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
+        if car.car_profile is not None or car.car_set:  # refused here, before any node
+            from fe_strategy_ros.core.car import load_profile
+
+            load_profile(car.car_profile or "exact", car.car_set, track=track.name)
         node = strategist_node(car.strategist)
         strat_p = _strategist_params(car, base, node, track)
     except ConfigError as exc:
@@ -284,6 +292,11 @@ def _plant_params(cfg: RaceConfig, car: CarConfig, plant_p: dict, track_file: st
                 else value
     if car.sc_periods is not None:
         p["sc_periods"] = [int(x) for per in sorted(car.sc_periods) for x in per]
+    if car.car_profile is not None:
+        p["car_profile"] = str(Path(car.car_profile).resolve()) if Path(
+            car.car_profile).suffix in (".yaml", ".yml") else car.car_profile
+    if car.car_set:
+        p["car_set"] = [str(x) for x in car.car_set]
     return p
 
 

@@ -1,18 +1,14 @@
 """``plant_simulator``: drives the race lap by lap through the plant core and publishes the state.
 
-Topics (relative names): publishes ``car_state`` (CarState, latched), ``safety_car``
-(std_msgs/Bool, latched: SC on track for the coming lap), ``race_result`` (RaceResult, latched)
-``/diagnostics`` (DiagnosticArray: lap, fallback laps, wrong-lap and late commands, ack
-timeouts) and, with ``pacing: timed``, ``/clock``; subscribes ``strategy_command``.
-
-Each lap: wait for the command for lap ``k`` (up to ``command_timeout_s``; before lap 1 up to
-``startup_timeout_s``), then ``plant.lap_step`` (the core clamps NaN / out-of-range / AM-rule
-breaks and flags them), publish the new CarState with the flags and a note. A command for another
-lap is not applied (logged, flagged FLAG_WRONG_LAP); when the timeout passes without a valid
-command the fallback policy drives the lap (FLAG_FALLBACK). After the last lap: RaceResult (and,
-with ``result_file``, the race JSON written from what was published), then the process exits 0.
-Every timer runs on the steady clock, so ``use_sim_time`` cannot stall the node that publishes
-/clock. See docs/ros_graph.md.
+Topics (relative names): publishes ``car_state`` (CarState, latched: what the car reports),
+``car_truth`` (CarState, latched, a real car only: the truth), ``safety_car`` (Bool, latched: SC
+for the coming lap), ``race_result`` (latched), ``/diagnostics`` and, with ``pacing: timed``,
+``/clock``; subscribes ``strategy_command``. Each lap: wait for the command for lap ``k`` (up to
+``command_timeout_s``; before lap 1 ``startup_timeout_s``), step the race session (the core
+clamps and flags bad commands), publish the new CarState with the flags and a note. A command
+for another lap is flagged FLAG_WRONG_LAP; no valid command in time: the fallback policy drives
+(FLAG_FALLBACK). After the last lap: RaceResult (and the race JSON written from what was
+published), exit 0. Every timer runs on the steady clock. See docs/ros_graph.md.
 """
 
 from __future__ import annotations
@@ -56,7 +52,8 @@ class PlantSimulator(Node):
         p = self._declare_parameters()
         self.track = load_track(p["track_file"])
         self.scenario = self._scenario(p)
-        self.session = RaceSession(self.track, self.scenario)  # the race under its regulations
+        self.car = c.race_car(self.track, p["car_profile"], p["car_set"], p["seed"])
+        self.session = RaceSession(self.track, self.scenario, self.car)  # rules, real car
         self.pacing = p["pacing"]
         self.state = plant.initial_state(self.track, self.scenario.t0_c)
         self.epoch_ns = time.time_ns()  # sim time = epoch + race time (header stamps, /clock)
@@ -74,6 +71,8 @@ class PlantSimulator(Node):
         self.counts = {"wrong_lap_commands": 0, "late_commands": 0, "ack_timeouts": 0}
 
         self.pub_state = self.create_publisher(CarState, c.CAR_STATE, c.LATCHED_QOS)
+        self.pub_truth = self.create_publisher(CarState, c.GROUND_TRUTH, c.LATCHED_QOS)
+        self.truths: dict[int, CarState] = {}
         self.pub_sc = self.create_publisher(Bool, c.SAFETY_CAR, c.LATCHED_QOS)
         self.pub_result = self.create_publisher(RaceResult, c.RACE_RESULT, c.LATCHED_QOS)
         self.pub_clock = (self.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
@@ -98,7 +97,6 @@ class PlantSimulator(Node):
         """Exit code after SIGINT/SIGTERM: 0 once the race is finished, else 130."""
         return 0 if self.finished.done() else 130
 
-    # -- parameters -------------------------------------------------------------------------
     def _declare_parameters(self) -> dict:
         d = c.declare
         p = {
@@ -112,8 +110,9 @@ class PlantSimulator(Node):
             "random_sc": d(self, "random_sc", False, "draw the SC periods from the random "
                            "scenario model (seeded by 'seed') instead of sc_periods",
                            read_only=True),
-            "seed": d(self, "seed", 0, "seed of the random SC draw", 0, 2**31 - 1,
-                      read_only=True),
+            "seed": d(self, "seed", 0, "seed of the random SC draw and of the car's draws", 0,
+                      2**31 - 1, read_only=True),
+            **c.declare_car(self),
             "pacing": d(self, "pacing", "lockstep", "lockstep: next lap as soon as its "
                         "command arrives; timed: each lap takes lap_time / time_scale wall "
                         "seconds and /clock is published", read_only=True),
@@ -185,7 +184,6 @@ class PlantSimulator(Node):
     def param(self, name: str):
         return self.get_parameter(name).value
 
-    # -- race -------------------------------------------------------------------------------
     @property
     def next_lap(self) -> int:
         return self.state.lap + 1
@@ -195,15 +193,16 @@ class PlantSimulator(Node):
         done = self.session.finished(k)
         sc_next = self.session.neutral_lap(k + 1) and not done
         stamp = self.epoch_ns + int(round(float(state.race_time_s[0]) * 1e9))
-        msg = c.state_to_msg(self.track, state, stamp_ns=stamp, sc_next=sc_next, sc_last=sc_last,
-                             lap_time_s=lap_time, applied=applied, flags=flags, note=note,
-                             total_laps=self.session.total_laps(k),
-                             energy_deducted_kwh=self.session.deducted_kwh)
+        common = dict(stamp_ns=stamp, sc_next=sc_next, sc_last=sc_last, lap_time_s=lap_time,
+                      applied=applied, flags=flags, note=note, total_laps=self.session.total_laps(
+                          k), energy_deducted_kwh=self.session.deducted_kwh)
+        msg = c.state_to_msg(self.track, self.session.reported(state), **common)  # the car's
+        if self.car is not None:  # the truth, for the recording and the viewer only
+            self.truths[k] = c.publish_truth(self.pub_truth, self.track, state, common, done)
         msg.race_finished = done
         self._last_msg = msg
-        # Depth-1 latched topics: every matched reader must have the previous sample before it
-        # is replaced (a slow recorder would miss a lap). A reader that does not ack in time is
-        # taken as dead (DDS drops it after its ~20 s lease): then wait DEAD_READER_WAIT x.
+        # Depth-1 latched: every matched reader acks the previous sample first (a slow recorder
+        # would miss a lap); one that does not is taken as dead: then wait DEAD_READER_WAIT x.
         for pub in (self.pub_sc, self.pub_state):
             n = pub.get_subscription_count()
             if self._ack_skip.get(pub.topic_name) == n:
@@ -365,6 +364,7 @@ class PlantSimulator(Node):
     def race_dict(self) -> dict:
         """The race as published (the recording's form: io.messages.race_from_messages)."""
         msgs = [(c.CAR_STATE, m, 0) for m in self.published.values()]
+        msgs += [(c.GROUND_TRUTH, m, 0) for m in self.truths.values()]
         msgs += [(c.STRATEGY_COMMAND, m, 0) for m in self.applied_commands.values() if m]
         return race_from_messages([*msgs, (c.RACE_RESULT, self.result, 0)])
 

@@ -62,7 +62,7 @@ class StrategistNode(Node):
         self.builder = registry.builder(name)
         c.declare(self, "strategy_params", "", "parameter file handed to the strategist as "
                   "its 'params' option (empty: none)", read_only=True)
-        for opt in self.builder.options:
+        for opt in self.builder.all_options:
             default = _ROS_TYPES[opt.kind] if opt.default is None else opt.default
             ranged = opt.kind in ("float", "int") and None not in (opt.lo, opt.hi)
             c.declare(self, opt.name, default, f"{opt.description} ({opt.allowed()})",
@@ -98,7 +98,7 @@ class StrategistNode(Node):
         """The strategist's options from the current parameters, with ``overrides`` applied
         (an option whose parameter is unset is left to the strategist's default)."""
         values = {}
-        for opt in self.builder.options:
+        for opt in self.builder.all_options:
             try:
                 value = self.get_parameter(opt.name).value
             except ParameterUninitializedException:  # typed, no default, not in the file
@@ -120,7 +120,7 @@ class StrategistNode(Node):
         return registry.make_strategy(self.builder.name, self.track, **values)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        names = {o.name for o in self.builder.options}
+        names = {o.name for o in self.builder.all_options}
         changed = {p.name: p.value for p in params if p.name in names}
         if not changed:
             return SetParametersResult(successful=True)
