@@ -48,10 +48,12 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     assert {"/car23/car_state", "/car24/car_state", "/car23/strategy_command",
             "/car24/race_result", "/diagnostics", "/car23/car_truth"} <= topics
     assert "/car24/car_truth" not in topics  # the model's car: nothing to tell apart
-    for car, t0 in (("car23", 26.0), ("car24", 31.0)):
+    for car, t0, truth in (("car23", 26.0, "/car_truth"), ("car24", 31.0, "/car_state")):
         states = [m for t, m, _ in car_messages(msgs, "/" + car) if t == "/car_state"]
         assert [s.lap_completed for s in states] == list(range(TRACK.laps + 1))
-        assert states[0].battery_temp_c == t0
+        assert abs(states[0].battery_temp_c - t0) < 1.0  # car23 reports with a sensor error
+        real = [m for t, m, _ in car_messages(msgs, "/" + car) if t == truth]
+        assert real[0].battery_temp_c == t0 and len(real) == TRACK.laps + 1
     diag = [m.status[0] for t, m, _ in msgs if t == "/diagnostics"]
     plants = {s.hardware_id for s in diag if s.name.endswith("plant_simulator: race")}
     assert {h.rsplit("/", 1)[-1] for h in plants} == {"car23", "car24"}

@@ -198,12 +198,12 @@ run_tests() {
         printf "ERROR: ruff check failed (try 'bash tools/dev.sh run ruff check --fix .')\n" >&2
         return 1
     fi
-    say "python -m pytest -q tests $* (ROS_DOMAIN_ID ${ROS_DOMAIN_ID:-per test run, tests/conftest.py})"
     # the whole suite, or only the test paths given (tests/test_x.py[::name])
     local targets=(tests) a
     for a in "$@"; do
         if [[ "$a" == tests/* || ( "$a" != -* && -e "$a" ) ]]; then targets=(); fi
     done
+    say "python -m pytest -q ${targets[*]} $* (ROS_DOMAIN_ID ${ROS_DOMAIN_ID:-per test run, tests/conftest.py})"
     python -m pytest -q "${targets[@]}" "$@" || rc=$?
     # Free Fast DDS shared-memory segments left by processes that were killed.
     fastdds shm clean >/dev/null 2>&1 || true
