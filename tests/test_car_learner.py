@@ -88,3 +88,15 @@ def test_finish_risk_is_validated():
 
     with pytest.raises(ConfigError, match=r"baseline.finish_risk = 0.7: expected a number"):
         make_strategy("baseline", TRACK, finish_risk=0.7)
+
+
+def test_pit_wall_is_warned_when_the_car_differs_from_the_model():
+    from fe_strategy_ros.strategies.car_learner import car_warning
+
+    s = make_strategy("baseline", TRACK)
+    assert s.learnt() is None and car_warning(s.learnt()) == ""
+    simulate(TRACK, _batch(SCEN[:1]), s)
+    assert car_warning(s.learnt()) == ""  # the model's car: nothing to say
+    car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), [0], TRACK.laps, 0)
+    simulate(TRACK, _batch(SCEN[:1]), s, car=car)
+    assert car_warning(s.learnt()).startswith("the car uses +2.0 % energy against the model")

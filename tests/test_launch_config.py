@@ -80,9 +80,11 @@ def test_root_namespace_rules():
 def test_parse_car_spec():
     assert parse_car("name=car23,strategist=sdp,t0=26,sc=15:3+25:2") == {
         "name": "car23", "strategist": "sdp", "t0_c": 26.0, "sc_periods": [(15, 3), (25, 2)]}
-    for bad in ("nme=car23", "t0=hot", "sc=15", "name"):
+    for bad in ("nme=car23", "t0=hot", "sc=15", "name,t0=26"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_car(bad)
+    # a bare word is the real car's profile (race --car typical), not a car of a team
+    assert parse_car("typical") == {"car_profile": "typical", "_profile_only": True}
 
 
 def test_layout_for_two_cars_has_every_panel_per_car():

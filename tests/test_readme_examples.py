@@ -24,6 +24,7 @@ SHORT = {
     "table3": ["--grid", G], "figures": ["--grid", G],
     "generalise": ["--n", "2", "--grid", G],
     "montecarlo": ["--n", "2", "--workers", "1", "--strategists", "baseline", "--grid", G],
+    "robustness": ["--n", "2", "--workers", "1", "--strategists", "baseline", "--grid", G],
     "replay": ["--grid", G, "--set", f"grid={G}"], "bench": ["--estimate"],
 }
 #: parsed, not run here: the ROS graph (test_readme_race_example_runs) and the SDP sweep, whose

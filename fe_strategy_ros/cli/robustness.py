@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
+    HelpFormatter,
     add_backend_args,
     add_force_arg,
     add_track_arg,
@@ -21,7 +21,7 @@ OUTPUTS = ["robustness.json", "robustness.md", "robustness.png"]
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "robustness", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "robustness", formatter_class=HelpFormatter,
         help="strategists on real cars (config/cars/ profiles) vs the ex-post DP bound",
         description="Draws N seeded random races (SC law --sc-law), gives every race its own "
                     "real car of each --cars profile (drawn from the seed and the race index: "

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from fe_strategy_ros.core import resources
 
-_TOPIC = re.compile(r"^/(car_state|strategy_command|race_result|safety_car)\b")
+_TOPIC = re.compile(r"^/(car_state|car_truth|strategy_command|race_result|safety_car)\b")
 
 
 def template() -> dict:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
 from fe_strategy_msgs.msg import CarState, StrategyCommand
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -31,6 +32,7 @@ from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.strategies import registry
+from fe_strategy_ros.strategies.car_learner import car_warning
 
 #: option kind -> ROS parameter type when the option has no default
 _ROS_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER,
@@ -168,9 +170,12 @@ class StrategistNode(Node):
                   "max_decision_time_s": max(dts, default=float("nan")),
                   "command_held": self._pending is not None,
                   "wrong_track_states": self.wrong_track_states}
-        level = "warn" if self.wrong_track_states else "ok"
-        self.pub_diag.publish(c.diagnostics_msg(
-            self, "strategy", level, f"{self.label}: decided lap {self.last_lap}", values))
+        learnt = self.strategy.learnt()  # what it learnt of the real car (None: trusts the model)
+        car = car_warning(learnt)
+        values.update({k: float(np.asarray(v).reshape(-1)[0]) for k, v in (learnt or {}).items()})
+        level = "warn" if self.wrong_track_states or car else "ok"
+        text = f"{self.label}: decided lap {self.last_lap}" + (f"; {car}" if car else "")
+        self.pub_diag.publish(c.diagnostics_msg(self, "strategy", level, text, values))
 
     def _reason(self, obs, cmd) -> dict | None:
         """The strategy's ``explain`` (issue 11); a failing explanation never holds a command."""

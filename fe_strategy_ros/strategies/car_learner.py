@@ -232,9 +232,12 @@ class CarLearner(Strategist):
     def learnt_history(self) -> list:
         return self.bias_history
 
-    def learnt(self) -> dict[str, np.ndarray]:
-        """Per race: the bias estimates, their standard deviations and the margins kept."""
+    def learnt(self) -> dict[str, np.ndarray] | None:
+        """Per race: the bias estimates, their standard deviations and the margins kept (None
+        before the first decision)."""
         e, t = self._e, self._t
+        if e is None or self.margins is None:
+            return None
         e_margin, t_margin = self.margins
         return {"energy_bias_est": e.bias.copy(), "energy_bias_sd": np.sqrt(e.p[:, 1, 1]),
                 "heat_bias_est": t.bias.copy(), "heat_bias_sd": np.sqrt(t.p[:, 1, 1]),
@@ -263,3 +266,23 @@ class CarLearner(Strategist):
                     got["car_energy_margin_kwh"], got["car_thermal_margin_c"], out["note"],
                     strict=True)]
         return out
+
+
+#: the car differs from the model when a bias is past this and past 2 standard deviations
+WARN_ENERGY_BIAS = 0.015
+WARN_HEAT_BIAS = 0.05
+
+
+def car_warning(learnt: dict | None, i: int = 0) -> str:
+    """One line for a pit wall when race ``i``'s car differs from the model ("" if not)."""
+    if not learnt:
+        return ""
+    out = []
+    for key, limit, what in (("energy", WARN_ENERGY_BIAS, "energy"),
+                             ("heat", WARN_HEAT_BIAS, "heating")):
+        est = float(np.asarray(learnt[f"{key}_bias_est"]).reshape(-1)[i])
+        sd = float(np.asarray(learnt[f"{key}_bias_sd"]).reshape(-1)[i])
+        if abs(est) > limit and abs(est) > 2 * sd:
+            out.append(f"the car uses {100 * est:+.1f} % {what} against the model "
+                       f"(+- {100 * sd:.1f} %)")
+    return "; ".join(out)
