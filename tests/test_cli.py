@@ -1,6 +1,8 @@
 """The offline CLI: simulate, dp, dp-sweep; --help everywhere; errors name the field."""
 
+import csv
 import json
+import struct
 
 import pytest
 
@@ -63,9 +65,18 @@ def test_dp_infeasible_exit_code_and_reason(tmp_path, capsys):
 def test_dp_sweep(tmp_path):
     rc = main(["dp-sweep", "--be-points", "6", "--temp-points", "11,21", "--out", str(tmp_path)])
     assert rc == 0
-    lines = (tmp_path / "sweep.csv").read_text().splitlines()
-    assert lines[0].startswith("n_be,n_soc,n_temp,n_tm") and len(lines) == 3
-    assert (tmp_path / "sweep.png").stat().st_size > 0
+    rows = list(csv.DictReader((tmp_path / "sweep.csv").open()))
+    assert list(rows[0]) == ["n_be", "n_soc", "n_temp", "n_tm", "feasible", "race_time_s",
+                             "weighted_cost_s", "compute_time_s"]
+    assert [(r["n_be"], r["n_soc"], r["n_temp"], r["n_tm"], r["feasible"]) for r in rows] == \
+        [("6", "60", "11", "3", "True"), ("6", "60", "21", "5", "True")]
+    for r in rows:  # the default SC 15:3 at T0 = 30 C: both T grids find the same optimum
+        assert float(r["race_time_s"]) == pytest.approx(2925.1846112800013, rel=1e-12)
+        assert float(r["weighted_cost_s"]) == pytest.approx(2179.3645649758, rel=1e-12)
+        assert float(r["compute_time_s"]) > 0
+    png = (tmp_path / "sweep.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert struct.unpack(">II", png[16:24]) == (1210, 462)  # width, height [px]
 
 
 def test_bad_track_file_names_the_field(tmp_path, capsys):

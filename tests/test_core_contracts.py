@@ -157,16 +157,20 @@ def test_random_sc_generator_statistics():
     share_lap1 = np.mean(starts == 1)
     p = np.concatenate([[dist.p_start_lap1], dist.start_bins_p])
     p = p / p.sum()
-    # (a second period drawn on lap 1 is redrawn: the share comes out a little under p[0])
-    assert share_lap1 == pytest.approx(p[0], abs=0.06)
+    # (a second period drawn on lap 1 is redrawn: the share comes out a little under p[0];
+    # 3.7 standard errors of 0.0091 under it for this seed)
+    assert starts.size == 2807 and int((starts == 1).sum()) == 910
+    assert p[0] - 0.045 < share_lap1 < p[0]
     later = starts[starts > 1]
     # bin of a start s >= 2: floor((s - 1) / N * 5) (the generator draws u in a bin, s = u + 1)
     bins = np.clip(((later - 1) / N * 5).astype(int), 0, 4)
-    shares = np.bincount(bins, minlength=5) / starts.size
-    np.testing.assert_allclose(shares, p[1:], atol=0.03)
-    n_p = np.bincount(n_per, minlength=4) / len(n_per)
-    np.testing.assert_allclose(n_p, np.asarray(dist.n_periods_p) / sum(dist.n_periods_p),
-                               atol=0.03)
+    counts = np.bincount(bins, minlength=5)
+    assert counts.tolist() == [354, 407, 267, 581, 288]  # seed 3: exact
+    np.testing.assert_allclose(counts / starts.size, p[1:], atol=0.02)  # redraws shift some
+    n_counts = np.bincount(n_per, minlength=4)
+    assert n_counts.tolist() == [1840, 1640, 393, 127]
+    np.testing.assert_allclose(n_counts / len(n_per),
+                               np.asarray(dist.n_periods_p) / sum(dist.n_periods_p), atol=0.006)
 
 
 # -- safety layer -------------------------------------------------------------------------------

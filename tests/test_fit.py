@@ -1,5 +1,7 @@
 """The shipped reconstruction reproduces the paper's Table 3 DP column; the fit is re-runnable."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -31,8 +33,9 @@ def test_reconstruction_metadata_and_anchors():
     model = LapTimeModel(meta["a_s"], meta["b_s_kwh"], meta["c_tm_s"])
     track = load_track("marrakesh")
     np.testing.assert_allclose(model.table().lap_time_s, track.lap_time.lap_time_s, atol=1e-4)
-    assert model.sc_anchor_s() == pytest.approx(112.91, rel=0.01)
-    assert track.lap_time.mean_s == pytest.approx(112.91 / 1.4, rel=0.01)
+    # the paper's anchors: the SC lap 112.91 s, the mean green lap 1.4 times faster
+    assert model.sc_anchor_s() == pytest.approx(112.9329, abs=5e-5)  # 0.02 % over 112.91
+    assert track.lap_time.mean_s == pytest.approx(80.3369, abs=5e-5)  # 0.39 % under 80.65
 
 
 def test_fit_reduces_the_loss_from_a_perturbed_start():
@@ -42,4 +45,8 @@ def test_fit_reduces_the_loss_from_a_perturbed_start():
     from fe_strategy_ros.studies.fit import loss, objective_terms
 
     start_loss = loss(objective_terms(start.apply(track), start.model(), "coarse"))
-    assert terms["loss"] < start_loss
+    assert start_loss == pytest.approx(7.960205639479952, rel=1e-9)
+    assert terms["loss"] == pytest.approx(6.234363496245557, rel=1e-9)  # 22 % lower
+    assert terms["evaluations"] == 12
+    assert dataclasses.astuple(best) == pytest.approx((75.375, 8.53, 0.213, 0.90325, 0.613),
+                                                      abs=1e-12)

@@ -1,6 +1,9 @@
 """Monte Carlo report: reproducible for a seed, well-formed."""
 
 import json
+import struct
+
+import pytest
 
 from fe_strategy_ros.cli.main import main
 from fe_strategy_ros.core.track import load_track
@@ -24,11 +27,23 @@ def test_same_seed_same_report():
 
 
 def test_cli_writes_json_markdown_and_png(tmp_path):
+    """The files are the study's report, its table and a plot; the numbers are seed 1's."""
     rc = main(["montecarlo", "--n", "3", "--seed", "1", "--strategists", "baseline",
                "--grid", "coarse", "--workers", "1", "--out", str(tmp_path)])
     assert rc == 0
-    for name in ("montecarlo.json", "montecarlo.md", "montecarlo.png"):
-        assert (tmp_path / name).stat().st_size > 0
+    report = json.loads((tmp_path / "montecarlo.json").read_text())
+    assert (tmp_path / "montecarlo.md").read_text().rstrip("\n") == \
+        markdown_table(report).rstrip("\n")
+    r = report["results"]["baseline"]
+    assert (r["random"]["scenarios"], r["random"]["finished"], r["paper"]["finished"]) == \
+        (3, 2, 12)
+    assert r["random"]["feasible"] == [False, True, True]
+    assert r["random"]["penalised_mean_gap_pct"] == pytest.approx(3.4168438014664027, rel=1e-9)
+    assert r["random"]["gaps_pct"] == pytest.approx(
+        [-0.11971756343655303, 0.12792280516241183, 0.12260859923679658], rel=1e-9)
+    png = (tmp_path / "montecarlo.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert struct.unpack(">II", png[16:24]) == (935, 528)  # width, height [px]
 
 
 def test_several_tracks_in_one_call_each_get_their_report_and_bad_ones_stop_all(tmp_path):

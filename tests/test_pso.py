@@ -102,9 +102,11 @@ def test_infeasible_scenarios_get_large_cost(track):
     costs = g.race_costs(np.stack([flat_out, mild]))
     assert np.all(costs > INFEASIBLE_COST_S)
     assert np.all(costs[0] > costs[1])
+    np.testing.assert_allclose(costs, [[135830.7692307692, 135868.2692307692],
+                                       [121417.69230769225, 123084.80769230763]], rtol=1e-12)
     ok = EquivalenceTables.constant(0.996, 0.3).to_vectors()
     r = c.race_costs(ok[None])[0]
-    assert np.all(r < 4000)
+    np.testing.assert_allclose(r, [2868.7905, 2963.93775], rtol=1e-12)  # both races finished
 
 
 def test_parameter_file_roundtrip(tmp_path):
@@ -215,7 +217,10 @@ def test_generalise_summary():
                      progress=False, sc_reserve_laps=(3,))
     s = res["summary"]
     assert s["settings"] == ["on", "off", "on_reserve3"] and len(res["rows"]) == 3
-    for key in s["settings"]:
+    assert s["dp_feasible"] == 3
+    for key in s["settings"]:  # these tables never need the layer: the same races each way
         v = s[f"safety_{key}"]
-        assert v["n_compared"] + v["constraint_violations"] >= s["dp_feasible"]
+        assert (v["n_compared"], v["constraint_violations"]) == (3, 0)
+        assert (v["mean_gap_pct"], v["median_gap_pct"], v["worst_gap_pct"]) == pytest.approx(
+            (0.7764035273386942, 0.8069622025937097, 0.8879491972843104), rel=1e-9)
     assert "on_reserve3" in generalise_markdown(res)

@@ -109,7 +109,7 @@ def test_random_scenarios_are_seeded_and_follow_the_rules():
     c = dist.sample(np.random.default_rng(8), 300, 35)
     assert a == b and a != c
     counts = np.bincount([len(s.sc_periods) for s in a], minlength=4)
-    assert counts[0] > counts[2] > 0  # ~45 % none, ~10 % two
+    assert counts.tolist() == [126, 123, 39, 12]  # seed 7 of the 45.5/41.3/9.9/3.3 % model
     for s in a:
         s.validate(35)
         assert 20.0 <= s.t0_c <= 30.0
