@@ -72,6 +72,10 @@ def files(tmp_path_factory) -> dict[str, str]:
 
 
 # (argv, text the message must contain: the field)
+#: the error of a track name that is no file (what every --track refuses)
+NO_TRACK = "track = 'nosuch': no such file, expected a track YAML path or one of marrakesh, "
+
+
 CLI_CASES = [
     # simulate
     ("simulate --strategist nosuch", "--strategist"),
@@ -85,11 +89,11 @@ CLI_CASES = [
     ("simulate --sc 30:10", "sc_periods[0].laps"),
     ("simulate --sc 40:3", "sc_periods[0].start_lap"),
     ("simulate --sc 5:3 --sc 6:2", "overlaps"),
-    ("simulate --track nosuch", "track"),
+    ("simulate --track nosuch", NO_TRACK),
     ("simulate --track synthetic_street --strategist aecms", "calibrated_track_fingerprint"),
     ("montecarlo --tracks marrakesh,marrakesh", "--tracks"),
     ("montecarlo --tracks ,", "--tracks"),
-    ("montecarlo --tracks marrakesh,nosuch --strategists baseline", "track"),
+    ("montecarlo --tracks marrakesh,nosuch --strategists baseline", NO_TRACK),
     ("montecarlo --tracks marrakesh,synthetic_street", "calibrated_track_fingerprint"),
     ("simulate --track {badtrack}", "laps"),
     ("simulate --track {duptrack}", "duplicate key"),
@@ -160,7 +164,7 @@ CLI_CASES = [
     ("calibrate --swarm 10000000 --out {out}/c.yaml", "--swarm"),
     ("calibrate --swarm 5000 --iters 1000 --out {out}/c.yaml", "--force"),
     ("calibrate --swarm 3", "--out"),
-    ("calibrate --out {out}/c.yaml --track nosuch", "track"),
+    ("calibrate --out {out}/c.yaml --track nosuch", NO_TRACK),
     ("calibrate --out {out}/c.yaml --regulations s9", "'s9'"),
     ("calibrate --out {out} --tracks marrakesh --regulations s9", "'s9'"),
     ("calibrate --out {out}/c.yaml --regulations s6 --weighted", "--weighted"),
@@ -170,7 +174,7 @@ CLI_CASES = [
     ("table3 --params {badparams} --out {out}", "s_t"),
     ("table3 --grid 2 --out {out}", "--grid"),
     ("table3 --out {file}", "--out"),
-    ("table3 --track nosuch --out {out}", "track"),
+    ("table3 --track nosuch --out {out}", NO_TRACK),
     ("table3 --grid 41,4100,601,21 --out {out}", "--force"),
     ("figures --t0 99 --out {out}", "--t0"),
     ("figures --out /proc/nosuch/fig", "--out"),
@@ -204,7 +208,12 @@ CLI_CASES = [
     ("bench --repeats 0", "--repeats"),
     ("bench --only nosuch", "--only"),
     ("bench --json {out}", "--json"),
-    ("bench --track nosuch", "track"),
+    ("bench --track nosuch", NO_TRACK),
+    # the commands that start a graph or read a recording, refused before either
+    ("race --track nosuch --record {out}/r.mcap --json {out}/r.json", NO_TRACK),
+    ("replay {out}/nosuch.mcap --out {out}/rp", "no such file or bag directory"),
+    ("regulations --presets s9 --out {out}", "--presets 's9': expected names from paper, s6"),
+    ("sdp-frontier --track nosuch --out {out}", NO_TRACK),
     ("nosuch", "invalid choice"),
     ("", "<command>"),
 ]
@@ -380,8 +389,10 @@ def test_pso_config_refused(field, value):
         PsoConfig(**{field: value}).validate()
 
 
-def test_at_least_100_bad_inputs():
-    n = (len(CLI_CASES) + len(TRACK_CASES) + len(RAW_YAML_CASES) + len(PARAM_CASES)
-         + len(NODE_PARAM_CASES) + 5 + 9)
-    assert n >= 100, n
+def test_every_subcommand_has_a_bad_input_case():
+    """A subcommand added without a case here fails (the cases are what this file checks)."""
+    from fe_strategy_ros.cli.main import build_parser
 
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    covered = {argv.split()[0] for argv, _field in CLI_CASES if argv}
+    assert set(sub.choices) - covered == set()

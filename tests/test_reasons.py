@@ -13,6 +13,19 @@ TRACK = load_track("marrakesh")
 SCEN = [Scenario(30.0, ((15, 3),)), Scenario(24.0, ((4, 2), (28, 5)))]
 
 
+#: the head of each strategist's note (a new strategist adds its case here)
+HEADS = {
+    "baseline": lambda why: "even spread of the energy left",
+    "aecms": lambda why: f"s_SOC {why['s_soc']:.3f}, s_T {why['s_t']:.3f}",
+    "dp_policy": lambda why: f"dp_policy: {_num(why['cost']):.2f} weighted s to the flag",
+    "sdp": lambda why: f"sdp: {_num(why['cost']):.2f} weighted s to the flag",
+}
+
+
+def _num(x):
+    return float("nan") if x is None else x  # an unsafe lap's cost is NaN (None in the race)
+
+
 @pytest.fixture(scope="module")
 def logs():
     batch = ScenarioBatch.from_scenarios(SCEN, TRACK.laps)
@@ -29,7 +42,9 @@ def test_every_lap_has_its_reason_and_margins_match_the_race(logs, name):
         race = log.race(i)
         for k, why in enumerate(race["reasons"]):
             assert set(why) == set(reasons.KEYS)
-            assert why["note"]
+            margins = (f"margin {why['energy_margin_kwh']:.2f} kWh / "
+                       f"{why['thermal_margin_c']:.1f} C")
+            assert why["note"].startswith(f"{HEADS[name](why)}; {margins}"), why["note"]
             laps_after = TRACK.laps - (k + 1)
             # no compulsory attack laps after a normal lap: margin = energy left - BE_min laps
             if race["attack_mode"][k] == 0 and (k + 1 == TRACK.laps or
@@ -69,13 +84,14 @@ def test_runner_up_never_beats_the_choice(logs, name, unit):
 
 def test_aecms_reports_its_equivalence_factors_and_dp_its_cost_to_go(logs):
     a = logs["aecms"].race(0)["reasons"][5]
-    assert 0 < a["s_soc"] < 1 and 0 <= a["s_t"] < 1 and a["cost_to_go_s"] is None
+    assert a["s_soc"] == pytest.approx(0.9913363621722009, rel=1e-12)
+    assert a["s_t"] == pytest.approx(0.2911578787311114, rel=1e-12) and a["cost_to_go_s"] is None
     d = [w["cost_to_go_s"] for w in logs["dp_policy"].race(0)["reasons"]]
     assert logs["dp_policy"].race(0)["reasons"][0]["s_soc"] is None
     assert all(x > y for x, y in zip(d, d[1:], strict=False))  # time to the flag shrinks
-    # an attack decision shows up as an AM alternative at least once in a race
-    notes = " ".join(w["note"] for w in logs["aecms"].race(0)["reasons"])
-    assert "instead" in notes
+    # the laps where the runner-up is the other attack-mode choice (activate / attack / normal)
+    alt = [k for k, w in enumerate(logs["aecms"].race(0)["reasons"]) if "instead" in w["note"]]
+    assert alt == [2, 4, 5, 7]
 
 
 def test_dp_policy_reports_the_sc_reserve_it_keeps():

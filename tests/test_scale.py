@@ -152,9 +152,16 @@ def test_calibrate_many_tracks_writes_one_params_file_each(tmp_path):
     rc = main(["calibrate", "--tracks", "marrakesh,synthetic_street", "--swarm", "3",
                "--iters", "1", "--chunk", "2", "--no-progress", "--out", str(tmp_path)])
     assert rc == 0
-    for name in ("marrakesh", "synthetic_street"):
-        text = (tmp_path / f"aecms_{name}.yaml").read_text()
-        assert name in text
+    import yaml
+
+    from fe_strategy_ros.core.track import load_track, track_fingerprint
+
+    for name in ("marrakesh", "synthetic_street"):  # each file bound to its own track's data
+        doc = yaml.safe_load((tmp_path / f"aecms_{name}.yaml").read_text())
+        params = doc["/**/aecms_strategist"]["ros__parameters"]
+        assert params["calibrated_track"] == name
+        assert params["calibrated_track_fingerprint"] == track_fingerprint(load_track(name))
+        assert len(params["s_soc"]) == len(params["s_t"]) == 125
     rc = main(["calibrate", "--tracks", "marrakesh,marrakesh", "--swarm", "3", "--iters", "1",
                "--out", str(tmp_path)])
     assert rc == 2
