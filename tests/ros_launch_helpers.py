@@ -91,7 +91,7 @@ def recorded_laps(folder: Path, record_name: str) -> int:
     from fe_strategy_ros.io.bag import read_mcap_messages, recover
 
     peek = folder / "peek.mcap"
-    for part in folder.glob(f".{record_name}.*.part/{record_name}*"):
+    for part in folder.glob(f"**/.{record_name}.*.part/{record_name}*"):  # in a staging folder
         if part.name.endswith(".recovered.mcap"):
             continue
         try:

@@ -8,6 +8,7 @@ clear failure, the previous outputs untouched, and no process left behind.
 import json
 import os
 import signal
+from pathlib import Path
 
 import pytest
 from ros_launch_helpers import (
@@ -142,14 +143,19 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
         so, se = finish(proc, kids)
     finally:
         reap(kids)
-    race = json.loads(js.read_text())
-    assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
     assert "Traceback" not in se
-    if sig == signal.SIGKILL:  # a node crashed: the race is reported, the exit says so
+    if sig == signal.SIGKILL:  # a node crashed: the race is shown, the exit says so, and the
+        # outputs are one set not written (the earlier pair stays); the recording is kept
         assert proc.returncode == 1 and "exited with -9" in se, se
+        assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+        kept = Path(se.split("partial recording of this failed run kept in ", 1)[1].split(";")[0])
+        laps = [m.lap_completed for t, m, _ in read_mcap_messages(kept) if t == "/car_state"]
+        assert laps == list(range(36))  # the fallback drove on to the flag
     else:  # a frozen strategist is resumed and stopped cleanly at the end
         assert proc.returncode == 0, se
-    assert read_mcap_messages(rec)  # this run's complete recording
+        race = json.loads(js.read_text())
+        assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
+        assert read_mcap_messages(rec)  # this run's complete recording
 
 
 def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):

@@ -305,11 +305,21 @@ def _load(args, folder_field: str = "--out", runs: int = 12, members: tuple[str,
 
     tables, opts = load_params(args.params or resources.default_aecms_params())
     track = load_track(args.track)
+    for warning in table_checks(track, opts):
+        print(f"fe-strategy {args.command}: warning: {warning}", file=sys.stderr, flush=True)
     grid = parse_grid(args.grid)
     out = check_writable(args.out, folder_field, folder=True, members=members)
     scen = Scenario(getattr(args, "t0", 30.0), ((min(15, track.laps), 1),))
     dp_cost_guard(track, [scen], grid, args.force, runs=runs, value=args.grid)
     return track, tables, opts, grid, out
+
+
+def table_checks(track, opts: dict) -> list[str]:
+    """Tables of another track (or of none recorded) refused, as the strategist refuses them;
+    tables of another race format than the one run: the warnings to print."""
+    from fe_strategy_ros.strategies.aecms.builder import check_binding, check_regulations
+
+    return check_binding(track, opts, False) + check_regulations(track.regulations, opts)
 
 
 def run_table3(args) -> int:

@@ -28,7 +28,7 @@ from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target
-from fe_strategy_ros.io.files import check_writable, write_json
+from fe_strategy_ros.io.files import check_writable, staged_pair, write_json
 from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.live_server import check_live
@@ -186,20 +186,50 @@ def config_from_args(args) -> RaceConfig:
               "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
+def table_warnings(args) -> list[str]:
+    """The console warning for A-ECMS tables (--params) of another race format than the race's
+    (the strategist node says it too, but only in its log)."""
+    if not getattr(args, "params", None):
+        return []
+    from fe_strategy_ros.strategies.aecms.builder import check_regulations
+    from fe_strategy_ros.strategies.aecms.params import load_params
+
+    try:
+        _tables, opts = load_params(args.params)
+        return check_regulations(track_with_regulations(args).regulations, opts)
+    except ConfigError:  # not A-ECMS tables, or bad ones: the launcher refuses those
+        return []
+
+
 def run(args) -> int:
     check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     if args.json:
         check_writable(args.json, "json")
-    warnings = []
+    warnings = table_warnings(args)
+    for warning in warnings:
+        print(f"fe-strategy race: warning: {warning}", file=sys.stderr, flush=True)
     if cfg.live is not None:  # bind-tested now: a bad host or port stops before any node
-        cfg.live, warnings = check_live(cfg.live)
-        for warning in warnings:
+        cfg.live, live_warnings = check_live(cfg.live)
+        warnings += live_warnings
+        for warning in live_warnings:
             print(f"fe-strategy race: warning: {warning}", file=sys.stderr, flush=True)
         print(f"live: open ws://{cfg.live['host']}:{cfg.live['port']} in Foxglove (layout "
               f"config/foxglove_race_layout.json)", flush=True)
+    with staged_pair(args.record, args.json) as outputs:  # the set: both or neither
+        cfg.record = outputs["record"]
+        rc = _race(args, cfg, warnings, outputs["commit"])
+    if outputs["kept"] is not None:
+        print(f"fe-strategy race: the run failed, its outputs were not written ({args.record}"
+              f"{', ' + str(args.json) if args.json else ''} left as they were); its "
+              f"recording is kept as {outputs['kept']}", file=sys.stderr)
+    return rc
+
+
+def _race(args, cfg, warnings, commit) -> int:
     out = run_race(cfg)
     for note in (n for n in out.notes if n not in warnings):  # those printed at the start
+        note = note.replace(str(cfg.record), str(args.record))  # the staged name: the real one
         print(f"fe-strategy race: {note}", file=sys.stderr)
     for err in out.errors:
         print(f"fe-strategy race: error: {err}", file=sys.stderr)
@@ -223,11 +253,15 @@ def run(args) -> int:
     if any(out.races):  # namespaced cars: the Foxglove layout with their topics
         layout = write_json(layout_path(args.record), layout_for(list(out.races)))
         print(f"Foxglove layout for these cars: {layout}")
-    if args.json:
-        doc = out.race if len(out.races) == 1 and cfg.cars is None else \
-            {"race_id": out.race_id, "track": args.track, "cars": out.races}
-        write_json(args.json, doc)
     if not out.ok:
+        return 1
+    doc = out.race if len(out.races) == 1 and cfg.cars is None else \
+        {"race_id": out.race_id, "track": args.track, "cars": out.races}
+    try:
+        commit(doc)
+    except OSError as exc:
+        print(f"fe-strategy race: error: cannot write the outputs ({exc.strerror}): neither "
+              f"{args.record} nor {args.json or 'the JSON'} was replaced", file=sys.stderr)
         return 1
     return 0 if all(r["feasible"] for r in out.races.values()) else 1
 

@@ -148,6 +148,54 @@ def output_set(folder: str | Path, names: list[str] | tuple[str, ...]) -> Iterat
         shutil.rmtree(stage, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def staged_pair(record: str | Path, json_path: str | Path | None) -> Iterator[dict]:
+    """One set of a recording (a file or a bag folder, written by others) and a JSON.
+
+    Yields ``{"record": staged path, "commit": commit(doc)}``: the recording is written to
+    ``record``'s name in a hidden staging folder beside it; ``commit(doc)`` writes the JSON
+    (when ``json_path``) to a temporary file and only then renames both into place, so a full
+    disk or a failed run leaves the earlier pair as it was. A run that never commits leaves
+    its recording as ``<name>.failed`` (returned by ``commit``'s absence in ``kept``)."""
+    dest = Path(record)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{dest.name[:80]}.staging.", dir=dest.parent))
+    state = {"record": stage / dest.name, "kept": None, "done": False}
+
+    def commit(doc) -> None:
+        staged = state["record"]
+        if json_path is None:
+            _move_into_place(staged, dest)
+        else:
+            with atomic_path(json_path) as tmp:
+                with open(tmp, "w") as fh:
+                    fh.write(json.dumps(doc, indent=2, default=json_default) + "\n")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                _move_into_place(staged, dest)  # JSON complete: both renamed now
+        state["done"] = True
+
+    state["commit"] = commit
+    try:
+        yield state
+    finally:
+        staged = state["record"]
+        if not state["done"] and (staged.exists() or staged.is_symlink()):
+            failed = dest.with_name(f"{dest.stem}.failed{dest.suffix}")
+            _remove(failed)
+            os.replace(staged, failed)
+            state["kept"] = failed
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _move_into_place(staged: Path, dest: Path) -> None:
+    if not staged.exists():
+        return
+    if staged.is_dir():
+        _remove(dest)
+    os.replace(staged, dest)
+
+
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path)

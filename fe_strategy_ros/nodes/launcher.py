@@ -333,8 +333,9 @@ def _collect(cfg, plans, procs, results, record_tmp, logs_dir, out: RaceOutcome)
     out.notes += rec.notes
     if finished:
         out.errors += rec.errors
-        recording.publish(rec.path, cfg.record)
         out.race = out.races[plans[0].car.name]
+    if finished and not out.errors:  # any node that died (the live bridge too): not published
+        recording.publish(rec.path, cfg.record)
     else:
         kept = recording.keep_partial(rec.path, logs_dir)
         if kept is not None:

@@ -58,8 +58,36 @@ def _duration(s: float) -> str:
 def estimate(track: Track, scenario: Scenario, grid: str | DPGrid,
              temp_floor_c: float | None = None) -> Cost:
     """Peak memory and time of ``solve(track, scenario, grid)`` (or, with ``temp_floor_c``, of
-    a DP policy's wide tables), without solving."""
+    a DP policy's wide tables), without solving. Under rules other than the paper's the race's
+    real horizon counts: :func:`~.regulated.solve_regulated` may try every lap count from the
+    most laps the race can run to the fewest, each a fixed-laps DP (a timed race of 5 hours is
+    estimated as ~230 laps, not the track file's ``laps``)."""
     grid = DPGrid.parse(grid)
+    regs = track.regulations
+    if temp_floor_c is None and not (regs.is_paper and not scenario.fcy_periods):
+        return _regulated(track, scenario, grid)
+    return _fixed(track, scenario, grid, temp_floor_c)
+
+
+def _regulated(track: Track, scenario: Scenario, grid: DPGrid) -> Cost:
+    """Every candidate lap count of a regulated solve, one fixed-laps DP each (worst case)."""
+    from fe_strategy_ros.core.regulations import PRESETS
+    from fe_strategy_ros.solvers.dp.regulated import lap_count_range
+
+    n_lo, n_hi = lap_count_range(track, scenario, track.regulations)
+    if track.regulations.length_rule == "laps_plus_neutralised":
+        n_lo = n_hi  # one lap count (the neutralised laps added)
+    paper = PRESETS["paper"]
+    costs = [_fixed(track.with_changes(laps=n, regulations=paper), scenario, grid, None)
+             for n in sorted({n_hi, n_lo})]
+    n_runs = n_hi - n_lo + 1
+    return Cost(max(c.memory_bytes for c in costs),
+                max(c.time_s for c in costs) * n_runs)
+
+
+def _fixed(track: Track, scenario: Scenario, grid: DPGrid,
+           temp_floor_c: float | None) -> Cost:
+    """One fixed-laps DP of ``track.laps`` laps."""
     boxes = state_boxes(track, scenario, grid, temp_floor_c)
     n_d = attack.n_phases(track.attack) * (track.attack.max_activations + 1)
     cells = float(n_d) * boxes.n_soc * boxes.n_temp

@@ -83,16 +83,16 @@ def build(track: Track, params: str, allow_track_mismatch: bool,
 
 
 def check_binding(track: Track, opts: dict, allow: bool) -> list[str]:
-    """Refuse tables calibrated for another track (or warn, with ``allow``)."""
+    """Refuse tables calibrated for another track, or for none recorded (no provenance keys:
+    an unknown track); with ``allow`` a warning instead."""
     name, fp = opts.get("calibrated_track") or "", opts.get("calibrated_track_fingerprint") or ""
-    if not fp:
-        return [f"A-ECMS tables are not bound to a track (no calibrated_track_fingerprint): "
-                f"cannot check that they were calibrated for {track.name}"]
     have = track_fingerprint(track)
     if fp == have:
         return []
     why = (f"aecms.calibrated_track_fingerprint = {fp!r}: the tables were calibrated for track "
-           f"{name or '?'!r}, not for {track.name!r} (fingerprint {have})")
+           f"{name or '?'!r}, not for {track.name!r} (fingerprint {have})" if fp else
+           f"aecms.calibrated_track_fingerprint: missing, the tables record no track (an "
+           f"unknown track, not {track.name!r})")
     if not allow:
         raise ConfigError(f"{why}; calibrate tables for this track with 'fe-strategy "
                           f"calibrate --track {track.name} --out aecms_{track.name}.yaml', or "

@@ -1,0 +1,157 @@
+"""Outputs that are inputs, devices or links; loaders with limits; names in paths; terminal
+escapes; bounded messages; the DP estimate on the race's real horizon; tables without
+provenance; format warnings. Table-driven CLI cases run in-process: exit 2, the field named,
+no traceback, the earlier outputs untouched, and fast (a pipe or /dev/zero refused at once)."""
+
+from __future__ import annotations
+
+import os
+import time
+from types import SimpleNamespace
+
+import pytest
+import yaml
+from file_helpers import snapshot
+
+from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core import resources
+from fe_strategy_ros.core.regulations import PRESETS
+from fe_strategy_ros.core.scenarios import Scenario
+from fe_strategy_ros.core.track import load_track, resolve_track_path
+from fe_strategy_ros.core.validation import ConfigError, printable
+from fe_strategy_ros.solvers.dp import cost
+
+BOMB = 'a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]\n' + "".join(
+    f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi",
+                                                                 strict=True))
+ANSI = "\x1b]0;pwned\x07\x1b[2J\x1b[31mred"
+
+
+def _track_text(**changes) -> str:
+    doc = yaml.safe_load(resolve_track_path("marrakesh").read_text())
+    doc.update(changes)
+    return yaml.safe_dump(doc)
+
+
+def _params_doc() -> dict:
+    return yaml.safe_load(resources.default_aecms_params().read_text())
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("io")
+    out = d / "out"
+    out.mkdir()
+    for name in ("r.json", "c.yaml", "table3.json"):
+        (out / name).write_text(f"earlier {name}\n")
+    (d / "t.yaml").write_text(_track_text())
+    (d / "bomb.yaml").write_text(BOMB)
+    os.mkfifo(d / "pipe.yaml")
+    os.mkfifo(d / "pipe.json")
+    (d / "evil.yaml").write_text(_track_text(name="x/../../escaped/pwned"))
+    (d / "ansi.yaml").write_text(_track_text(name=ANSI).replace("\\e", "\\x1b"))
+    (d / "huge.yaml").write_text(_track_text(laps=list(range(30_000))))
+    (d / "long.yaml").write_text(_track_text(regulations={"preset": "s6",
+                                                          "race_duration_s": 18000}))
+    p = _params_doc()
+    node = p["/**/aecms_strategist"]["ros__parameters"]
+    for key in ("calibrated_track", "calibrated_track_fingerprint"):
+        node.pop(key, None)
+    (d / "noprov.yaml").write_text(yaml.safe_dump(p))
+    (d / "dangling.json").symlink_to(d / "nowhere" / "x.json")
+    return {"out": str(out), "dir": str(d), "long_name": str(out / ("x" * 300 + ".json")),
+            **{k: str(d / f"{k}.yaml") for k in ("t", "bomb", "pipe", "evil", "ansi", "huge",
+                                                  "long", "noprov")},
+            "pipe_json": str(d / "pipe.json"), "dangling": str(d / "dangling.json")}
+
+
+# (argv, text the message must contain)
+CASES = [
+    # outputs
+    ("simulate --track {t} --json {t}", "is the input --track"),
+    ("simulate --track marrakesh --json " + str(resolve_track_path("marrakesh")),
+     "is the input --track"),
+    ("calibrate --track {t} --out {t} --swarm 2 --iters 1", "is the input --track"),
+    ("simulate --strategist aecms --params {noprov} --json {noprov}", "is the input --params"),
+    ("simulate --json /dev/null", "character device"),
+    ("simulate --json {pipe_json}", "named pipe"),
+    ("simulate --json {long_name}", "bytes"),
+    ("simulate --json {dangling}", "dangling"),
+    ("dp --out /dev/null", "character device"),
+    # loaders
+    ("simulate --track {pipe}", "named pipe"),
+    ("simulate --track /dev/zero", "character device"),
+    ("simulate --track {bomb}", "alias"),
+    ("simulate --strategist aecms --params {bomb}", "alias"),
+    ("simulate --strategist aecms --params {pipe}", "named pipe"),
+    ("simulate --strategist aecms --params /dev/zero", "character device"),
+    ("simulate --track {huge}", "laps"),
+    # names in paths and on the terminal
+    ("calibrate --tracks marrakesh,{evil} --out {out} --swarm 2 --iters 1", "path separators"),
+    ("simulate --track {ansi}", "name"),
+    # tables without provenance: an unknown track, refused like another track's
+    ("simulate --strategist aecms --params {noprov}", "calibrated_track_fingerprint: missing"),
+    ("table3 --params {noprov} --out {out}", "calibrated_track_fingerprint: missing"),
+    # the DP estimate on the race's horizon (a 5-hour timed race: ~230 laps, not 35)
+    ("dp --track {long} --grid 101,410,201,61 --out {out}", "--force"),
+]
+
+
+@pytest.mark.parametrize(("argv", "needle"), CASES, ids=[c[0] for c in CASES])
+def test_bad_output_or_input_is_refused_at_once(files, capsys, argv, needle):
+    before = snapshot(files["out"])
+    start = time.perf_counter()
+    rc = main(argv.format(**files).split())
+    err = capsys.readouterr().err
+    assert (rc, needle in err) == (2, True), err
+    assert "Traceback" not in err and "unexpected error" not in err
+    assert "\x1b" not in err and "\x07" not in err
+    assert len(err) < 2500  # bounded (a 30,000-value field quoted: about 199,000 characters)
+    assert time.perf_counter() - start < 5.0  # refused before any work, never blocking
+    assert snapshot(files["out"]) == before
+    assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+    assert not (os.path.dirname(files["dir"]) + "/escaped").startswith(files["out"])
+    assert not os.path.exists(os.path.join(os.path.dirname(files["out"]), "..", "escaped"))
+
+
+def test_a_symlinked_output_is_followed_never_replaced(tmp_path):
+    real, link = tmp_path / "real.json", tmp_path / "link.json"
+    real.write_text("{}")
+    link.symlink_to(real)
+    assert main(["simulate", "--json", str(link)]) == 0
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert '"race_time_s"' in real.read_text()
+
+
+def test_printable_escapes_every_control_character_and_bounds_the_length():
+    assert printable(ANSI) == "\\x1b]0;pwned\\x07\\x1b[2J\\x1b[31mred"
+    assert printable("a\x9bb\u202ec\nd") == "a\\x9bb\\u202ec\\nd"
+    assert printable("x" * 300, 10) == "x" * 10 + "... (290 more characters)"
+    assert str(ConfigError("f = " + "9" * 10**6)).endswith("(998004 more characters)")
+
+
+def test_the_dp_estimate_counts_the_laps_a_timed_race_can_run(files):
+    long = load_track(files["long"])
+    scen = Scenario(30.0)
+    as_paper = cost.estimate(long.with_changes(regulations=PRESETS["paper"]), scen, "fine")
+    timed = cost.estimate(long, scen, "fine")
+    assert timed.time_s > 8 * as_paper.time_s  # 14 candidate lap counts of 220-233 laps
+    with pytest.raises(ConfigError, match="--force"):
+        cost.check(cost.estimate(long, scen, "101,410,201,61"), False, "--grid")
+    cost.check(cost.estimate(long.with_changes(regulations=PRESETS["paper"]), scen,
+                             "101,410,201,61"), False, "--grid")  # what the old guard saw
+
+
+def test_tables_of_another_race_format_warn_on_the_console(files):
+    from fe_strategy_ros.cli.aecms import table_checks
+    from fe_strategy_ros.cli.race import table_warnings
+    from fe_strategy_ros.strategies.aecms.params import load_params
+
+    s6 = str(resources.config_dir() / "aecms_marrakesh_s6.yaml")
+    _tables, opts = load_params(s6)
+    track = load_track("marrakesh")
+    assert ["calibrated under s6" in w for w in table_checks(track, opts)] == [True]
+    args = SimpleNamespace(params=s6, track="marrakesh", regulations=None)
+    assert ["calibrated under s6" in w for w in table_warnings(args)] == [True]
+    args.regulations = "s6"
+    assert table_warnings(args) == []
