@@ -2,7 +2,6 @@
 
 import json
 
-import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
@@ -143,7 +142,7 @@ def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
     assert g["ok"], g
     assert g["max_lap_time_diff_vs_offline_s"] <= 1e-9
     assert g["race_time_s"] == pytest.approx(rep["replay"]["race_time_s"], abs=1e-9)
-    assert np.isfinite(rep["time_won_s"])
+    assert rep["time_won_s"] == pytest.approx(7.2766044600002715, abs=1e-9)  # dp_policy's gain
 
 
 def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
@@ -160,7 +159,7 @@ def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
     assert rep["regulations"] == track.regulations.name and rep["time_won_s"] == 0.0
     assert rep["recorded"]["laps_run"] == rep["replay"]["laps_run"] == race["laps_run"]
     assert rep["dp"]["feasible"] and rep["dp"]["laps_run"] >= race["laps_run"]
-    assert study.rules_of(track, {"regulations": "s8"}).extra_time_s_per_min > 0
+    assert study.rules_of(track, {"regulations": "s8"}).extra_time_s_per_min == 45.0
     with pytest.raises(ConfigError, match="regulations = 's9'"):
         study.rules_of(track, {"regulations": "s9"})
 
