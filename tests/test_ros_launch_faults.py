@@ -155,7 +155,13 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
         assert proc.returncode == 0, se
         race = json.loads(js.read_text())
         assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
-        assert read_mcap_messages(rec)  # this run's complete recording
+        msgs = read_mcap_messages(rec)  # this run's complete recording: every lap, the result
+        laps = sorted({m.lap_completed for t, m, _ in msgs if t.endswith("car_state")})
+        assert laps == list(range(36))
+        result = [m for t, m, _ in msgs if t.endswith("race_result")]
+        assert len(result) == 1 and list(result[0].fallback_laps) == race["fallback_laps"]
+        assert result[0].race_time_s == race["race_time_s"]
+        assert list(result[0].lap_time_s) == race["lap_time_s"]
 
 
 def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
