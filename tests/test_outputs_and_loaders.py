@@ -155,3 +155,38 @@ def test_tables_of_another_race_format_warn_on_the_console(files):
     assert ["calibrated under s6" in w for w in table_warnings(args)] == [True]
     args.regulations = "s6"
     assert table_warnings(args) == []
+
+
+@pytest.mark.parametrize("outcome", ["committed", "run failed", "disk full at the JSON"])
+def test_race_outputs_are_one_set(tmp_path, monkeypatch, outcome):
+    """io.files.staged_pair, what ``race`` writes its recording and JSON through."""
+    import errno
+
+    from fe_strategy_ros.io import files as fileio
+
+    rec, js = tmp_path / "r.mcap", tmp_path / "r.json"
+    rec.write_bytes(b"previous recording")
+    js.write_text("{}")
+    real_fsync = os.fsync
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with fileio.staged_pair(rec, js) as outputs:
+        outputs["record"].write_bytes(b"this run")  # what the recorder node writes
+        if outcome == "committed":
+            outputs["commit"]({"race_time_s": 1.0})
+        elif outcome == "disk full at the JSON":
+            monkeypatch.setattr(os, "fsync", full)
+            with pytest.raises(OSError, match="No space"):
+                outputs["commit"]({"race_time_s": 1.0})
+            monkeypatch.setattr(os, "fsync", real_fsync)
+    if outcome == "committed":
+        assert (rec.read_bytes(), js.read_text()) == (b"this run", '{\n  "race_time_s": 1.0\n}\n')
+        assert outputs["kept"] is None
+    else:
+        assert (rec.read_bytes(), js.read_text()) == (b"previous recording", "{}")
+        assert outputs["kept"] == tmp_path / "r.failed.mcap"
+        assert outputs["kept"].read_bytes() == b"this run"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["r.mcap", "r.json"] + ([] if outcome == "committed" else ["r.failed.mcap"]))
