@@ -157,6 +157,22 @@ def test_tables_of_another_race_format_warn_on_the_console(files):
     assert table_warnings(args) == []
 
 
+def test_montecarlo_and_replay_warn_once_per_table_strategist(capsys):
+    from fe_strategy_ros.cli.args import print_table_warnings
+
+    s6 = str(resources.config_dir() / "aecms_marrakesh_s6.yaml")
+    track = load_track("marrakesh")
+    print_table_warnings("montecarlo", ["aecms", "baseline"], {"aecms": {"params": s6}}, track)
+    err = capsys.readouterr().err.splitlines()
+    assert [line.startswith("fe-strategy montecarlo: warning: aecms.calibrated_regulations = "
+                            "'s6'") for line in err] == [True]
+    print_table_warnings("replay", ["aecms"], {"aecms": {"params": s6}}, track, PRESETS["s6"])
+    assert capsys.readouterr().err == ""
+    with pytest.raises(ConfigError, match="calibrated_track_fingerprint"):  # another track's
+        print_table_warnings("montecarlo", ["aecms"], {"aecms": {"params": s6}},
+                             load_track("synthetic_street"))
+
+
 @pytest.mark.parametrize("outcome", ["committed", "run failed", "disk full at the JSON"])
 def test_race_outputs_are_one_set(tmp_path, monkeypatch, outcome):
     """io.files.staged_pair, what ``race`` writes its recording and JSON through."""

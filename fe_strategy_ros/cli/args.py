@@ -285,3 +285,21 @@ def tqdm_bar(total: int, desc: str = ""):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="race", smoothing=0.1)
+
+
+def print_table_warnings(command: str, names, options: dict, track: Track,
+                         regulations=None) -> None:
+    """Build each strategist that reads tables (a builder with shipped params) once, before
+    the work: tables of another track are refused there (ConfigError), and tables of another
+    race format than the one run are warned about on the console."""
+    import sys
+
+    from fe_strategy_ros.strategies import registry
+
+    for name in names:
+        if registry.builder(name).default_params is None:
+            continue
+        extra = {"regulations": regulations} if regulations is not None else {}
+        strategy = registry.make_strategy(name, track, **extra, **options.get(name, {}))
+        for warning in getattr(strategy, "warnings", []):
+            print(f"fe-strategy {command}: warning: {warning}", file=sys.stderr, flush=True)

@@ -13,6 +13,7 @@ from fe_strategy_ros.cli.args import (
     int_arg,
     parse_grid,
     policy_cost_guard,
+    print_table_warnings,
     tqdm_bar,
     track_list,
 )
@@ -75,6 +76,7 @@ def _plan(args, track_name: str, several: bool) -> dict:
     names, opts = strategist_options(args.strategists, args.set, params, track)
     for name in names:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)
+    print_table_warnings("montecarlo", names, opts, track)
     grid = parse_grid(args.grid)
     out = Path(args.out) / track.name if several else Path(args.out)
     out = check_writable(out, "--out", folder=True, members=OUTPUTS)

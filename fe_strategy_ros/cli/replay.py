@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from fe_strategy_ros.cli.args import HelpFormatter, reasons_table
+from fe_strategy_ros.cli.args import HelpFormatter, print_table_warnings, reasons_table
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, load_yaml_text
 from fe_strategy_ros.io.bag import track_from_bag
@@ -85,6 +85,7 @@ def run(args) -> int:
     regs = study.rules_of(track, recorded)
     scen = study.conditions(track, recorded, regs)
     registry.builder(args.strategist).validate(opts)  # bad options: exit 2 before any work
+    print_table_warnings("replay", [args.strategist], {args.strategist: opts}, track, regs)
     if args.graph and regs != track.regulations:
         raise ConfigError(f"--graph: the recording ran under {regs.name}, the track file "
                           f"under {track.regulations.name}; the graph runs the track file's "
