@@ -206,3 +206,16 @@ def test_race_outputs_are_one_set(tmp_path, monkeypatch, outcome):
         assert outputs["kept"].read_bytes() == b"this run"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         ["r.mcap", "r.json"] + ([] if outcome == "committed" else ["r.failed.mcap"]))
+
+
+def test_regulations_says_on_the_console_when_tables_are_of_another_format(tmp_path, capsys):
+    paper = str(resources.config_dir() / "aecms_marrakesh.yaml")
+    rc = main(["regulations", "--scenarios", "random", "--n", "1", "--presets", "s6",
+               "--strategists", "aecms", "--set", f"aecms.params={paper}", "--grid", "coarse",
+               "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert [line.startswith("fe-strategy regulations: warning: s6: aecms: aecms.calibrated_"
+                            "regulations = 'paper'") for line in err.splitlines()
+            if "warning" in line] == [True]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["random.json", "random.md"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from fe_strategy_ros.cli.args import HelpFormatter
@@ -9,8 +11,8 @@ from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
 from fe_strategy_ros.core.track import load_track
-from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.files import check_writable, write_json, write_text
+from fe_strategy_ros.core.validation import ConfigError, load_yaml_text
+from fe_strategy_ros.io.files import check_writable, output_set, write_json, write_text
 
 SETS = ("paper12", "valencia", "random")
 DEFAULT_TRACK = {"paper12": resources.DEFAULT_TRACK, "valencia": "valencia_synthetic",
@@ -74,6 +76,10 @@ def run(args) -> int:
         report[name] = study.run_preset(
             track, regs, scens, names, args.grid, opts,
             progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"))
+        for strategist, notes in report[name].get("warnings", {}).items():
+            for note in dict.fromkeys(notes):  # tables of another format: said on the console
+                print(f"fe-strategy regulations: warning: {name}: {strategist}: {note}",
+                      file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"track": track.name, "scenarios": args.scenarios, "n": len(scens),
             "seed": args.seed if args.scenarios == "random" else None, "grid": args.grid,
@@ -83,19 +89,18 @@ def run(args) -> int:
                                           ("seed", args.seed)))
             + "".join(f" --set {x}" for x in args.set) + (f" --tag {args.tag}" if args.tag else "")}
     meta["options"] = opts
-    write_json(out / f"{stem}.json", {"meta": meta, "presets": report})
     md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)")
     if args.scenarios == "paper12" and len(presets) >= 2:
         md += "\n" + study.per_scenario_table(report, presets[0], presets[1], names)
-    write_text(out / f"{stem}.md", md)
+    with output_set(out, (f"{stem}.json", f"{stem}.md")) as tmp:  # one set: both or neither
+        write_json(tmp[f"{stem}.json"], {"meta": meta, "presets": report})
+        write_text(tmp[f"{stem}.md"], md)
     print(md)
     print(f"wrote {out}/{stem}.json, {stem}.md")
     return 0
 
 
 def _options(items: list[str]) -> dict[str, dict]:
-    import yaml
-
     opts: dict[str, dict] = {}
     for item in items:
         try:
@@ -103,5 +108,5 @@ def _options(items: list[str]) -> dict[str, dict]:
             name, opt = key.split(".", 1)
         except ValueError:
             raise ConfigError(f"--set {item!r}: expected NAME.KEY=VALUE") from None
-        opts.setdefault(name, {})[opt] = yaml.safe_load(value)
+        opts.setdefault(name, {})[opt] = load_yaml_text(value, f"--set {item!r}")
     return opts
