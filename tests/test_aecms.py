@@ -181,7 +181,7 @@ def test_registry_factory(track, tmp_path):
     from fe_strategy_ros.strategies import registry
 
     p = tmp_path / "p.yaml"
-    save_params(p, EquivalenceTables.constant(0.995, 0.2), safety_layer=False)
+    save_params(p, EquivalenceTables.constant(0.995, 0.2), safety_layer=False, track=track)
     assert "aecms" in registry.names()
     s = registry.make_strategy("aecms", track, params=str(p))
     assert isinstance(s, AecmsStrategy) and not s.safety_layer

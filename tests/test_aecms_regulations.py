@@ -14,7 +14,7 @@ from fe_strategy_ros.core import race_rules, resources
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
-from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.track import load_track, track_fingerprint
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
@@ -37,7 +37,8 @@ def _table_options(tables: EquivalenceTables) -> dict:
             "soc_breakpoints": tables.soc_bp.tolist(),
             "temp_breakpoints_c": tables.temp_bp_c.tolist(),
             "lap_breakpoints": tables.lap_bp.tolist(), "safety_layer": True,
-            "calibrated_track": "marrakesh"}
+            "calibrated_track": "marrakesh",
+            "calibrated_track_fingerprint": track_fingerprint(load_track("marrakesh"))}
 
 
 def test_grouped_decisions_keep_each_particles_tables(track):

@@ -89,6 +89,9 @@ CASES = [
     # names in paths and on the terminal
     ("calibrate --tracks marrakesh,{evil} --out {out} --swarm 2 --iters 1", "path separators"),
     ("simulate --track {ansi}", "name"),
+    ("simulate --track " + ANSI, "no such file"),
+    ("simulate --strategist " + ANSI, "strategist"),
+    ("race --strategist " + ANSI, "strategist"),
     # tables without provenance: an unknown track, refused like another track's
     ("simulate --strategist aecms --params {noprov}", "calibrated_track_fingerprint: missing"),
     ("table3 --params {noprov} --out {out}", "calibrated_track_fingerprint: missing"),

@@ -48,7 +48,7 @@ def aecms_overrides(path=None):
     path = path or default_aecms_params()
     params = yaml.safe_load(open(path))["/**/aecms_strategist"]["ros__parameters"]
     keys = ("s_soc", "s_t", "soc_breakpoints", "temp_breakpoints_c", "lap_breakpoints",
-            "safety_layer")
+            "safety_layer", "calibrated_track", "calibrated_track_fingerprint")  # provenance too
     return [Parameter(k, value=params[k]) for k in keys]
 
 
