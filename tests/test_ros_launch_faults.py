@@ -197,3 +197,20 @@ def test_sigint_to_a_two_car_launcher_mid_race_every_node_ends_cleanly(tmp_path)
         for bad in ("Traceback", "RCLError", "context is not valid"):
             assert bad not in text, (log.name, text)
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+def test_live_bridge_killed_mid_race_leaves_the_earlier_outputs(tmp_path):
+    """The race's JSON and recording are one set: a dead node (the live bridge) writes neither."""
+    proc, rec, js = timed_race(tmp_path, "--live", "--live-port", "0")
+    kids = {}
+    try:
+        pid = node_pid(proc, "foxglove_bridge")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, signal.SIGKILL)
+        so, se = finish(proc, kids)
+    finally:
+        reap(kids)
+    assert proc.returncode == 1 and "foxglove_bridge exited with -9" in se, se
+    assert "Traceback" not in se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+    assert "partial recording of this failed run kept in" in se
