@@ -8,6 +8,7 @@ clear failure, the previous outputs untouched, and no process left behind.
 import json
 import os
 import signal
+from pathlib import Path
 
 import pytest
 from ros_launch_helpers import (
@@ -142,14 +143,25 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
         so, se = finish(proc, kids)
     finally:
         reap(kids)
-    race = json.loads(js.read_text())
-    assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
     assert "Traceback" not in se
-    if sig == signal.SIGKILL:  # a node crashed: the race is reported, the exit says so
+    if sig == signal.SIGKILL:  # a node crashed: the race is shown, the exit says so, and the
+        # outputs are one set not written (the earlier pair stays); the recording is kept
         assert proc.returncode == 1 and "exited with -9" in se, se
+        assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+        kept = Path(se.split("partial recording of this failed run kept in ", 1)[1].split(";")[0])
+        laps = [m.lap_completed for t, m, _ in read_mcap_messages(kept) if t == "/car_state"]
+        assert laps == list(range(36))  # the fallback drove on to the flag
     else:  # a frozen strategist is resumed and stopped cleanly at the end
         assert proc.returncode == 0, se
-    assert read_mcap_messages(rec)  # this run's complete recording
+        race = json.loads(js.read_text())
+        assert race["fallback_laps"] and race["fallback_laps"][-1] == 35, race["fallback_laps"]
+        msgs = read_mcap_messages(rec)  # this run's complete recording: every lap, the result
+        laps = sorted({m.lap_completed for t, m, _ in msgs if t.endswith("car_state")})
+        assert laps == list(range(36))
+        result = [m for t, m, _ in msgs if t.endswith("race_result")]
+        assert len(result) == 1 and list(result[0].fallback_laps) == race["fallback_laps"]
+        assert result[0].race_time_s == race["race_time_s"]
+        assert list(result[0].lap_time_s) == race["lap_time_s"]
 
 
 def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
@@ -185,3 +197,20 @@ def test_sigint_to_a_two_car_launcher_mid_race_every_node_ends_cleanly(tmp_path)
         for bad in ("Traceback", "RCLError", "context is not valid"):
             assert bad not in text, (log.name, text)
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+
+
+def test_live_bridge_killed_mid_race_leaves_the_earlier_outputs(tmp_path):
+    """The race's JSON and recording are one set: a dead node (the live bridge) writes neither."""
+    proc, rec, js = timed_race(tmp_path, "--live", "--live-port", "0")
+    kids = {}
+    try:
+        pid = node_pid(proc, "foxglove_bridge")
+        kids = mid_race(tmp_path, proc)
+        os.kill(pid, signal.SIGKILL)
+        so, se = finish(proc, kids)
+    finally:
+        reap(kids)
+    assert proc.returncode == 1 and "foxglove_bridge exited with -9" in se, se
+    assert "Traceback" not in se
+    assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
+    assert "partial recording of this failed run kept in" in se
