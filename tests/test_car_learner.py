@@ -100,3 +100,24 @@ def test_pit_wall_is_warned_when_the_car_differs_from_the_model():
     car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), [0], TRACK.laps, 0)
     simulate(TRACK, _batch(SCEN[:1]), s, car=car)
     assert car_warning(s.learnt()).startswith("the car uses +2.0 % energy against the model")
+
+
+def test_a_strategist_taking_over_mid_race_starts_from_what_the_car_reports():
+    """A restarted strategist node sees lap 20 first: it takes the energy used from the report
+    (not a full battery) and still finishes the race."""
+    from fe_strategy_ros.core.race import OpenLoopStrategy
+
+    n = TRACK.laps
+    first = OpenLoopStrategy(np.full((1, n), 1.5), np.zeros((1, n)), np.zeros((1, n), int))
+    late = make_strategy("baseline", TRACK)
+
+    class Takeover:
+        name = "takeover"
+
+        def decide(self, track, obs):
+            return (first if obs.lap < 20 else late).decide(track, obs)
+
+    log = simulate(TRACK, _batch(SCEN[:1]), Takeover())
+    assert log.feasible[0], log.reasons
+    assert float(late._e.level[0]) == pytest.approx(TRACK.battery_kwh * (1 - log.soc[0, -2]),
+                                                    abs=0.2)

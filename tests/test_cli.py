@@ -7,9 +7,9 @@ import struct
 import pytest
 
 from fe_strategy_ros.cli.main import build_parser, main
+from fe_strategy_ros.core import record
 
-PER_LAP = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc", "battery_temp_c",
-           "safety_car")
+PER_LAP = tuple(s.name for s in record.SERIES if s.name not in record.NOT_IN_DICT)
 
 
 def test_every_subcommand_has_help(capsys):

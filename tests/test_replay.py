@@ -142,7 +142,8 @@ def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
     assert g["ok"], g
     assert g["max_lap_time_diff_vs_offline_s"] <= 1e-9
     assert g["race_time_s"] == pytest.approx(rep["replay"]["race_time_s"], abs=1e-9)
-    assert rep["time_won_s"] == pytest.approx(7.2766044600002715, abs=1e-9)  # dp_policy's gain
+    # dp_policy's gain over the recorded A-ECMS race (both learning the car: the model's here)
+    assert rep["time_won_s"] == pytest.approx(7.084973800000171, abs=1e-9)
 
 
 def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):

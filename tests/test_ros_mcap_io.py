@@ -6,6 +6,7 @@ from fe_strategy_msgs.msg import CarState
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message
 
+from fe_strategy_ros.core import record
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
@@ -53,8 +54,7 @@ def test_write_race_mcap_round_trips_the_race(tmp_path):
     n = write_race_mcap(path, TRACK, race, strategist="dp", start_time_ns=10**18)
     assert n == 36 + 36 + 35 + 1
     back = race_from_mcap(path)
-    for key in ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc",
-                "battery_temp_c", "safety_car", "command_flags", "feasible", "race_time_s",
+    for key in (*(s.name for s in record.RECORDED), "feasible", "race_time_s",
                 "decision_time_s"):
         assert back[key] == race[key], key
     assert back["strategy"] == "dp"

@@ -20,7 +20,7 @@ from fe_strategy_ros.nodes.aecms_strategist import AecmsStrategist
 from fe_strategy_ros.nodes.plant_simulator import PlantSimulator
 from fe_strategy_ros.nodes.rosenv import fresh_domain_id
 from fe_strategy_ros.nodes.strategist import StrategistNode
-from fe_strategy_ros.strategies import EvenSpreadStrategy
+from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.strategies.aecms.strategy import AecmsStrategy
 from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
@@ -92,7 +92,10 @@ def test_generic_strategist_answers_once_per_state_and_ignores_finished_races():
         spin_time(ex, 0.3)
         assert len(probe.commands) == 1
         cmd = probe.commands[0]
-        expect = EvenSpreadStrategy().decide(TRACK, c.msg_to_observation(TRACK, msg))
+        # what the registry's baseline decides offline (it learns the car: the even spread of
+        # the energy it can count on)
+        expect = registry.make_strategy("baseline", TRACK).decide(
+            TRACK, c.msg_to_observation(TRACK, msg))
         assert cmd.lap == 1 and cmd.strategist == "baseline"
         assert cmd.be_lap_kwh == float(expect.be_lap_kwh[0])
         assert cmd.thermal_mode == float(expect.thermal_mode[0])

@@ -135,8 +135,8 @@ def test_generic_node_declares_and_runs_hold(hold):
         node = StrategistNode(context=ctx, parameter_overrides=[
             Parameter("strategy", value="hold"), Parameter("reserve_kwh", value=2.0)])
         try:
-            assert node.label == "hold" and isinstance(node.strategy, Hold)
-            assert node.strategy.reserve_kwh == 2.0
+            assert node.label == "hold" and isinstance(node.strategy.inner, Hold)  # learns the car
+            assert node.strategy.inner.reserve_kwh == 2.0
             assert node.get_parameter("size_gib").value == 0.001
             from fe_strategy_ros.core import plant
 

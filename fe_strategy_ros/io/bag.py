@@ -263,10 +263,11 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
     bag.add_metadata(RACE_METADATA, track_metadata(track_file) if track_file is not None else
                      {"track_name": track.name, "track_yaml": track_yaml(track)})
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
-    for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():
-        if topic != c.CLOCK:
-            bag.add_topic("/" + topic, type_name_of(msg_type), qos_yaml([qos]))
     ordered = sorted(c.race_to_messages(track, race, strategist, t0), key=lambda m: m[2])
+    sent = {topic for topic, _m, _s in ordered}
+    for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():  # the truth only of a real car
+        if topic != c.CLOCK and (topic != c.GROUND_TRUTH or topic in sent):
+            bag.add_topic("/" + topic, type_name_of(msg_type), qos_yaml([qos]))
     for topic, msg, stamp_ns in ordered:  # stable: same-stamp messages keep the graph's order
         bag.write("/" + topic, serialize_message(msg), stamp_ns, stamp_ns)
     bag.close()

@@ -351,6 +351,10 @@ def race_from_messages(messages, require_result: bool = True) -> dict:
         src = real if s.truth else seen
         rows = src[1:] if s.per == record.LAP else src
         series[s.name] = s.to_json(getattr(m, s.msg) for m in rows)
+    # the energy each lap drew: the truth's energy used, less what the rules took after it
+    used = np.array([float(m.energy_used_kwh) for m in real])
+    ded = np.array([float(m.energy_deducted_kwh) for m in seen])
+    series["energy_drawn_kwh"] = [float(x) for x in np.diff(used) - np.diff(ded)]
     return {
         "strategy": max(set(names), key=names.count) if names else "",
         **total,

@@ -153,8 +153,10 @@ class CarLearner(Strategist):
         pr, kwh, st = self.prior, track.battery_kwh, obs.state
         b = st.batch
         y = kwh * (1.0 - st.soc)
-        self._e = _Filter(np.zeros(b), 0.0, pr.energy_bias_sd, pr.soc_sensor_bias_sd * kwh,
-                          pr.soc_sensor_noise_sd * kwh)
+        # on the grid the battery is full (E = 0): the reading anchors the sensor; taken over
+        # mid-race (a restarted node) the energy used is unknown: the reading decides it
+        self._e = _Filter(np.zeros(b), 0.0 if obs.lap == 1 else kwh ** 2, pr.energy_bias_sd,
+                          pr.soc_sensor_bias_sd * kwh, pr.soc_sensor_noise_sd * kwh)
         self._e.update(y, learn_noise=False)
         self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
                           pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
