@@ -214,6 +214,9 @@ def test_timed_live_race_streams_every_topic_and_every_lap(tmp_path, capsys):
         name = topic if topic.startswith("/") else "/" + topic
         ch = a.channels[name]
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
+        if name == "/car_truth" and name not in bag_schema:  # the model's car: no truth sent
+            assert ch["schemaName"] == "fe_strategy_msgs/msg/CarState"
+            continue
         assert ch["schemaName"] == bag_schema[name].name
         assert ch["schema"] == bag_schema[name].data.decode()
         assert ch["schema"] == rosbag2_full_text(ch["schemaName"])  # rosbag2's exact text
