@@ -60,6 +60,7 @@ def files(tmp_path_factory) -> dict[str, str]:
     (d / "noprov.yaml").write_text(yaml.safe_dump(p))
     (d / "dangling.json").symlink_to(d / "nowhere" / "x.json")
     return {"out": str(out), "dir": str(d), "long_name": str(out / ("x" * 300 + ".json")),
+            "long_rec": str(out / ("x" * 250 + ".mcap")),
             **{k: str(d / f"{k}.yaml") for k in ("t", "bomb", "pipe", "evil", "ansi", "huge",
                                                   "long", "noprov")},
             "pipe_json": str(d / "pipe.json"), "dangling": str(d / "dangling.json")}
@@ -78,6 +79,9 @@ CASES = [
     ("simulate --json {long_name}", "bytes"),
     ("simulate --json {dangling}", "dangling"),
     ("dp --out /dev/null", "character device"),
+    ("race --record {long_name}", "bytes a name"),
+    ("race --record {long_rec}", "expected at most 200"),
+    ("race --track {t} --json {t}", "is the input --track"),
     # loaders
     ("simulate --track {pipe}", "named pipe"),
     ("simulate --track /dev/zero", "character device"),

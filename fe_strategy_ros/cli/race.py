@@ -12,7 +12,9 @@ runs its own plant and strategist under its own namespace, one recorder writes t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
     DEFAULT_TRACK,
@@ -27,7 +29,7 @@ from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import check_bag_target
+from fe_strategy_ros.io.bag import check_bag_target, is_bag_dir
 from fe_strategy_ros.io.files import check_writable, staged_pair, write_json
 from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
@@ -186,6 +188,10 @@ def config_from_args(args) -> RaceConfig:
               "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
+#: Longest --record name: ``.<name>.<race id>.part`` and ``<name>_0.mcap.part`` must fit NAME_MAX.
+RECORD_NAME_MAX = 200
+
+
 def table_warnings(args) -> list[str]:
     """The console warning for A-ECMS tables (--params) of another race format than the race's
     (the strategist node says it too, but only in its log)."""
@@ -202,6 +208,12 @@ def table_warnings(args) -> list[str]:
 
 
 def run(args) -> int:
+    check_writable(args.record, "--record", folder=is_bag_dir(args.record))  # name, device
+    name = Path(args.record).name
+    if len(os.fsencode(name)) > RECORD_NAME_MAX:  # the recorder's temporary names add to it
+        raise ConfigError(f"--record = {name[:40]!r}...: a name of {len(os.fsencode(name))} "
+                          f"bytes, expected at most {RECORD_NAME_MAX} (the recorder's "
+                          f"temporary files add to it)")
     check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     if args.json:

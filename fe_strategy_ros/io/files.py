@@ -180,12 +180,14 @@ def staged_pair(record: str | Path, json_path: str | Path | None) -> Iterator[di
         yield state
     finally:
         staged = state["record"]
-        if not state["done"] and (staged.exists() or staged.is_symlink()):
-            failed = dest.with_name(f"{dest.stem}.failed{dest.suffix}")
-            _remove(failed)
-            os.replace(staged, failed)
-            state["kept"] = failed
-        shutil.rmtree(stage, ignore_errors=True)
+        try:
+            if not state["done"] and os.path.lexists(staged):
+                failed = dest.with_name(f"{dest.stem}.failed{dest.suffix}")
+                _remove(failed)
+                os.replace(staged, failed)
+                state["kept"] = failed
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
 
 
 def _move_into_place(staged: Path, dest: Path) -> None:
