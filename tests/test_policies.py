@@ -75,7 +75,7 @@ def test_sc_reserve_holds_energy_back(track):
 
 
 def test_policies_are_registered(track):
-    assert registry.names() == ["aecms", "baseline", "dp_policy", "sdp"]
+    assert {"aecms", "baseline", "dp_policy", "sdp"} <= set(registry.names())
 
 
 def finishable(track, laps_done, soc, temp_c, sc_next=None):

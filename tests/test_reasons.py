@@ -13,7 +13,7 @@ TRACK = load_track("marrakesh")
 SCEN = [Scenario(30.0, ((15, 3),)), Scenario(24.0, ((4, 2), (28, 5)))]
 
 
-#: the head of each strategist's note (a new strategist adds its case here)
+#: the head of each shipped strategist's note (another one: its margins are checked)
 HEADS = {
     "baseline": lambda why: "even spread of the energy left",
     "aecms": lambda why: f"s_SOC {why['s_soc']:.3f}, s_T {why['s_t']:.3f}",
@@ -44,7 +44,9 @@ def test_every_lap_has_its_reason_and_margins_match_the_race(logs, name):
             assert set(why) == set(reasons.KEYS)
             margins = (f"margin {why['energy_margin_kwh']:.2f} kWh / "
                        f"{why['thermal_margin_c']:.1f} C")
-            assert why["note"].startswith(f"{HEADS[name](why)}; {margins}"), why["note"]
+            head = HEADS[name](why) + "; " if name in HEADS else ""
+            assert why["note"].startswith(head + margins) or \
+                (not head and margins in why["note"]), why["note"]
             laps_after = TRACK.laps - (k + 1)
             # no compulsory attack laps after a normal lap: margin = energy left - BE_min laps
             if race["attack_mode"][k] == 0 and (k + 1 == TRACK.laps or

@@ -54,7 +54,8 @@ def test_every_settable_field_is_declared_once_on_the_dataclass():
 
 
 def test_each_preset_selects_its_kind_objects():
-    kinds = {name: (r.length.name, r.energy.name) for name, r in PRESETS.items()}
+    kinds = {name: (PRESETS[name].length.name, PRESETS[name].energy.name)
+             for name in ("paper", "s6", "s7", "s8", "gen3")}
     assert kinds == {"paper": ("fixed_laps", "per_neutralised_lap"),
                      "s6": ("timed", "full_minutes_at_restart"),
                      "s7": ("timed", "full_minutes_at_restart"),

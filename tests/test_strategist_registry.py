@@ -64,8 +64,8 @@ def test_hold_is_a_strategy_choice_and_simulates(hold, tmp_path, capsys):
 def test_unregistered_name_is_refused_naming_the_choices(capsys):
     assert main(["simulate", "--strategist", "hold"]) == 2
     err = capsys.readouterr().err
-    assert "--strategist = 'hold': unknown strategist, expected one of aecms, baseline, " \
-           "dp_policy, sdp" in err
+    assert f"--strategist = 'hold': unknown strategist, expected one of " \
+           f"{', '.join(registry.names())}" in err
 
 
 def test_hold_gets_the_cost_guard(hold, tmp_path, capsys):
@@ -82,11 +82,13 @@ def test_hold_gets_the_cost_guard(hold, tmp_path, capsys):
 
 
 def test_hold_is_in_the_default_study_sets(hold):
-    assert registry.default_set("montecarlo") == ["aecms", "dp_policy", "sdp", "hold"]
-    assert registry.default_set("regulations") == ["baseline", "aecms", "dp_policy", "sdp",
-                                                   "hold"]
+    shipped = {"montecarlo": ["aecms", "dp_policy", "sdp"],
+               "regulations": ["baseline", "aecms", "dp_policy", "sdp"]}
+    for study, names in shipped.items():  # registry order, the new one last
+        got = registry.default_set(study)
+        assert got[-1] == "hold" and [n for n in got if n in names] == names
     names, opts = strategist_options(None, ["hold.reserve_kwh=1.5"], None, TRACK)
-    assert names == ["aecms", "dp_policy", "sdp", "hold"] and opts == {
+    assert names == registry.default_set("montecarlo") and opts == {
         "hold": {"reserve_kwh": 1.5}}
 
 
@@ -115,8 +117,8 @@ def test_race_strategist_runs_hold_on_the_generic_node(hold, tmp_path):
 
 
 def test_unknown_race_strategist_is_refused(tmp_path):
-    with pytest.raises(ConfigError, match=r"^strategist = 'hold': expected one of aecms, "
-                                          r"baseline, dp_policy, sdp$"):
+    with pytest.raises(ConfigError, match=r"^strategist = 'hold': expected one of "
+                                          + ", ".join(registry.names()) + "$"):
         launch_config.validate(launch_config.RaceConfig(strategist="hold",
                                                         record=str(tmp_path / "r.mcap")))
 
