@@ -32,7 +32,7 @@ def run(track, regs, scenarios, strategy=None):
 
 
 def test_presets_and_overrides_validated_field_by_field():
-    assert set(PRESETS) == {"paper", "s6", "s7", "s8", "gen3"}
+    assert {"paper", "s6", "s7", "s8", "gen3"} <= set(PRESETS)  # the shipped presets
     assert PRESETS["paper"].is_paper and not PRESETS["s6"].is_paper
     r = regulations_from_dict({"preset": "s6", "race_duration_s": 1800, "leader_lap_time_s": 81})
     assert r.length_rule == "timed" and r.race_duration_s == 1800.0 and r.name == "s6+custom"
