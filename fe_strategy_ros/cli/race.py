@@ -25,6 +25,7 @@ from fe_strategy_ros.cli.args import (
     summary_line,
     track_with_regulations,
 )
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.scenarios import periods_of
@@ -66,6 +67,7 @@ def parse_car(text: str) -> dict:
 
 
 def register(sub) -> None:
+    plant = resources.node_defaults("plant_simulator")  # the package's params file
     p = sub.add_parser(
         "race", help="run a race through the ROS 2 graph (plant, strategist, recorder)",
         description="Start plant_simulator and a strategist per car and one mcap_recorder as "
@@ -78,7 +80,8 @@ def register(sub) -> None:
                    help="track YAML, or a name in config/tracks/")
     add_regulations_arg(p)
     p.add_argument("--t0", type=float, default=None, metavar="C",
-                   help="initial battery temperature T0 [C] (default: params file, 30)")
+                   help="initial battery temperature T0 [C] (default: params file, "
+                        f"{plant['t0_c']:g})")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
     p.add_argument("--random-sc", action="store_true",
@@ -88,7 +91,8 @@ def register(sub) -> None:
                    help="lockstep: next lap as soon as the command arrives; timed: laps take "
                         "lap_time / time_scale wall seconds and /clock is published")
     p.add_argument("--time-scale", type=float, default=None,
-                   help="timed pacing: sim seconds per wall second (default: params file, 50)")
+                   help="timed pacing: sim seconds per wall second (default: params file, "
+                        f"{plant['time_scale']:g})")
     p.add_argument("--strategist", default="aecms",
                    help="registered strategist (" + ", ".join(registry.names()) + ")")
     p.add_argument("--params", default=None, metavar="YAML",

@@ -82,6 +82,15 @@ def race_params() -> Path:
     return config_path("race_params.yaml")
 
 
+def node_defaults(node: str) -> dict:
+    """``node``'s parameter defaults: its ``/**/<node>`` section of :func:`race_params`, what
+    the launcher and ``--help`` read (the nodes' declared defaults are tested equal to it)."""
+    import yaml
+
+    doc = yaml.safe_load(race_params().read_text()) or {}
+    return dict((doc.get(f"/**/{node}") or {}).get("ros__parameters") or {})
+
+
 def executable(script: str) -> Path | None:
     """An installed console script of this package, e.g. ``executable("plant_simulator")``.
 

@@ -185,7 +185,8 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         if car.random_sc and car.sc_periods:
             raise ConfigError(f"sc_periods = {car.sc_periods}: give SC periods or random_sc, "
                               f"not both")
-        t0 = plant_p.get("t0_c", 30.0) if car.t0_c is None else car.t0_c
+        shipped = resources.node_defaults("plant_simulator")
+        t0 = plant_p.get("t0_c", shipped["t0_c"]) if car.t0_c is None else car.t0_c
         periods = car.sc_periods if car.sc_periods is not None else \
             _pairs(plant_p.get("sc_periods") or [])
         if isinstance(t0, bool) or not isinstance(t0, (int, float)):
@@ -307,7 +308,8 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
             plant["min_subscribers"] += 1
             plant["min_safety_car_subscribers"] += 1
             wait = float(cfg.live.get("wait_for_client_s", 0.0))
-            plant["startup_timeout_s"] = max(float(plant.get("startup_timeout_s", 30.0)),
+            shipped = resources.node_defaults("plant_simulator")["startup_timeout_s"]
+            plant["startup_timeout_s"] = max(float(plant.get("startup_timeout_s", shipped)),
                                              wait + 30.0)
         strat = dict(plan.strategist_params, track_file=track_file,
                      min_command_subscribers=2, use_sim_time=timed)
