@@ -138,8 +138,9 @@ def test_dp_under_s6_is_consistent_and_no_worse_than_the_baseline(track):
 @pytest.mark.parametrize("regs", ["s6", "gen3"])
 def test_every_strategist_runs_and_finishes_under_the_presets(track, regs):
     scen = [Scenario(28.0, ((8, 2),)), Scenario(24.0, ((25, 3),))]
-    for name, opts in (("baseline", {}), ("aecms", {}), ("dp_policy", {"grid": "coarse"}),
-                       ("sdp", {"grid": "coarse"})):
+    for name in registry.names():  # DP tables on the coarse grid, to keep the test fast
+        opts = {"grid": "coarse"} if any(o.name == "grid" for o in registry.builder(name).options) \
+            else {}
         strat = registry.make_strategy(name, track, regulations=preset(regs), **opts)
         log = run(track, regs, scen, strat)
         assert log.feasible.all(), (name, log.reasons)
