@@ -26,6 +26,8 @@ OUTPUTS = ["montecarlo.json", "montecarlo.md", "montecarlo.png"]
 
 
 def register(sub) -> None:
+    from fe_strategy_ros.strategies import registry
+
     p = sub.add_parser(
         "montecarlo", formatter_class=HelpFormatter,
         help="strategists vs clairvoyant DP on N seeded random scenarios (+ the paper's 12)",
@@ -38,7 +40,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int_arg(0), default=0, help="seed of the scenario draw")
     p.add_argument("--strategists", default=None,
                    help="comma-separated strategist names (default: the registry's Monte "
-                        "Carlo set)")
+                        f"Carlo set, {','.join(registry.default_set('montecarlo'))})")
     p.add_argument("--tracks", default=None, metavar="A,B,...",
                    help="several tracks in one call (names or YAMLs): one report per track in "
                         "OUT/<track>/; the same seed draws each track's scenarios")

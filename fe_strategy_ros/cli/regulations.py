@@ -20,6 +20,8 @@ DEFAULT_TRACK = {"paper12": resources.DEFAULT_TRACK, "valencia": "valencia_synth
 
 
 def register(sub) -> None:
+    from fe_strategy_ros.strategies import registry
+
     p = sub.add_parser(
         "regulations", formatter_class=HelpFormatter,
         help="DP optimum and strategists under each race format (paper, s6, s7, s8, gen3)",
@@ -34,7 +36,8 @@ def register(sub) -> None:
     p.add_argument("--presets", default="paper,s6", help="comma-separated presets")
     p.add_argument("--strategists", default=None,
                    help="comma-separated strategists run on every race of the set, each "
-                        "against the DP reference (default: the registry's set of this study)")
+                        "against the DP reference (default: the registry's set of this "
+                        f"study, {','.join(registry.default_set('regulations'))})")
     p.add_argument("--n", type=int, default=40, help="random scenarios")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument("--grid", default="paper", help="DP grid of the references")
