@@ -100,3 +100,83 @@ def recorded_laps(folder: Path, record_name: str) -> int:
         except Exception:
             return 0
     return 0
+
+
+class Rogue:
+    """In-process rclpy nodes that join a running race as foreign publishers.
+
+    ``rows``: ``(node name, topic, QoS, make(lap) -> message)``. Once the race's car_state
+    reports ``after_lap`` laps, each row's node publishes its forged message every 0.1 s for
+    ``burst_s`` (so the recorder's reader that matches any writer gets it too), then its
+    publisher leaves (the race goes on, compromised). ``after_lap`` None: from the start to
+    the end."""
+
+    def __init__(self, domain_id: int, root: str, rows, after_lap: int | None = 2,
+                 burst_s: float = 1.5):
+        import threading
+
+        import rclpy
+        from fe_strategy_msgs.msg import CarState
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile
+
+        from fe_strategy_ros.io.messages import CAR_STATE, LATCHED_QOS
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.root, self.rows, self.after_lap, self.burst_s = root, rows, after_lap, burst_s
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.nodes = [rclpy.create_node(name, namespace=root, context=self.ctx)
+                      for name, *_ in rows]
+        self.lap, self.sent = -1, {name: 0 for name, *_ in rows}
+        deep = QoSProfile(depth=100, reliability=LATCHED_QOS.reliability,
+                          durability=LATCHED_QOS.durability)  # our own forged states too
+        self.nodes[0].create_subscription(CarState, f"{root}/{CAR_STATE}", self._on_state, deep)
+        for node in self.nodes:
+            self.executor.add_node(node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _on_state(self, msg) -> None:
+        if msg.command_note != "rogue":  # the race's, not our own forged one
+            self.lap = max(self.lap, int(msg.lap_completed))
+
+    def _run(self) -> None:
+        import time
+
+        while not self._stop.is_set() and self.after_lap is not None and \
+                self.lap < self.after_lap:
+            self.executor.spin_once(timeout_sec=0.02)
+        pubs = [(node.create_publisher(type(make(1)), f"{self.root}/{topic}", qos), name, make)
+                for node, (name, topic, qos, make) in zip(self.nodes, self.rows, strict=True)]
+        end = time.monotonic() + (self.burst_s if self.after_lap is not None else 1e9)
+        while not self._stop.is_set() and time.monotonic() < end:
+            for pub, name, make in pubs:
+                pub.publish(make(self.lap + 1))
+                self.sent[name] += 1
+            self.executor.spin_once(timeout_sec=0.0)
+            time.sleep(0.1)
+        for (pub, _name, _make), node in zip(pubs, self.nodes, strict=True):
+            node.destroy_publisher(pub)
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self, gone: tuple[str, ...] = ()) -> None:
+        import rclpy
+        from ros_helpers import settle
+
+        self._stop.set()
+        self.thread.join(10)
+        if gone:
+            settle(self.nodes[0], gone)
+        for node in self.nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def udp_binds(pid: int) -> list[str]:
+    """Local addresses of the UDP sockets of process ``pid`` (``ss -uapn``)."""
+    out = subprocess.run(["ss", "-uapn"], capture_output=True, text=True).stdout
+    return [line.split()[3] for line in out.splitlines() if f"pid={pid}," in line]

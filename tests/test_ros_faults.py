@@ -45,7 +45,9 @@ class Watcher(Node):
         self.states: dict[int, CarState] = {}
         self.script = script or {}
         self.track = load_track("marrakesh")
-        self.pub = self.create_publisher(StrategyCommand, c.STRATEGY_COMMAND, c.COMMAND_QOS)
+        # a publisher only when it commands: the plant takes commands from one publisher
+        self.pub = self.create_publisher(StrategyCommand, c.STRATEGY_COMMAND,
+                                         c.COMMAND_QOS) if self.script else None
         self.create_subscription(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
         self.answered: set[int] = set()
 

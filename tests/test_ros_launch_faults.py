@@ -7,21 +7,27 @@ clear failure, the previous outputs untouched, and no process left behind.
 
 import json
 import os
+import secrets
 import signal
+import subprocess
 from pathlib import Path
 
 import pytest
 from ros_launch_helpers import (
+    Rogue,
     alive,
     children,
     node_pid,
     offline,
+    race_cmd,
     reap,
     recorded_laps,
     start_race,
+    udp_binds,
     wait_until,
 )
 
+from fe_strategy_ros.io import messages as m
 from fe_strategy_ros.io.bag import read_mcap_messages
 
 pytestmark = pytest.mark.ros
@@ -214,3 +220,108 @@ def test_live_bridge_killed_mid_race_leaves_the_earlier_outputs(tmp_path):
     assert "Traceback" not in se
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
     assert "partial recording of this failed run kept in" in se
+
+
+def _forged_command(lap):
+    from fe_strategy_msgs.msg import StrategyCommand
+
+    return StrategyCommand(lap=lap, be_lap_kwh=4.0, thermal_mode=0.0, strategist="aecms")
+
+
+def _forged_state(lap):
+    from fe_strategy_msgs.msg import CarState
+
+    return CarState(lap_completed=5, total_laps=35, race_finished=True, soc=0.9,
+                    command_note="rogue")
+
+
+def _forged_result(lap):
+    from fe_strategy_msgs.msg import RaceResult
+
+    return RaceResult(total_laps=35, race_time_s=1.0, feasible=True)
+
+
+VOLATILE = m.COMMAND_SUB_QOS
+#: (rogue node, topic, its QoS, the forged message, is this message the rogue's?)
+ROGUES = [
+    ("rogue_command", m.STRATEGY_COMMAND, VOLATILE, _forged_command,
+     lambda msg: msg.strategist == "aecms"),
+    ("rogue_state", m.CAR_STATE, m.LATCHED_QOS, _forged_state,  # reaches the strategist
+     lambda msg: msg.race_finished and msg.lap_completed == 5),
+    ("rogue_result", m.RACE_RESULT, VOLATILE, _forged_result, lambda msg: msg.race_time_s == 1.0),
+]
+
+
+def _assert_compromised(root, errors: str, logs) -> None:
+    """Each rogue named; the partial bag holds the forged messages under /untrusted only,
+    and /diagnostics ERROR names each rogue."""
+    assert "race compromised: " in errors
+    for name, topic, *_ in ROGUES:
+        assert f"{root}/{name} published on {root}/{topic}" in errors
+    bag = read_mcap_messages(next(logs.glob("partial_*")))
+    for name, topic, _qos, _make, forged in ROGUES:
+        assert not any(forged(msg) for t, msg, _ in bag if t == f"/{topic}"), name
+        assert any(forged(msg) for t, msg, _ in bag if t == f"/untrusted/{topic}"), name
+    diag = " ".join(s.message for t, msg, _ in bag if t == "/diagnostics" for s in msg.status
+                    if s.level == 2)
+    assert all(f"{root}/{name} on {root}/{topic}" in diag for name, topic, *_ in ROGUES)
+
+
+def test_foreign_publishers_are_dropped_reported_and_compromise_a_timed_race(tmp_path):
+    """A rogue command, state and result published into a running race (from lap 2, for
+    3 s): every node drops them, each is named on the console, in /diagnostics (ERROR) and
+    in the bag (under /untrusted, never among the race's topics); the run exits 1 "race
+    compromised" with no race time and the earlier outputs untouched. Meanwhile every node
+    binds loopback addresses only, and a second run on its root and domain is refused."""
+    root, logs = f"/trust_{secrets.token_hex(3)}", tmp_path / "logs"
+    rec, js = tmp_path / "r.mcap", tmp_path / "r.json"
+    rec.write_bytes(b"previous recording")
+    js.write_text("{}")
+    rogue = Rogue(int(os.environ["ROS_DOMAIN_ID"]), root, [r[:4] for r in ROGUES], 2, 3.0)
+    args = ("--strategist", "baseline", "--t0", T0, "--pacing", "timed", "--time-scale", "300",
+            "--command-timeout", "0.3", "--quiet", "--root", root, "--record", str(rec))
+    proc = start_race(*args, "--json", str(js), "--logs", str(logs))
+    kids = {}
+    try:
+        wait_until(lambda: rogue.lap >= 1 or proc.poll() is not None, 90, "the race to start")
+        assert proc.poll() is None, proc.communicate()
+        kids = children(proc.pid)
+        binds = {pid: udp_binds(pid) for pid in kids}
+        assert sum(map(bool, binds.values())) >= 2, binds  # the racing nodes' sockets
+        assert all(a.startswith("127.0.0.1:") for b in binds.values() for a in b), binds
+        second = subprocess.run(race_cmd(*args), capture_output=True, text=True, timeout=60,
+                                stdin=subprocess.DEVNULL)
+        assert second.returncode == 2, second.stderr
+        assert f"'{root}': a race with this root namespace already runs" in second.stderr
+        so, se = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        wait_until(lambda: not any(alive(p) for p in kids), 20, "every node to exit")
+        reap(kids)
+        rogue.close(gone=("plant_simulator", "strategist", "mcap_recorder"))
+    assert all(rogue.sent.values()), rogue.sent
+    assert proc.returncode == 1, se
+    assert "race time" not in so
+    assert js.read_text() == "{}" and rec.read_bytes() == b"previous recording"
+    _assert_compromised(root, se, logs)
+
+
+def test_foreign_publishers_are_dropped_reported_and_compromise_a_lockstep_race(tmp_path):
+    """The same rogues in a lockstep race (the launcher in-process). Its laps are quicker than
+    a rogue's discovery, so the plant waits for the rogues' car_state reader (3 subscribers,
+    at most 3 s) and they publish from the grid state on, for 3 s."""
+    from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
+
+    root, logs, rec = f"/trust_{secrets.token_hex(3)}", tmp_path / "logs", tmp_path / "r.mcap"
+    rogue = Rogue(int(os.environ["ROS_DOMAIN_ID"]), root, [r[:4] for r in ROGUES], 0, 3.0)
+    try:
+        out = run_race(RaceConfig(
+            strategist="baseline", t0_c=25.0, pacing="lockstep", command_timeout_s=0.3,
+            root=root, record=rec, logs_dir=logs,
+            extra={"plant_simulator": {"min_subscribers": 3, "startup_timeout_s": 3.0}}))
+    finally:
+        rogue.close(gone=("plant_simulator", "strategist", "mcap_recorder"))
+    assert all(rogue.sent.values()), rogue.sent
+    assert out.race is None and not out.ok and not rec.exists()
+    _assert_compromised(root, " ".join(out.errors), logs)

@@ -13,7 +13,11 @@ There is no ``ros2 launch`` in the PyPI wheels, so this module does its job:
 - the recording goes to a temporary file renamed into place only for a finished race; a dead
   or frozen recorder is detected, its file recovered (:func:`io.bag.recover`) and reported;
 - each car's race comes from its plant (the JSON it writes from what it published) and is
-  cross-checked against the recording.
+  cross-checked against the recording;
+- every node takes its race topics only from the nodes started here (:mod:`trust`); a foreign
+  publisher any of them names makes the run fail with "race compromised: ..." (no race is
+  reported, the recording stays in the logs folder as evidence); a second run on the same
+  root namespace and domain is refused before any node starts (:func:`rosenv.claim_root`).
 """
 
 from __future__ import annotations
@@ -50,7 +54,8 @@ from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names o
 )
 from fe_strategy_ros.nodes.lifecycle import child_preexec
 from fe_strategy_ros.nodes.live_server import check_live
-from fe_strategy_ros.nodes.rosenv import race_env, released
+from fe_strategy_ros.nodes.rosenv import claim_root, race_env, released
+from fe_strategy_ros.nodes.trust import scan_log
 
 
 @dataclass
@@ -144,6 +149,26 @@ def _ros_args(ns: str, root: str, params_file: Path) -> list[str]:
     return args + (["-r", f"__ns:={ns}"] if ns else [])
 
 
+def trust_everyone_started(doc: dict) -> dict:
+    """Every node of the run takes its race topics only from the nodes started here
+    (``trusted_nodes``, see :mod:`trust`)."""
+    started = sorted(doc)
+    for name, section in doc.items():
+        if not name.endswith("/foxglove_bridge"):
+            section["ros__parameters"]["trusted_nodes"] = started
+    return doc
+
+
+def compromised(logs: dict) -> list[str]:
+    """``NODE on TOPIC (seen by WHO)`` for every foreign publisher a node of the run named."""
+    seen: dict[tuple[str, str], list[str]] = {}
+    for who, log in logs.items():
+        for key in scan_log(log):
+            seen.setdefault(key, []).append(who)
+    return [f"{node} published on {topic} (seen by {', '.join(who)})"
+            for (node, topic), who in seen.items()]
+
+
 # -- the run --------------------------------------------------------------------------------
 def run_race(cfg: RaceConfig) -> RaceOutcome:
     """Run the graph once (validated first: ConfigError before anything starts)."""
@@ -157,7 +182,8 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
         raise ConfigError(str(exc)) from None
     notes = [*live_notes, *notes]
     with released(claim):
-        return _run(cfg, track, track_file, plans, env, notes)
+        with claim_root(int(env["ROS_DOMAIN_ID"]), cfg.root_ns):
+            return _run(cfg, track, track_file, plans, env, notes)
 
 
 def _run(cfg, track, track_file, plans, env, notes) -> RaceOutcome:
@@ -203,7 +229,7 @@ def _run_in(cfg, track, track_file, plans, env, notes, logs_dir: Path) -> RaceOu
     for path in results.values():
         path.unlink(missing_ok=True)
     params_file = logs_dir / "race_params.yaml"
-    doc = params_document(cfg, plans, track_file, record_tmp, results)
+    doc = trust_everyone_started(params_document(cfg, plans, track_file, record_tmp, results))
     params_file.write_text(yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
     timeout = cfg.timeout_s
     if timeout is None:
@@ -298,6 +324,8 @@ def _wait(procs: dict, timeout: float, out: RaceOutcome) -> None:
             done_at = done_at or time.monotonic()
             if rec.poll() is not None or rec_note or time.monotonic() - done_at > 10.0:
                 return
+            if compromised(out.logs):  # the recorder may wait for a result it dropped
+                return
     out.errors.append(f"race did not finish within {timeout:g} s")
 
 
@@ -319,6 +347,9 @@ def _collect(cfg, plans, procs, results, record_tmp, logs_dir, out: RaceOutcome)
         path = results[plan.car.name]
         if path.is_file():
             out.races[plan.car.name] = json.loads(path.read_text())
+    foreign = compromised(out.logs)
+    if foreign:  # never a race time presented as valid
+        out.errors.append("race compromised: " + "; ".join(foreign))
     # every plant finished its race: report it, even if a strategist died on the way (the
     # fallback drove on; the exit code says so)
     finished = len(out.races) == len(plans) and not out.errors

@@ -19,6 +19,11 @@ SIGINT / SIGTERM: stop, take what DDS has already delivered, write the summary a
 chunk (``chunk_size_bytes: 1``) of the ``*.mcap.part`` file; ``python -m fe_strategy_ros.io.bag
 recover`` restores the file. With ``stop_on_race_result`` it closes and exits by itself after
 the race result and the final CarState are recorded.
+
+Race topics are taken from their peer only (:mod:`fe_strategy_ros.nodes.trust`); once a foreign
+publisher shows up on one, what is not the peer's (and, through a second best-effort volatile
+subscription that matches any writer, what the foreign one sends) is written under
+``/untrusted/<topic>``, so the bag shows what happened without mixing it into the race.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import sys
 import time
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 
@@ -40,10 +45,17 @@ from fe_strategy_ros.io.bag import (
     type_name_of,
 )
 from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.trust import make_guard
 
 #: every recordable topic but /clock (recorded with record_clock)
 DEFAULT_TOPICS = [t for t in c.RECORDABLE if t != c.CLOCK]
 STAMPED = {c.CAR_STATE, c.STRATEGY_COMMAND, c.RACE_RESULT}
+#: bag names of what came while a foreign publisher was on a race topic: /untrusted/<topic>
+UNTRUSTED = "/untrusted"
+#: matches every writer (a transient-local reader does not match a volatile one)
+WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
 
 
 class McapRecorder(Node):
@@ -61,6 +73,12 @@ class McapRecorder(Node):
         self._final_state: set[str] = set()
         self._result_at: dict[str, float] = {}
         self._subs = []
+        self._untrusted: dict[str, set[bytes]] = {}  # bag name -> messages written there
+        self._where: dict[str, tuple] = {}  # resolved topic -> (ns, topic, sub_name)
+        self._watched: set[str] = set()
+        self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS,
+                                              c.DIAGNOSTICS_QOS)
+        self.guard = make_guard(self, self.pub_diag, on_foreign=self._watch)
         plan = self._plan(p)
         for item in plan:
             if item[1] != c.CAR_STATE:
@@ -80,10 +98,44 @@ class McapRecorder(Node):
                          reliability=offered.reliability,
                          durability=offered.durability if offered.durability ==
                          DurabilityPolicy.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE)
-        sub = self.create_subscription(msg_type, sub_name, self._callback(ns, topic, msg_type),
-                                       qos, raw=True)
+        on_message = self._callback(ns, topic, msg_type)
+        if topic == c.DIAGNOSTICS:  # every node's, the foreign ones too
+            sub = self.create_subscription(msg_type, sub_name, on_message, qos, raw=True)
+        else:  # a race topic: its peer's messages; the others to /untrusted/...
+            sub = self.guard.subscribe(msg_type, sub_name, on_message, qos, raw=True,
+                                       with_info=True,
+                                       on_reject=self._untrusted_callback(ns, topic, msg_type))
+            self._where[sub.topic_name] = (ns, topic, msg_type)
         self._subs.append(sub)
         return sub
+
+    def _watch(self, resolved: str) -> None:
+        """A foreign publisher on a race topic: also subscribe with the QoS that matches any
+        writer (best effort, volatile), so its messages reach the bag (``/untrusted/...``)."""
+        if resolved in self._watched or resolved not in self._where:
+            return
+        self._watched.add(resolved)
+        ns, topic, msg_type = self._where[resolved]
+        self.create_subscription(msg_type, resolved,
+                                 self._untrusted_callback(ns, topic, msg_type), WATCH_QOS,
+                                 raw=True)
+
+    def _untrusted_callback(self, ns: str, topic: str, msg_type):
+        def on_untrusted(data: bytes, info) -> None:
+            if self.bag.closed:
+                return
+            sub_name = f"{ns}/{topic.lstrip('/')}" if ns else topic
+            name = UNTRUSTED + self.bag_name(sub_name)
+            seen = self._untrusted.setdefault(name, set())
+            if data in seen or data == self._last.get(f"{ns}/{topic}"):
+                return  # the watch copy of a message already written
+            seen.add(data)
+            if name not in self.bag.channels:
+                self.bag.add_topic(name, type_name_of(msg_type),
+                                   self._offered_qos(self.resolve_topic_name(sub_name), topic))
+            recv_ns = max(time.time_ns(), self.bag.last_ns or 0)  # the bag's log-time order
+            self.bag.write(name, data, recv_ns, int(info.get("source_timestamp") or 0) or recv_ns)
+        return on_untrusted
 
     def _open_gate(self) -> None:
         """Subscribe each namespace's car_state once its strategy_command has a publisher."""

@@ -11,8 +11,8 @@ breaks and flags them), publish the new CarState with the flags and a note. A co
 lap is not applied (logged, flagged FLAG_WRONG_LAP); when the timeout passes without a valid
 command the fallback policy drives the lap (FLAG_FALLBACK). After the last lap: RaceResult (and,
 with ``result_file``, the race JSON written from what was published), then the process exits 0.
-Every timer runs on the steady clock, so ``use_sim_time`` cannot stall the node that publishes
-/clock. See docs/ros_graph.md.
+Timers run on the steady clock (``use_sim_time`` cannot stall the /clock publisher). Commands
+come only from the strategist (:mod:`fe_strategy_ros.nodes.trust`). See docs/ros_graph.md.
 """
 
 from __future__ import annotations
@@ -39,9 +39,10 @@ from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario, ScenarioDistrib
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import write_json
-from fe_strategy_ros.io.messages import race_from_messages
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.common import run_node
+from fe_strategy_ros.nodes.plant_result import race_dict, result_msg
+from fe_strategy_ros.nodes.trust import make_guard
 
 PACINGS = ("lockstep", "timed")
 #: Share of ack_timeout_s waited for live readers while a dead one is matched (docs/ros_graph.md)
@@ -79,8 +80,9 @@ class PlantSimulator(Node):
         self.pub_clock = (self.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
                           if self.pacing == "timed" and p["publish_clock"] else None)
         self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
-        self.create_subscription(StrategyCommand, c.STRATEGY_COMMAND, self.on_command,
-                                 c.COMMAND_SUB_QOS)
+        self.guard = make_guard(self, self.pub_diag)  # commands of its strategist only
+        self.guard.subscribe(StrategyCommand, c.STRATEGY_COMMAND, self.on_command,
+                             c.COMMAND_SUB_QOS)
         self.get_logger().info(
             f"{self.track.name}: {self.track.laps} laps, {self.scenario.label()}, pacing "
             f"{self.pacing}, timeout {p['command_timeout_s']:g} s, fallback "
@@ -333,20 +335,8 @@ class PlantSimulator(Node):
         self.pub_clock.publish(Clock(clock=c.stamp_from_ns(ns)))
 
     def _finish(self) -> None:
-        track, st = self.track, self.state
-        ok, reasons = plant.end_of_race_check(track, st.soc, st.battery_temp_c)
-        msg = RaceResult()
-        msg.header.stamp = self._last_msg.header.stamp
-        msg.header.frame_id = "race"
-        msg.total_laps = self.state.lap
-        msg.race_time_s = float(st.race_time_s[0])
-        msg.weighted_cost_s = float(st.weighted_cost_s[0])
-        msg.feasible = bool(ok[0])
-        msg.infeasible_reason = reasons[0]
-        msg.final_soc = float(st.soc[0])
-        msg.final_battery_temp_c = float(st.battery_temp_c[0])
-        msg.fallback_laps = [int(x) for x in self.fallback_laps]
-        msg.lap_time_s = [float(x) for x in self.lap_times]
+        msg = result_msg(self.track, self.state, self._last_msg.header.stamp,
+                         self.fallback_laps, self.lap_times)
         self.pub_result.publish(msg)
         self.get_logger().info(
             f"race finished: {msg.race_time_s:.3f} s, final SOC {msg.final_soc:.4f}, "
@@ -363,10 +353,8 @@ class PlantSimulator(Node):
         self.finished.set_result(msg)
 
     def race_dict(self) -> dict:
-        """The race as published (the recording's form: io.messages.race_from_messages)."""
-        msgs = [(c.CAR_STATE, m, 0) for m in self.published.values()]
-        msgs += [(c.STRATEGY_COMMAND, m, 0) for m in self.applied_commands.values() if m]
-        return race_from_messages([*msgs, (c.RACE_RESULT, self.result, 0)])
+        """The race as published (:func:`plant_result.race_dict`)."""
+        return race_dict(self.published, self.applied_commands, self.result, self.guard)
 
     def publish_diagnostics(self) -> None:
         """/diagnostics: WARN once a lap was driven on fallback or a command was refused."""

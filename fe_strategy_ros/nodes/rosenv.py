@@ -1,9 +1,16 @@
 """Environment for ROS 2 processes started by this project (no ROS import needed).
 
 The user's ROS environment wins: ``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and
-``ROS_STATIC_PEERS`` are used as given when set. Only when unset:
+``ROS_STATIC_PEERS`` are used as given when set (and valid: :func:`check_user_env` refuses a
+garbage value naming the variable). Only when unset:
 
 - discovery defaults to ``LOCALHOST`` (no multicast off the machine);
+- with no DDS settings of the user's (``ROS_STATIC_PEERS``, a discovery range other than
+  ``LOCALHOST``, ``ROS_LOCALHOST_ONLY``, ``FASTRTPS_DEFAULT_PROFILES_FILE``, ``FASTDDS_*``,
+  another ``RMW_IMPLEMENTATION``), Fast DDS gets the shipped profile
+  ``config/dds/fastdds_loopback.xml``: its transports (UDPv4, shared memory) bound to
+  127.0.0.1 only, not only its discovery (the range is then ``SYSTEM_DEFAULT``: rmw's
+  ``LOCALHOST`` adds a UDP transport on every interface, the profile does loopback itself);
 - the launcher (:func:`race_env`) picks a free domain id and says which.
 
 ``ros_env`` builds the environment for a node subprocess::
@@ -17,12 +24,15 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
+import ipaddress
 import os
 import random
+import re
 import shutil
 import socket
 import sys
 import tempfile
+from pathlib import Path
 
 #: Domain ids handed out here: 1..100 (0 is the ROS default; ids above 101 can collide with
 #: ephemeral ports on Linux).
@@ -34,7 +44,97 @@ _DOMAIN_ID_LIMIT = 232
 #: the ROS variables a user sets to choose the graph's reach
 USER_VARIABLES = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
 
+#: the values ROS 2 (rcl) takes for ROS_AUTOMATIC_DISCOVERY_RANGE
+DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
+#: rmw's limit on one ROS_STATIC_PEERS entry (RMW_DISCOVERY_OPTIONS_STATIC_PEERS_MAX_LENGTH)
+STATIC_PEER_MAX_CHARS = 256
+_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+#: Fast DDS profile variables: any of them set means the user configures DDS
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+LOOPBACK_PROFILE = ("dds", "fastdds_loopback.xml")
+
 _log_dir: str | None = None
+
+
+def check_user_env(environ=None) -> None:
+    """ValueError naming the variable for a ROS_AUTOMATIC_DISCOVERY_RANGE rcl would not take,
+    or a ROS_STATIC_PEERS entry that is neither an IP address nor a host name."""
+    environ = os.environ if environ is None else environ
+    rng = environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")
+    if rng.strip() and rng not in DISCOVERY_RANGES:
+        raise ValueError(f"ROS_AUTOMATIC_DISCOVERY_RANGE = {rng!r}: expected one of "
+                         f"{', '.join(DISCOVERY_RANGES)} (or unset)")
+    peers = environ.get("ROS_STATIC_PEERS", "")
+    if not peers.strip():
+        return
+    for i, peer in enumerate(peers.split(";")):
+        why = _bad_peer(peer.strip())
+        if why:
+            raise ValueError(f"ROS_STATIC_PEERS = {_short(peers)}: entry {i} {_short(peer)} "
+                             f"{why}; expected IP addresses or host names separated by ';'")
+
+
+def _short(text: str, limit: int = 80) -> str:
+    shown = text if len(text) <= limit else text[:limit] + "..."
+    return ascii(shown)
+
+
+def _bad_peer(peer: str) -> str:
+    if not peer:
+        return "is empty"
+    if len(peer) >= STATIC_PEER_MAX_CHARS:
+        return f"is {len(peer)} characters (at most {STATIC_PEER_MAX_CHARS - 1})"
+    try:
+        ipaddress.ip_address(peer)
+        return ""
+    except ValueError:
+        pass
+    labels = peer.rstrip(".").split(".")
+    if len(peer) > 253 or not all(_HOST_LABEL.match(x) for x in labels) or \
+            labels[-1].isdigit():
+        return "is not an IP address or a host name"
+    return ""
+
+
+def wants_own_dds(environ) -> str:
+    """The first user DDS setting in ``environ`` (then the loopback profile is not applied)."""
+    for name in PROFILE_VARIABLES:
+        if environ.get(name, "").strip():
+            return name
+    for name in environ:
+        if name.startswith("FASTDDS_") and environ[name].strip():
+            return name
+    if environ.get("ROS_STATIC_PEERS", "").strip():
+        return "ROS_STATIC_PEERS"
+    if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST").strip() not in \
+            ("LOCALHOST", ""):
+        return "ROS_AUTOMATIC_DISCOVERY_RANGE"
+    if environ.get("ROS_LOCALHOST_ONLY", "").strip():
+        return "ROS_LOCALHOST_ONLY"
+    rmw = environ.get("RMW_IMPLEMENTATION", "").strip()
+    if rmw and rmw != "rmw_fastrtps_cpp":
+        return "RMW_IMPLEMENTATION"
+    return ""
+
+
+def loopback_profile() -> Path:
+    from fe_strategy_ros.core import resources
+
+    return resources.config_path(*LOOPBACK_PROFILE)
+
+
+def default_loopback_transports(environ) -> str | None:
+    """Point Fast DDS at the loopback profile unless the user configures DDS; a note if so."""
+    if wants_own_dds(environ):
+        return None
+    profile = loopback_profile()
+    if not profile.is_file():
+        return None
+    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    # rmw's LOCALHOST range adds a transport of its own on every interface: leave discovery
+    # to the profile (unicast to 127.0.0.1, which LOCALHOST peers answer too)
+    environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    return f"no DDS settings: transports and discovery on loopback only ({profile.name})"
 
 
 def fresh_domain_id(rng: random.Random | None = None) -> int:
@@ -142,12 +242,14 @@ def ros_env(domain_id: int | None = None, base: dict[str, str] | None = None) ->
     Raises ``ValueError`` for a domain id outside ``0..232``.
     """
     env = dict(os.environ if base is None else base)
+    check_user_env(env)
     if domain_id is None:
         raw = env.get("ROS_DOMAIN_ID", "").strip()
         domain_id = parse_domain_id(raw) if raw else pid_domain_id()
     domain_id = parse_domain_id(domain_id)
     if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip():
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    default_loopback_transports(env)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     if not env.get("ROS_LOG_DIR"):
         env["ROS_LOG_DIR"] = _default_log_dir()
@@ -164,6 +266,7 @@ def race_env(domain_id: int | None = None, base: dict[str, str] | None = None):
     ``notes`` says which. Likewise for the discovery range.
     """
     base = dict(os.environ if base is None else base)
+    check_user_env(base)
     notes, claim = [], None
     if domain_id is None and not base.get("ROS_DOMAIN_ID", "").strip():
         claim = claim_free_domain()
@@ -171,7 +274,39 @@ def race_env(domain_id: int | None = None, base: dict[str, str] | None = None):
         notes.append(f"ROS_DOMAIN_ID unset: using free domain {domain_id}")
     if not base.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip():
         notes.append("ROS_AUTOMATIC_DISCOVERY_RANGE unset: using LOCALHOST")
-    return ros_env(domain_id, base), claim, notes
+    env = ros_env(domain_id, base)
+    if env.get("FASTRTPS_DEFAULT_PROFILES_FILE") != base.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        notes.append("no DDS settings of yours: Fast DDS transports on loopback only")
+    return env, claim, notes
+
+
+@contextlib.contextmanager
+def claim_root(domain_id: int, root: str):
+    """Hold ``root`` on ``domain_id`` for this run (an ``flock``); a second run asking for
+    the same root namespace on the same domain is refused (ConfigError, exit 2)."""
+    from fe_strategy_ros.core.validation import ConfigError
+
+    folder = os.path.join(tempfile.gettempdir(), "fe_strategy_ros_domains")
+    os.makedirs(folder, exist_ok=True)
+    tag = re.sub(r"[^A-Za-z0-9_]", "_", root.strip("/")) or "_global"
+    fh = open(os.path.join(folder, f"{domain_id}.root.{tag}.lock"), "a+")  # noqa: SIM115
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise ConfigError(f"--root/--namespace = {root or '/'!r}: a race with this root "
+                          f"namespace already runs on ROS domain {domain_id} ({holder}); "
+                          f"give another --root, or wait for it to finish") from None
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}")
+        fh.flush()
+        yield
+    finally:
+        fh.close()
 
 
 def default_loopback(environ=None) -> str | None:
@@ -179,11 +314,13 @@ def default_loopback(environ=None) -> str | None:
     (and the deprecated ``ROS_LOCALHOST_ONLY`` too), use ``LOCALHOST``. A value the user set is
     kept. Returns a note when the default was applied."""
     environ = os.environ if environ is None else environ
+    transports = default_loopback_transports(environ)  # before the range is set here
     if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip() or \
             environ.get("ROS_LOCALHOST_ONLY", "").strip():
-        return None
+        return transports
     environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return "ROS_AUTOMATIC_DISCOVERY_RANGE unset: using LOCALHOST"
+    return "ROS_AUTOMATIC_DISCOVERY_RANGE unset: using LOCALHOST" + \
+        (f"; {transports}" if transports else "")
 
 
 @contextlib.contextmanager

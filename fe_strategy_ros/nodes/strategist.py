@@ -3,9 +3,10 @@
 Subscribes ``car_state`` (latched), publishes ``strategy_command`` for lap ``lap_completed + 1``
 with ``decision_time_s`` measured from the CarState callback to the publish call, and
 ``/diagnostics`` (last lap decided, decision time last / max, commands held back, states from
-another track). Everything the
-strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`): no hidden race
-history, so a restarted strategist takes over from the next lap. Finished races are ignored.
+another track; foreign publishers of car_state, see :mod:`~fe_strategy_ros.nodes.trust`).
+Everything the strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`):
+no hidden race history, so a restarted strategist takes over from the next lap. Finished races
+are ignored.
 
 A strategist's options are declared once, with its builder (strategies/options.py); this node
 turns each into a ROS parameter. A node for one strategist is a subclass setting ``STRATEGY``
@@ -30,6 +31,7 @@ from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
+from fe_strategy_ros.nodes.trust import make_guard
 from fe_strategy_ros.strategies import registry
 
 #: option kind -> ROS parameter type when the option has no default
@@ -82,7 +84,8 @@ class StrategistNode(Node):
         self.wrong_track_states = 0
         self.pub = self.create_publisher(StrategyCommand, c.STRATEGY_COMMAND, c.COMMAND_QOS)
         self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
-        self.create_subscription(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
+        self.guard = make_guard(self, self.pub_diag)  # states of its plant only
+        self.guard.subscribe(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
         # Wall-clock timers: with use_sim_time the sim clock stands still between laps.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.005, self._flush_pending, clock=steady)

@@ -1,0 +1,36 @@
+"""The plant's end of race: its RaceResult message and the race JSON it writes, which names
+the foreign publishers its guard saw (:mod:`fe_strategy_ros.nodes.trust`)."""
+
+from __future__ import annotations
+
+from fe_strategy_msgs.msg import RaceResult
+
+from fe_strategy_ros.core import plant
+from fe_strategy_ros.io.messages import CAR_STATE, RACE_RESULT, STRATEGY_COMMAND, race_from_messages
+
+
+def result_msg(track, state, stamp, fallback_laps, lap_times) -> RaceResult:
+    """RaceResult of the finished race ``state`` (batch of one)."""
+    ok, reasons = plant.end_of_race_check(track, state.soc, state.battery_temp_c)
+    msg = RaceResult()
+    msg.header.stamp = stamp
+    msg.header.frame_id = "race"
+    msg.total_laps = state.lap
+    msg.race_time_s = float(state.race_time_s[0])
+    msg.weighted_cost_s = float(state.weighted_cost_s[0])
+    msg.feasible = bool(ok[0])
+    msg.infeasible_reason = reasons[0]
+    msg.final_soc = float(state.soc[0])
+    msg.final_battery_temp_c = float(state.battery_temp_c[0])
+    msg.fallback_laps = [int(x) for x in fallback_laps]
+    msg.lap_time_s = [float(x) for x in lap_times]
+    return msg
+
+
+def race_dict(published: dict, applied: dict, result, guard) -> dict:
+    """The race as published (the recording's form: io.messages.race_from_messages), plus
+    ``foreign_publishers``: ``NODE on TOPIC`` of every foreign publisher the plant saw."""
+    msgs = [(CAR_STATE, m, 0) for m in published.values()]
+    msgs += [(STRATEGY_COMMAND, m, 0) for m in applied.values() if m]
+    race = race_from_messages([*msgs, (RACE_RESULT, result, 0)])
+    return {**race, "foreign_publishers": guard.report()}
