@@ -289,7 +289,8 @@ def claim_root(domain_id: int, root: str):
     folder = os.path.join(tempfile.gettempdir(), "fe_strategy_ros_domains")
     os.makedirs(folder, exist_ok=True)
     tag = re.sub(r"[^A-Za-z0-9_]", "_", root.strip("/")) or "_global"
-    fh = open(os.path.join(folder, f"{domain_id}.root.{tag}.lock"), "a+")  # noqa: SIM115
+    path = os.path.join(folder, f"{domain_id}.root.{tag}.lock")
+    fh = open(path, "a+")  # noqa: SIM115 (held while racing)
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -305,8 +306,12 @@ def claim_root(domain_id: int, root: str):
         fh.write(f"pid {os.getpid()}")
         fh.flush()
         yield
-    finally:
+    finally:  # removed while still held, and the folder if it is empty: nothing left behind
+        with contextlib.suppress(OSError):
+            os.unlink(path)
         fh.close()
+        with contextlib.suppress(OSError):
+            os.rmdir(folder)
 
 
 def default_loopback(environ=None) -> str | None:
