@@ -12,7 +12,9 @@ runs its own plant and strategist under its own namespace, one recorder writes t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from fe_strategy_ros.cli.args import (
     DEFAULT_TRACK,
@@ -23,11 +25,12 @@ from fe_strategy_ros.cli.args import (
     summary_line,
     track_with_regulations,
 )
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.regulations import RuleEvent
 from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io.bag import check_bag_target
+from fe_strategy_ros.io.bag import check_bag_target, is_bag_dir
 from fe_strategy_ros.io.files import check_writable, staged_pair, write_json
 from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
@@ -68,6 +71,7 @@ def parse_car(text: str) -> dict:
 
 
 def register(sub) -> None:
+    plant = resources.node_defaults("plant_simulator")  # the package's params file
     p = sub.add_parser(
         "race", help="run a race through the ROS 2 graph (plant, strategist, recorder)",
         description="Start plant_simulator and a strategist per car and one mcap_recorder as "
@@ -80,7 +84,8 @@ def register(sub) -> None:
                    help="track YAML, or a name in config/tracks/")
     add_regulations_arg(p)
     p.add_argument("--t0", type=float, default=None, metavar="C",
-                   help="initial battery temperature T0 [C] (default: params file, 30)")
+                   help="initial battery temperature T0 [C] (default: params file, "
+                        f"{plant['t0_c']:g})")
     p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
                    help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
     p.add_argument("--random-sc", action="store_true",
@@ -94,7 +99,8 @@ def register(sub) -> None:
                    help="lockstep: next lap as soon as the command arrives; timed: laps take "
                         "lap_time / time_scale wall seconds and /clock is published")
     p.add_argument("--time-scale", type=float, default=None,
-                   help="timed pacing: sim seconds per wall second (default: params file, 50)")
+                   help="timed pacing: sim seconds per wall second (default: params file, "
+                        f"{plant['time_scale']:g})")
     p.add_argument("--strategist", default="aecms",
                    help="registered strategist (" + ", ".join(registry.names()) + ")")
     p.add_argument("--params", default=None, metavar="YAML",
@@ -206,6 +212,10 @@ def config_from_args(args) -> RaceConfig:
               "wait_for_client_s": float(args.live_wait)} if args.live else None)
 
 
+#: Longest --record name: ``.<name>.<race id>.part`` and ``<name>_0.mcap.part`` must fit NAME_MAX.
+RECORD_NAME_MAX = 200
+
+
 def table_warnings(args) -> list[str]:
     """The console warning for A-ECMS tables (--params) of another race format than the race's
     (the strategist node says it too, but only in its log)."""
@@ -222,6 +232,12 @@ def table_warnings(args) -> list[str]:
 
 
 def run(args) -> int:
+    check_writable(args.record, "--record", folder=is_bag_dir(args.record))  # name, device
+    name = Path(args.record).name
+    if len(os.fsencode(name)) > RECORD_NAME_MAX:  # the recorder's temporary names add to it
+        raise ConfigError(f"--record = {name[:40]!r}...: a name of {len(os.fsencode(name))} "
+                          f"bytes, expected at most {RECORD_NAME_MAX} (the recorder's "
+                          f"temporary files add to it)")
     check_bag_target(args.record)  # refuse a bad bag folder before starting any node
     cfg = config_from_args(args)
     if args.json:
