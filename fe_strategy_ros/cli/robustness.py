@@ -35,8 +35,10 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int_arg(0), default=0,
                    help="seed of the races and of every car's draws")
     p.add_argument("--cars", default="exact,typical", metavar="A,B,...",
-                   help="car profiles (names in config/cars/ or YAML paths); 'exact' first "
-                        "gives each strategist's loss against the exact car")
+                   help="car cases: profiles (names in config/cars/ or YAML paths), each with "
+                        "optional overrides joined by '+' (exact+energy_bias=0.01: the model "
+                        "but 1 %% more energy); 'exact' gives each strategist's loss against "
+                        "the model's car")
     p.add_argument("--car-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of every non-exact profile, e.g. sigma_e=0.02")
     p.add_argument("--strategists", default="aecms,dp_policy,sdp,baseline",
@@ -68,8 +70,10 @@ def run(args) -> int:
         raise ConfigError(f"--cars = {args.cars!r}: expected distinct comma-separated profiles")
     cars = {}
     for c in labels:
-        prof = load_profile(c, None if c == "exact" else args.car_set, track=track.name)
-        cars[prof.name if Path(c).suffix else c] = prof
+        name, *own = c.split("+")
+        prof = load_profile(name, own + ([] if c == "exact" else args.car_set),
+                            track=track.name)
+        cars[c] = prof
     names, opts = strategist_options(args.strategists, args.set, None, track)
     for name in names:
         policy_cost_guard(name, opts.get(name, {}), track, args.force)

@@ -94,6 +94,11 @@ STATE_SERIES = tuple(s for s in SERIES if s.per == STATE)
 NOT_IN_DICT = ("deduction_kwh",)
 
 
+def state_msg_fields() -> dict[str, str]:
+    """CarState field -> PlantState field, for every state series a message carries."""
+    return {s.msg: s.source[1] for s in STATE_SERIES if s.msg is not None}
+
+
 def log_state(log: dict[str, np.ndarray], k: int, truth, reported) -> None:
     """Fill index ``k`` of every state series from the true and the reported PlantState."""
     for s in STATE_SERIES:

@@ -96,8 +96,8 @@ def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: boo
     msg.laps_remaining = max(total - int(state.lap), 0)
     msg.energy_deducted_kwh = float(energy_deducted_kwh)
     msg.regulations = track.regulations.name
-    msg.soc = float(state.soc[0])
-    msg.battery_temp_c = float(state.battery_temp_c[0])
+    for field, attr in record.state_msg_fields().items():  # soc, battery_temp_c, ... (record)
+        setattr(msg, field, float(getattr(state, attr)[0]))
     msg.battery_temp_start_c = float(state.battery_temp_start_c[0])
     msg.safety_car_next_lap = bool(sc_next)
     msg.safety_car_last_lap = bool(sc_last)
@@ -135,13 +135,15 @@ def msg_to_observation(track: Track, msg: CarState) -> Observation:
     ``weighted_cost_s`` is not in the message and is set to the race time (no strategy reads it).
     """
     f = np.array
-    state = PlantState(
-        lap=int(msg.lap_completed), soc=f([msg.soc]), battery_temp_c=f([msg.battery_temp_c]),
+    declared = {attr: f([getattr(msg, field)]) for field, attr in
+                record.state_msg_fields().items()}  # soc, battery_temp_c, ... (record)
+    fixed = dict(
         battery_temp_start_c=f([msg.battery_temp_start_c]),
         am_phase=f([am_phase_from_msg(track, msg.am_attack_laps_left)], dtype=np.int64),
         am_used=f([msg.am_activations_used], dtype=np.int64),
         am_last=f([msg.am_state], dtype=np.int64), race_time_s=f([msg.race_time_s]),
         weighted_cost_s=f([msg.race_time_s]), energy_used_kwh=f([msg.energy_used_kwh]))
+    state = PlantState(lap=int(msg.lap_completed), **{**fixed, **declared})
     return Observation(lap=int(msg.lap_completed) + 1, total_laps=int(msg.total_laps),
                        state=state, sc_now=f([bool(msg.safety_car_next_lap)]))
 
@@ -242,6 +244,13 @@ def _disturbed(race: dict) -> bool:
             != race["battery_temp_c"])
 
 
+def truth_series(race: dict, k: int) -> dict:
+    """State ``k`` of every true state series of the record the race dict has, as PlantState
+    fields (a declared series whose source is a PlantState field needs no other edit here)."""
+    return {s.source[1]: np.asarray(race[s.name][k:k + 1], dtype=s.np_dtype)
+            for s in record.STATE_SERIES if s.source[0] == "truth" and s.name in race}
+
+
 def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)].
 
@@ -268,9 +277,12 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
         if k:
             phase, used = attack.transition(track.attack, state.am_phase, state.am_used,
                                             am[k - 1:k], sc[k - 1:k])
-            state = plant.PlantState(k, soc[k:k + 1], temp[k:k + 1], temp[:1], phase, used,
-                                     am[k - 1:k], times[k:k + 1], times[k:k + 1],
-                                     (soc[:1] - soc[k:k + 1]) * track.battery_kwh)
+            fixed = dict(soc=soc[k:k + 1], battery_temp_c=temp[k:k + 1],
+                         battery_temp_start_c=temp[:1], am_phase=phase, am_used=used,
+                         am_last=am[k - 1:k], race_time_s=times[k:k + 1],
+                         weighted_cost_s=times[k:k + 1],
+                         energy_used_kwh=(soc[:1] - soc[k:k + 1]) * track.battery_kwh)
+            state = plant.PlantState(lap=k, **{**truth_series(race, k), **fixed})
         seen = replace(state, soc=soc_rep[k:k + 1], battery_temp_c=temp_rep[k:k + 1],
                        energy_used_kwh=state.energy_used_kwh
                        - (soc_rep[k:k + 1] - soc[k:k + 1]) * track.battery_kwh)

@@ -1,0 +1,56 @@
+"""The robustness study: every race has its own car whatever the backend, the bound finishes
+what can be finished and no strategist beats it, unfinished races are counted."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fe_strategy_ros.core import car as C
+from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.studies.backend import LocalBackend
+from fe_strategy_ros.studies.robustness import run_robustness
+
+TRACK = load_track("marrakesh")
+GRID = "5,50,5,3"
+
+
+@pytest.fixture(scope="module")
+def cars():
+    return {"exact": C.load_profile("exact"),
+            "plus3": C.load_profile("exact", ["energy_bias=0.03"]),
+            "typical": C.load_profile("typical")}
+
+
+def test_report_counts_every_finishable_race_and_nobody_beats_the_bound(cars):
+    rep = run_robustness(TRACK, 6, 4, cars, ["baseline", "sdp"], grid=GRID, workers=1)
+    for label, res in rep["results"].items():
+        for name, r in res["strategists"].items():
+            assert r["finishable"] == res["finishable"]
+            assert r["finished"] + r["unfinished"] == r["finishable"], (label, name)
+            assert r["unfinished"] >= r["unfinished_energy"]
+            if r["finished"]:
+                assert r["mean_gap_pct"] >= -1e-6, (label, name)  # the bound is a bound
+    # a car drawing 3 % more every lap: the model-trusting baseline would run flat; learning, not
+    assert rep["results"]["plus3"]["strategists"]["baseline"]["unfinished"] == 0
+    assert "loss_vs_exact_pct" in rep["results"]["typical"]["strategists"]["sdp"]
+
+
+def test_same_seed_same_report_on_one_or_two_workers(cars):
+    one = {"exact": cars["exact"], "typical": cars["typical"]}
+    a = run_robustness(TRACK, 4, 9, one, ["baseline"], grid=GRID, workers=1)
+    with LocalBackend(2) as backend:
+        b = run_robustness(TRACK, 4, 9, one, ["baseline"], grid=GRID, backend=backend)
+    assert json.dumps(a["results"], sort_keys=True) == json.dumps(b["results"], sort_keys=True)
+
+
+def test_cli_refuses_a_bad_car_before_any_work(tmp_path):
+    for bad, field in (("exact+sigma_e=-1", "sigma_e = -1.0"), ("nope", "car = 'nope'"),
+                       ("exact+energy_bias=0.3", "energy_bias = 0.3")):
+        proc = subprocess.run(
+            [sys.executable, "-m", "fe_strategy_ros.cli.main", "robustness", "--cars", bad,
+             "--n", "2", "--out", str(tmp_path / "o")], capture_output=True, text=True,
+            timeout=60)
+        assert proc.returncode == 2 and field in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
