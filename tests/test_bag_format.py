@@ -30,7 +30,7 @@ from fe_strategy_ros.io.bag import (
     write_race_mcap,
 )
 from fe_strategy_ros.io.bag_format import dump_yaml, interface_file, schema_text, type_hash
-from fe_strategy_ros.io.messages import race_to_messages
+from fe_strategy_ros.io.race_messages import race_to_messages
 from fe_strategy_ros.nodes.common import RECORDABLE
 
 pytestmark = pytest.mark.ros

@@ -35,7 +35,8 @@ def test_every_declared_series_is_in_the_log_and_the_race_dict():
 
 def test_recorded_series_round_trip_through_the_graphs_messages():
     pytest.importorskip("fe_strategy_msgs")
-    from fe_strategy_ros.io.messages import GROUND_TRUTH, race_from_messages, race_to_messages
+    from fe_strategy_ros.io.messages import GROUND_TRUTH
+    from fe_strategy_ros.io.race_messages import race_from_messages, race_to_messages
 
     car = C.draw(C.load_profile("typical"), [4], TRACK.laps, 2)
     race = _race(car).race(0)
@@ -53,7 +54,7 @@ def test_a_new_series_follows_from_its_declaration(monkeypatch):
     """One declared line for a quantity the plant state already has (the reported T0): logged,
     in the race dict, sent in CarState and read back from a recording with no other edit."""
     pytest.importorskip("fe_strategy_msgs")
-    from fe_strategy_ros.io import messages
+    from fe_strategy_ros.io import race_messages
 
     extra = record.Series("t0_reported_c", "C", record.STATE, "float", "battery_temp_start_c",
                           "T0 as the car reports it", ("reported", "battery_temp_start_c"))
@@ -64,8 +65,8 @@ def test_a_new_series_follows_from_its_declaration(monkeypatch):
     monkeypatch.setattr(record, "RECORDED", tuple(s for s in series if s.msg))
     race = _race().race(0)
     assert race["t0_reported_c"] == [26.0] * (race["laps_run"] + 1)
-    msgs = messages.race_to_messages(TRACK, race, "baseline", 0)
-    back = messages.race_from_messages([("/" + t, m, s) for t, m, s in msgs])
+    msgs = race_messages.race_to_messages(TRACK, race, "baseline", 0)
+    back = race_messages.race_from_messages([("/" + t, m, s) for t, m, s in msgs])
     assert back["t0_reported_c"] == race["t0_reported_c"]
 
 

@@ -173,7 +173,8 @@ def test_cli_dp_under_s6_and_with_fcy_writes_its_set_and_bag(tmp_path):
 
 
 def test_car_state_carries_laps_remaining_and_energy_deducted(track):
-    from fe_strategy_ros.io.messages import CAR_STATE, race_to_messages
+    from fe_strategy_ros.io.messages import CAR_STATE
+    from fe_strategy_ros.io.race_messages import race_to_messages
 
     t6 = track.with_changes(regulations=preset("s6"))
     race = run(t6, "s6", [Scenario(30.0, ((10, 3),))]).race(0)
@@ -213,7 +214,7 @@ def test_study_counts_lap_down_and_violations(track):
 
 
 def test_race_json_rebuilt_from_messages_reports_laps_and_deductions(track):
-    from fe_strategy_ros.io.messages import race_from_messages, race_to_messages
+    from fe_strategy_ros.io.race_messages import race_from_messages, race_to_messages
 
     t6 = track.with_changes(regulations=preset("s6"))
     race = run(t6, "s6", [Scenario(30.0, ((10, 3),))]).race(0)

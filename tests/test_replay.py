@@ -10,7 +10,7 @@ from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track, track_fingerprint
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io import messages
+from fe_strategy_ros.io import messages, race_messages
 from fe_strategy_ros.io.bag import (
     BagWriter,
     qos_yaml,
@@ -91,7 +91,7 @@ def _car_state_only_bag(path, race):
     bag = BagWriter(path)
     msg_type, qos = messages.GRAPH_TOPICS[messages.CAR_STATE]
     bag.add_topic("/car_state", type_name_of(msg_type), qos_yaml([qos]))
-    for topic, msg, stamp in messages.race_to_messages(TRACK, race, "elsewhere", 10**18):
+    for topic, msg, stamp in race_messages.race_to_messages(TRACK, race, "elsewhere", 10**18):
         if topic == messages.CAR_STATE:
             bag.write("/car_state", serialize_message(msg), stamp, stamp)
     bag.close()

@@ -20,7 +20,7 @@ from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.io import bag as bagio
-from fe_strategy_ros.io import messages
+from fe_strategy_ros.io import messages, race_messages
 from fe_strategy_ros.io.bag import BagWriter, qos_yaml, type_name_of, write_race_mcap
 from fe_strategy_ros.strategies import registry
 
@@ -50,7 +50,7 @@ def write_bag(path: Path, race: dict, cars=("",), strategist="aecms", edit=None,
     for car in cars:
         prefix = f"/fe_1/{car}/" if car else "/"
         items += [(prefix + t, m, s) for t, m, s in
-                  messages.race_to_messages(TRACK, race, strategist, 10**18)]
+                  race_messages.race_to_messages(TRACK, race, strategist, 10**18)]
     if edit is not None:
         items = edit(items)
     for topic, msg, stamp in sorted(items, key=lambda x: x[2]):  # bags are in log-time order

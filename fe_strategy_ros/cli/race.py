@@ -92,9 +92,6 @@ def register(sub) -> None:
                    help="draw the SC periods from the random scenario model (--seed)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of --random-sc and of the real car's draws (--car PROFILE)")
-    p.add_argument("--car-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one field of the car profile, repeatable, e.g. "
-                        "energy_bias=0.02")
     p.add_argument("--pacing", choices=("lockstep", "timed"), default="lockstep",
                    help="lockstep: next lap as soon as the command arrives; timed: laps take "
                         "lap_time / time_scale wall seconds and /clock is published")
@@ -135,6 +132,9 @@ def register(sub) -> None:
 
 
 def add_team_args(p) -> None:
+    p.add_argument("--car-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one field of the car profile (--car PROFILE), repeatable, "
+                        "e.g. energy_bias=0.02")
     """--namespace, --cars, --car, --root."""
     p.add_argument("--namespace", default="", metavar="NS",
                    help="the car's namespace (its topics: <root>/NS/car_state, ...)")

@@ -34,7 +34,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.io import messages
+from fe_strategy_ros.io import messages, race_messages
 from fe_strategy_ros.io.bag_format import (
     SEPARATOR,
     bag_metadata,
@@ -263,7 +263,8 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
     bag.add_metadata(RACE_METADATA, track_metadata(track_file) if track_file is not None else
                      {"track_name": track.name, "track_yaml": track_yaml(track)})
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
-    ordered = sorted(c.race_to_messages(track, race, strategist, t0), key=lambda m: m[2])
+    ordered = sorted(race_messages.race_to_messages(track, race, strategist, t0),
+                     key=lambda m: m[2])
     sent = {topic for topic, _m, _s in ordered}
     for topic, (msg_type, qos) in c.GRAPH_TOPICS.items():  # the truth only of a real car
         if topic != c.CLOCK and (topic != c.GROUND_TRUTH or topic in sent):
@@ -292,7 +293,7 @@ def read_mcap_messages(path: str | Path) -> list[tuple[str, object, int]]:
 
 def race_from_mcap(path: str | Path) -> dict:
     """The race dict of a recording (``fe-strategy race`` output or ``write_race_mcap``)."""
-    return messages.race_from_messages(read_mcap_messages(path))
+    return race_messages.race_from_messages(read_mcap_messages(path))
 
 
 def _read_records(path: Path) -> tuple[dict, dict, list, list, str]:

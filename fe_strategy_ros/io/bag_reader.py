@@ -31,7 +31,7 @@ from fe_strategy_ros.core.validation import (
     printable,
     read_regular,
 )
-from fe_strategy_ros.io import messages
+from fe_strategy_ros.io import messages, race_messages
 from fe_strategy_ros.io.bag_format import type_name_of
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -264,7 +264,7 @@ def read_recording(path: str | Path, car: str | None = None, field: str = "bag")
     mine = select_car(raw, car, p, field)
     check_unique(mine, p, field)
     try:
-        race = messages.race_from_messages([(t, m, lt) for t, _s, _d, m, lt in mine],
+        race = race_messages.race_from_messages([(t, m, lt) for t, _s, _d, m, lt in mine],
                                            require_result=False)
     except (ValueError, AttributeError, TypeError) as exc:
         raise ConfigError(f"{field} = {_show(p)}: {printable(exc, 300)}") from None

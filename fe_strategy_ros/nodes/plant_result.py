@@ -11,8 +11,8 @@ from fe_strategy_ros.io.messages import (
     GROUND_TRUTH,
     RACE_RESULT,
     STRATEGY_COMMAND,
-    race_from_messages,
 )
+from fe_strategy_ros.io.race_messages import race_from_messages
 
 
 def result_msg(track, state, stamp, fallback_laps, lap_times) -> RaceResult:
@@ -34,9 +34,9 @@ def result_msg(track, state, stamp, fallback_laps, lap_times) -> RaceResult:
 
 
 def race_dict(published: dict, applied: dict, result, guard, truths: dict | None = None) -> dict:
-    """The race as published (the recording's form: io.messages.race_from_messages; ``truths``:
-    the real car's truth, lap by lap), plus ``foreign_publishers``: ``NODE on TOPIC`` of every
-    foreign publisher the plant saw."""
+    """The race as published (the recording's form: io.race_messages.race_from_messages;
+    ``truths``: the real car's truth, lap by lap), plus ``foreign_publishers``: ``NODE on
+    TOPIC`` of every foreign publisher the plant saw."""
     msgs = [(CAR_STATE, m, 0) for m in published.values()]
     msgs += [(GROUND_TRUTH, m, 0) for m in (truths or {}).values()]
     msgs += [(STRATEGY_COMMAND, m, 0) for m in applied.values() if m]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fe_strategy_ros.core import record
 from fe_strategy_ros.io.bag import read_mcap_messages, recover
-from fe_strategy_ros.io.messages import race_from_messages
+from fe_strategy_ros.io.race_messages import race_from_messages
 
 
 @dataclass
