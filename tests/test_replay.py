@@ -212,3 +212,22 @@ def test_recorded_rules_refused_naming_the_field(tmp_path, capsys):
         assert field in err and "Traceback" not in err, err
         assert (out / "replay.json").read_text() == "earlier good replay\n"
         assert sorted(p.name for p in out.iterdir()) == ["replay.json"]
+
+
+def test_a_real_cars_recording_replays_on_the_same_car(tmp_path):
+    """The bag names the car (profile and seed): the replay races that car again, so the same
+    strategist reproduces the race, and the bound is that car's ex-post bound."""
+    from fe_strategy_ros.core import car as car_model
+
+    real = car_model.draw(car_model.load_profile("typical"), [0], TRACK.laps, 3)
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK), car=real).race(0)
+    path = tmp_path / "real.mcap"
+    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
+                    car={"car_profile": "typical", "car_seed": 3})
+    rep = _report(tmp_path / "same", path, "--strategist", "aecms", "--grid", "5,50,5,3")
+    assert rep["time_won_s"] == 0.0
+    plain = tmp_path / "plain.mcap"  # the same race, its car not named: replayed on the model
+    write_race_mcap(plain, TRACK, race, strategist="aecms", track_file="marrakesh")
+    model = _report(tmp_path / "model", plain, "--strategist", "aecms", "--grid", "5,50,5,3")
+    assert model["time_won_s"] != 0.0

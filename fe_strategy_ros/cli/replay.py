@@ -90,8 +90,9 @@ def run(args) -> int:
         raise ConfigError(f"--graph: the recording ran under {regs.name}, the track file "
                           f"under {track.regulations.name}; the graph runs the track file's "
                           f"rules: pass a track file with the race's regulations (--track)")
-    replayed = study.replay_offline(track, scen, args.strategist, opts, regs)
-    dp = study.bound(track, scen, args.grid, regs)
+    car = study.recorded_car(track, meta, regs)  # the recorded real car, raced again
+    replayed = study.replay_offline(track, scen, args.strategist, opts, regs, car)
+    dp = study.bound(track, scen, args.grid, regs, car)
     out.mkdir(parents=True, exist_ok=True)
     report = study.compare(track, scen, recorded, replayed, dp)
     report["bag"] = str(args.bag)

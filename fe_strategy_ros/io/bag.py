@@ -244,14 +244,16 @@ def track_from_bag(path: str | Path, meta: dict[str, str] | None = None):
 
 
 def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
-                    start_time_ns: int | None = None, track_file: str | Path | None = None) -> int:
+                    start_time_ns: int | None = None, track_file: str | Path | None = None,
+                    car: dict | None = None) -> int:
     """Write a race (the per-lap dict of ``RaceLog.race(i)``) as the live graph records it.
 
     Same topics, types and QoS metadata as ``fe-strategy race``: ``car_state`` (the grid state,
     then one per lap), ``safety_car`` (one per CarState), ``strategy_command`` (one per lap) and
     ``race_result``. Times are ``start_time_ns`` (default: now) + race time. The track is
     recorded (RACE_METADATA: ``track_file``'s text, else the track written out as YAML). Returns
-    the number of messages written.
+    the number of messages written. ``car``: the real car (``car_profile``, ``car_seed``) the
+    recorder would record beside the track, for replays.
     """
     from rclpy.serialization import serialize_message
 
@@ -260,8 +262,9 @@ def write_race_mcap(path: str | Path, track, race: dict, strategist: str,
     c = messages
 
     bag = BagWriter(path)
-    bag.add_metadata(RACE_METADATA, track_metadata(track_file) if track_file is not None else
-                     {"track_name": track.name, "track_yaml": track_yaml(track)})
+    meta = track_metadata(track_file) if track_file is not None else \
+        {"track_name": track.name, "track_yaml": track_yaml(track)}
+    bag.add_metadata(RACE_METADATA, {**meta, **{k: str(v) for k, v in (car or {}).items()}})
     t0 = time.time_ns() if start_time_ns is None else int(start_time_ns)
     ordered = sorted(race_messages.race_to_messages(track, race, strategist, t0),
                      key=lambda m: m[2])

@@ -311,6 +311,10 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
     rel = [plan.ns[len(cfg.root_ns):].strip("/") for plan in plans]
     rec_p.update(output=str(record_tmp), record_clock=timed, stop_on_race_result=True,
                  namespaces=rel, strip_namespace=True, track_file=track_file)
+    one = plans[0].car if len(plans) == 1 else None
+    if one is not None and one.car_profile is not None and not one.car_set:
+        rec_p.update(car_profile=plans[0].plant_params.get("car_profile", one.car_profile),
+                     car_seed=int(plans[0].plant_params.get("seed", 0)))
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
         doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)

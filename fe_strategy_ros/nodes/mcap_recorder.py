@@ -65,8 +65,9 @@ class McapRecorder(Node):
         super().__init__("mcap_recorder", **kwargs)
         p = self._declare()
         self.bag = BagWriter(p["output"], chunk_size=p["chunk_size_bytes"])
-        if p["track_file"]:
-            self.bag.add_metadata(RACE_METADATA, track_metadata(p["track_file"]))
+        if p["track_file"]:  # the track, and the real car a replay can race again
+            car = {k: str(p[k]) for k in ("car_profile", "car_seed") if p[k] not in ("", -1)}
+            self.bag.add_metadata(RACE_METADATA, {**track_metadata(p["track_file"]), **car})
         self.finished = Future()
         self.duplicates = 0
         self._last: dict[str, bytes] = {}
@@ -168,6 +169,11 @@ class McapRecorder(Node):
             "track_file": d(self, "track_file", "", "track YAML of the race, recorded in the "
                             "bag (metadata fe_strategy_race) for replays; empty: none",
                             read_only=True),
+            "car_profile": d(self, "car_profile", "", "the real car's profile (config/cars/ "
+                             "name or YAML path), recorded for replays; empty: the model",
+                             read_only=True),
+            "car_seed": d(self, "car_seed", -1, "the seed of its draws; -1: none", -1,
+                          2**31 - 1, read_only=True),
             "chunk_size_bytes": d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is "
                                   "closed and flushed once it holds this many bytes (1 = after "
                                   "every message)", 1, 2**30, read_only=True),

@@ -65,20 +65,39 @@ def with_feasibility(track: Track, race: dict) -> dict:
     return {**race, "feasible": bool(ok[0]), "infeasible_reason": why[0]}
 
 
+def recorded_car(track: Track, meta: dict, regs: Regulations | None = None):
+    """The real car the recording raced (its bag metadata: profile and seed), drawn again as
+    the plant drew it; None: the model's car (or none recorded)."""
+    from fe_strategy_ros.core import car as car_model
+
+    profile = (meta or {}).get("car_profile")
+    if not profile:
+        return None
+    prof = car_model.load_profile(str(profile), track=track.name)
+    if prof.is_exact:
+        return None
+    seed = int(meta.get("car_seed", 0))
+    return car_model.draw(prof, [0], race_rules.horizon_laps(track, regs or track.regulations),
+                          seed)
+
+
 def replay_offline(track: Track, scenario: Scenario, strategist: str,
-                   options: dict | None = None, regs: Regulations | None = None) -> dict:
-    """The race under ``strategist`` (core.race.simulate), with its reasons per lap (the
-    paper's rules: the fixed-lap loop keeps them)."""
+                   options: dict | None = None, regs: Regulations | None = None,
+                   car=None) -> dict:
+    """The race under ``strategist`` (core.race.simulate) on ``car`` (the recorded real car;
+    None: the model's), with its reasons per lap."""
     regs = regs or track.regulations
     strategy = registry.make_strategy(strategist, track, regulations=regs, **(options or {}))
     batch = ScenarioBatch.from_scenarios([scenario], race_rules.horizon_laps(track, regs))
-    return simulate(track, batch, strategy, explain=True, regulations=regs).race(0)
+    return simulate(track, batch, strategy, explain=True, regulations=regs, car=car).race(0)
 
 
 def bound(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
-          regs: Regulations | None = None) -> dict:
-    """The clairvoyant DP (mu_SC = 1) of the conditions: the race dict, or why there is none."""
-    res = solve(race_time_track(track), scenario, grid, regulations=regs or track.regulations)
+          regs: Regulations | None = None, car=None) -> dict:
+    """The clairvoyant DP (mu_SC = 1) of the conditions (on ``car``: the ex-post bound of that
+    car): the race dict, or why there is none."""
+    res = solve(race_time_track(track), scenario, grid, regulations=regs or track.regulations,
+                car=car)
     if not res.feasible:
         return {"strategy": "dp (clairvoyant, mu_SC = 1)", "feasible": False,
                 "infeasible_reason": res.reason, "race_time_s": float("nan")}

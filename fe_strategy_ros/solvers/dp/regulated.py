@@ -109,16 +109,17 @@ def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am,
 
 def solve(track: Track, scenario: Scenario, grid: str | DPGrid = "paper",
           keep_tables: bool = False, refine: int = 4, progress=None,
-          regulations: Regulations | None = None) -> DPResult:
+          regulations: Regulations | None = None,
+          car: CarRealisation | None = None) -> DPResult:
     """Clairvoyant DP optimum under ``regulations`` (default: the track's); the paper's rules
     run :func:`.forward.solve` unchanged (Table 3). ``progress``: the paper's path only (a
-    timed race solves several lap counts)."""
+    timed race solves several lap counts). ``car``: of that real car (the ex-post bound)."""
     regs = regulations or track.regulations
     track = track.with_changes(regulations=regs)  # the re-simulation runs under these rules
     if regs.is_paper and not scenario.fcy_periods:
-        return solve_paper(track, scenario, grid, keep_tables, refine, progress)
+        return solve_paper(track, scenario, grid, keep_tables, refine, progress, car)
     scenario.validate(race_rules.horizon_laps(track, regs))
-    return solve_regulated(track, scenario, regs, DPGrid.parse(grid), refine, keep_tables)
+    return solve_regulated(track, scenario, regs, DPGrid.parse(grid), refine, keep_tables, car)
 
 
 def solve_regulated(track: Track, scenario: Scenario, regs: Regulations, grid: DPGrid,
