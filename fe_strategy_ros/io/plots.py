@@ -235,13 +235,15 @@ def plot_robustness(report: dict, path) -> None:
     per strategist and car case."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    markers = "osD^v<>"
+    markers = "osD^v<>Ph*X"
+    colours = {n: f"C{i}" for i, n in enumerate(report.get("strategists") or [])}
     for j, (label, res) in enumerate(report["results"].items()):
         for name, r in res["strategists"].items():
             ax.plot(r["mean_gap_pct"], max(r["unfinished_pct"], 1e-3), markers[j % len(markers)],
-                    label=f"{name} / {label}", ms=7)
-            ax.annotate(name, (r["mean_gap_pct"], max(r["unfinished_pct"], 1e-3)), fontsize=7,
-                        xytext=(3, 3), textcoords="offset points")
+                    color=colours.get(name), label=f"{name} / {label}", ms=7, alpha=0.8)
+            if j == 0:
+                ax.annotate(name, (r["mean_gap_pct"], max(r["unfinished_pct"], 1e-3)),
+                            fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_yscale("log")
     ax.set_xlabel("mean gap to the ex-post bound over the finished races [%]")
     ax.set_ylabel("unfinished of the finishable races [%] (0 drawn at 0.001)")
