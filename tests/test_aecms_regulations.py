@@ -1,4 +1,4 @@
-"""A-ECMS calibrated per race format (issue 12): the PSO cost runs the races under the preset with
+"""A-ECMS calibrated per race format: the PSO cost runs the races under the preset with
 the strategist in its planning frame, every particle keeping its own tables when the races of a
 batch are decided in groups; the params file records the rules it was calibrated under, and the
 strategist is warned when it runs under other rules."""
@@ -171,7 +171,7 @@ def test_every_shipped_table_is_bound_to_its_track_and_format():
 
 
 def test_reasons_under_a_timed_race_are_the_inner_strategists_in_its_planning_frame():
-    """A strategist node under s6 still says why (issue 11): the planning-frame wrapper hands
+    """A strategist node under s6 still says why: the planning-frame wrapper hands
     ``explain`` the observation its inner strategist decided on."""
     from fe_strategy_ros.core.plant import initial_state
     from fe_strategy_ros.core.race import Observation

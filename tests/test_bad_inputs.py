@@ -1,4 +1,4 @@
-"""Bad inputs and faults (issue 10): every one is refused with exit code 2 (or ConfigError), the
+"""Bad inputs and faults: every one is refused with exit code 2 (or ConfigError), the
 field named, no traceback, and earlier outputs untouched.
 
 Table-driven. CLI cases run in-process (``main(argv)``) against a folder of earlier outputs whose

@@ -385,7 +385,8 @@ def test_shipped_and_team_layouts_resolve_with_paired_series(tmp_path, cars):
 
 
 def test_layout_check_catches_a_y_series_without_its_x_filter(tmp_path):
-    """The lap-time plot as it was: y filtered to laps > 0, x not (35 vs 36 values)."""
+    """A lap-time plot whose y is filtered to laps > 0 and x is not (35 vs 36 values) is
+    caught by the layout check."""
     from layout_check import bag_messages, check_layout
 
     from fe_strategy_ros.nodes.race_layout import layout_for

@@ -229,7 +229,7 @@ def replay(track, t0, plan, be, tm, am):
 
 @pytest.mark.parametrize("t0, energy_kwh", [(55.0, 0.8), (55.5, 0.8), (55.0, 2.0)])
 def test_a_neutralisation_plan_equals_brute_force(t0, energy_kwh):
-    """A regulations' plan (issue 12) replaces the SC laps: a neutralised lap 3 drawing 0.8 or
+    """A regulations' plan replaces the SC laps: a neutralised lap 3 drawing 0.8 or
     (a deduction at the restart included) 2.0 kWh in 120 s (the track's SC lap: 0.4 kWh,
     100 s), and weights of its own. With 2.0 kWh the last lap cannot afford BE max, so a
     forward pass that drove the track's SC lap instead would end under SOC 0."""

@@ -1,4 +1,4 @@
-"""Faults of offline runs (issue 10): an unexpected error is one line and a log, a failed or
+"""Faults of offline runs: an unexpected error is one line and a log, a failed or
 infeasible run leaves the previous outputs as they were, checkpoints and saves survive write
 failures and interrupts, and the installed entry point exits 2 with one message.
 
@@ -37,7 +37,7 @@ def test_unexpected_error_is_one_line_and_a_log(monkeypatch, tmp_path, capsys):
 
 
 def test_infeasible_dp_keeps_the_previous_set(tmp_path, capsys):
-    """Reproducer 6: an infeasible dp into the same folder leaves the good set as it was."""
+    """An infeasible dp into the same folder leaves the good set as it was."""
     out = tmp_path / "D"
     assert main(["dp", "--grid", "coarse", "--quiet", "--out", str(out)]) == 0
     before = snapshot(out)
@@ -73,7 +73,7 @@ CALIB = ["calibrate", "--swarm", "3", "--iters", "2", "--chunk", "3", "--no-prog
 
 
 def test_checkpoint_path_exact_interrupt_truthful_resume_checked(tmp_path, monkeypatch, capsys):
-    """Reproducer 5: --checkpoint my.ckpt is that file; Ctrl-C says what it holds; --resume
+    """--checkpoint my.ckpt is that file; Ctrl-C says what it holds; --resume
     refuses a checkpoint for another track or other hyperparameters."""
     import fe_strategy_ros.studies.calibrate as study
 
@@ -104,7 +104,7 @@ def test_checkpoint_path_exact_interrupt_truthful_resume_checked(tmp_path, monke
 
 
 def test_calibrate_output_must_pass_the_loader(tmp_path, monkeypatch):
-    """Reproducer 7: tables the loader would refuse are never written."""
+    """Tables the loader would refuse are never written."""
     import fe_strategy_ros.studies.calibrate as study
 
     monkeypatch.setattr(study, "params_yaml", lambda *a, **k: "/**/aecms_strategist:\n"
@@ -143,7 +143,7 @@ def test_write_failure_mid_save_keeps_the_old_file(tmp_path, killed):
 
 
 def test_checkpoint_save_past_the_file_size_limit_keeps_the_good_one(tmp_path):
-    """Reproducer 5, disk full: a resumed calibrate whose checkpoint save fails (RLIMIT_FSIZE
+    """Disk full: a resumed calibrate whose checkpoint save fails (RLIMIT_FSIZE
     below the checkpoint's size) exits 1 in one line and the previous checkpoint still loads."""
     import resource
 

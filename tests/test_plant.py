@@ -190,7 +190,7 @@ def test_open_loop_replay_reproduces_a_simulation(track):
 
 
 def test_sc_cooling_is_floored_at_t0_minus_the_documented_bound():
-    """A very cold start under a long SC (issue 10): the battery cools at most the documented
+    """A very cold start under a long SC: the battery cools at most the documented
     bound below T0."""
     track = load_track("marrakesh")
     scen = Scenario(-30.0, ((1, 20),))

@@ -1,4 +1,4 @@
-"""DP-policy and stochastic-DP strategists (issue 6)."""
+"""DP-policy and stochastic-DP strategists."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""What each strategist was trading per lap (issue 11): the explain() dicts, no ROS graph."""
+"""What each strategist was trading per lap: the explain() dicts, no ROS graph."""
 
 import pytest
 

@@ -1,4 +1,4 @@
-"""Race formats as the rules were (issue 12): presets, loader, rule bookkeeping, simulator, DP."""
+"""Race formats as the rules were: presets, loader, rule bookkeeping, simulator, DP."""
 
 import json
 
@@ -157,8 +157,8 @@ def test_cli_simulate_s6_reports_laps_and_deductions(tmp_path):
 
 
 def test_cli_dp_under_s6_and_with_fcy_writes_its_set_and_bag(tmp_path):
-    """`dp --regulations s6` crashed (KeyError 'reasons': the per-lap reasons were asked of the
-    fixed-lap loop under any rules); reasons stay the paper loop's, the race and bag do not."""
+    """`dp --regulations s6` and `--fcy` write the result, the plot and the bag under the rules;
+    the per-lap reasons are the paper loop's only."""
     from fe_strategy_ros.io.bag import race_from_mcap
 
     out = tmp_path / "D"

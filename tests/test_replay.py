@@ -1,4 +1,4 @@
-"""What-if replay (issue 11): a recorded race's conditions re-run with another strategist."""
+"""What-if replay: a recorded race's conditions re-run with another strategist."""
 
 import json
 
@@ -147,8 +147,8 @@ def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
 
 
 def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
-    """A valencia_synthetic (s6, 45 min + 1 lap) recording was refused ("has 30 laps but the
-    recording has 29"): the replay and its bound now run under the recorded rules."""
+    """A valencia_synthetic (s6, 45 min + 1 lap) recording that the SC shortened replays
+    under its recorded rules: the same laps, its DP bound under s6, an unknown preset refused."""
     track = load_track("valencia_synthetic")
     scen = Scenario(30.0, ((10, 3),))
     batch = ScenarioBatch.from_scenarios([scen], 40)
@@ -167,7 +167,7 @@ def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
 
 def test_races_of_different_lengths_are_compared_on_distance(tmp_path):
     """A timed race can end on another lap: per-lap rows say so, no time is 'won', and the plot
-    draws each race on its own laps (it raised "x and y must have same first dimension")."""
+    draws each race on its own laps (29 and 30 points)."""
     from fe_strategy_ros.io.plots import plot_races
 
     def race(laps, lap_s, feasible=True):

@@ -98,7 +98,8 @@ def test_two_races_at_once_on_one_domain_each_report_their_own(tmp_path):
 
 
 def test_failed_run_never_reports_or_overwrites_the_previous_race(tmp_path):
-    """Reproducers 1 and 2 of issue 10."""
+    """A run that times out or is refused neither shows the previous race time nor overwrites
+    its recording and JSON."""
     import subprocess
 
     rec, js = tmp_path / "s.mcap", tmp_path / "s.json"

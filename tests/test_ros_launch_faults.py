@@ -89,7 +89,8 @@ def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_pa
 
 @pytest.mark.parametrize("when", ["starting", "mid_race"])
 def test_launcher_sigkill_leaves_no_node_running(tmp_path, when):
-    """Reproducer 3 of issue 10: ``fe-strategy race --pacing timed & kill -KILL $!``."""
+    """``fe-strategy race --pacing timed & kill -KILL $!``, starting or mid-race: no node is
+    left running."""
     proc, rec, js = timed_race(tmp_path)
     kids = {}
     try:
@@ -186,7 +187,7 @@ def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
 
 
 def test_sigint_to_a_two_car_launcher_mid_race_every_node_ends_cleanly(tmp_path):
-    """Issue 9: SIGINT during a two-car run killed strategists with an RCLError traceback."""
+    """SIGINT to a two-car launcher mid-race: every node ends cleanly, no RCLError traceback."""
     logs = tmp_path / "logs"
     proc, rec, js = timed_race(tmp_path, "--cars", "2", "--logs", str(logs))
     kids = {}

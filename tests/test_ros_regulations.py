@@ -1,4 +1,4 @@
-"""The live graph under the regulations (issue 12): the plant ends the race where the rules say
+"""The live graph under the regulations: the plant ends the race where the rules say
 and applies the restart deductions, so a timed season-6 race through the ROS graph equals the
 offline regulated simulation, and the CarStates carry the distance known so far and the energy
 deducted."""

@@ -1,4 +1,4 @@
-"""Scale-out (issue 13): batched references, the separable lookahead, execution backends."""
+"""Scale-out: batched references, the separable lookahead, execution backends."""
 
 import json
 import os

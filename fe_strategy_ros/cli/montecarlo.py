@@ -1,4 +1,4 @@
-"""``fe-strategy montecarlo``: held-out benchmark of the real-time strategists (issue 6)."""
+"""``fe-strategy montecarlo``: held-out benchmark of the real-time strategists."""
 
 from __future__ import annotations
 

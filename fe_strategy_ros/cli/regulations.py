@@ -1,4 +1,4 @@
-"""``fe-strategy regulations``: the DP and the strategists under each race format (issue 12)."""
+"""``fe-strategy regulations``: the DP and the strategists under each race format."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``fe-strategy sdp-frontier``: what safety costs, per lever of the SDP (issue 13)."""
+"""``fe-strategy sdp-frontier``: what safety costs, per lever of the SDP."""
 
 from __future__ import annotations
 

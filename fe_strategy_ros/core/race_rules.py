@@ -1,4 +1,4 @@
-"""Per-lap bookkeeping of the regulations (issue 12), batched over races.
+"""Per-lap bookkeeping of the regulations, batched over races.
 
 :class:`RuleState` follows each race's leader clock, the neutralisation periods, the energy
 deductions at the restarts, the Extra Time and the race distance, lap by lap, and says which

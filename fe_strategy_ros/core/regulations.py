@@ -1,9 +1,9 @@
-"""Race regulations as data (issue 12): race length, the SC/FCY energy rule and extra time.
+"""Race regulations as data: race length, the SC/FCY energy rule and extra time.
 
 The paper (Anselma 2022, section 3.1) fixes the race at the track's laps and spreads the
 1 kWh-per-minute SC deduction over the SC laps (2.11 kWh per SC lap at Marrakesh, eq. 1 with
 a constant SC lap). The Formula E rules of the seasons it belongs to were different
-(issue 12, as reported in the motorsport press):
+(as reported in the motorsport press):
 
 * ``s6`` (2019-20, Gen2): 45 min + 1 lap; at the restart 1 kWh per *full* minute under SC/FCY;
   nothing if the race ends neutralised.

@@ -64,7 +64,7 @@ def tracks_dir() -> Path:
 
 
 def default_aecms_params(track: str = DEFAULT_TRACK, preset: str = "paper") -> Path:
-    """The shipped A-ECMS tables for a track and race format (issue 12):
+    """The shipped A-ECMS tables for a track and race format:
     ``aecms_<track>_<preset>.yaml`` (``preset``: the regulations' preset,
     ``Regulations.preset``), else the track's paper-rules tables ``aecms_<track>.yaml``, else
     Marrakesh's (which the strategist then refuses on another track, naming the calibrate

@@ -23,7 +23,7 @@ T0_RANGE_TEXT = f"[{T0_RANGE_C[0]:g}, {T0_RANGE_C[1]:g}]"
 class Scenario:
     """One race: ``t0_c`` and SC periods as ``(start_lap, laps)`` with 1-based laps.
 
-    ``fcy_periods``: Full Course Yellow periods, the same way (issue 12); a neutralisation
+    ``fcy_periods``: Full Course Yellow periods, the same way; a neutralisation
     like the SC with its own lap time (:mod:`.regulations`). Periods may not overlap.
     """
 
@@ -159,7 +159,7 @@ class ScenarioDistribution:
     min_gap_laps: float = 1.5
     max_duration_laps: int | None = None
     extra: dict = field(default_factory=dict)
-    fcy_share: float = 0.0  # share of periods run as FCY (issue 12; no FE statistics: a knob)
+    fcy_share: float = 0.0  # share of periods run as FCY (no FE statistics: a knob)
 
     def sample(self, rng: np.random.Generator, n: int, laps: int) -> list[Scenario]:
         """Draw ``n`` scenarios; every draw comes from ``rng``."""
@@ -208,7 +208,7 @@ class ScenarioDistribution:
         return ()
 
 
-#: Valencia-2021-LIKE stress patterns (issue 12): several neutralisations, one ending late
+#: Valencia-2021-LIKE stress patterns: several neutralisations, one ending late
 #: (after the 40th minute on config/tracks/valencia_synthetic.yaml, ~96 s laps). Not the real
 #: race's timeline, which we do not have lap by lap: (name, SC periods, FCY periods).
 VALENCIA_PATTERNS = (

@@ -76,7 +76,7 @@ class Track:
     lap_time: LapTimeTable
     description: str = ""
     source: str = ""
-    regulations: Regulations = PRESETS["paper"]  # race format (issue 12); paper = Table 3
+    regulations: Regulations = PRESETS["paper"]  # race format; paper = Table 3
 
     @property
     def min_heating_c_per_lap(self) -> float:

@@ -181,7 +181,7 @@ class StrategistNode(Node):
         self.pub_diag.publish(c.diagnostics_msg(self, "strategy", level, text, values))
 
     def _reason(self, obs, cmd) -> dict | None:
-        """The strategy's ``explain`` (issue 11); a failing explanation never holds a command."""
+        """The strategy's ``explain``; a failing explanation never holds a command."""
         try:
             return self.strategy.explain(self.track, obs, cmd)
         except Exception as exc:  # noqa: BLE001 (the command matters more than its reason)

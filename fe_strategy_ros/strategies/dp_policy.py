@@ -1,4 +1,4 @@
-"""DP value tables used live: the DP-policy and stochastic-DP strategists (issue 6).
+"""DP value tables used live: the DP-policy and stochastic-DP strategists.
 
 The paper rules DP out at run time (21 min, and it must know the SC laps). Ours solves in well
 under a second, and its value tables cover the whole state box, so a one-lap lookahead on them is
@@ -87,7 +87,7 @@ def sc_reserve(track: Track, reserve_sc_laps: float) -> np.ndarray:
     return sc_reserve_kwh(track, laps_left, reserve_sc_laps) / track.battery_kwh
 
 
-#: Under a race that can shorten (issue 12) the policy is looked up at the laps still to run,
+#: Under a race that can shorten the policy is looked up at the laps still to run,
 #: where the car can hold the energy of this many more laps than the plan's reachable band.
 HEADROOM_LAPS = 8
 
@@ -115,7 +115,7 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
-#: SDP defaults (issue 13 frontier, docs/beyond_paper.md, docs/results/sdp_frontier/): the SC
+#: SDP defaults (docs/beyond_paper.md, docs/results/sdp_frontier/): the SC
 #: statistics the Monte Carlo generator draws from (F1 2014-2019, periods of at most 6 laps),
 #: as a hazard conditional on a green lap; a DNF priced at 3000 s. On N = 1,000 (seed 2026)
 #: this left 1 of 985 finishable races unfinished at a 0.355 % mean gap; the former default

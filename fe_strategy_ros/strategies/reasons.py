@@ -1,4 +1,4 @@
-"""What a strategist was trading on a lap (issue 11): the fields of ``StrategyReason``.
+"""What a strategist was trading on a lap: the fields of ``StrategyReason``.
 
 Every strategy with an ``explain(track, obs, cmd=None) -> dict`` returns, per race of the batch,
 the keys of :data:`KEYS` (arrays ``[batch]``; ``note`` a list of str). This module holds what

@@ -1,4 +1,4 @@
-"""Strategists under any regulations (issue 12): plan on a fixed-lap track, aligned on the laps
+"""Strategists under any regulations: plan on a fixed-lap track, aligned on the laps
 still to run.
 
 Every strategist of the registry is built for a fixed number of laps (its value or equivalence
@@ -59,7 +59,7 @@ class PlanningFrameStrategy(Strategist):
         return Command(be, tm, am)
 
     def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
-        """The inner strategist's reasons (issue 11), given in its planning frame (its lap is the
+        """The inner strategist's reasons, given in its planning frame (its lap is the
         planning lap); races on one planning lap only, e.g. the one race of a strategist node."""
         groups = list(self._groups(obs))
         if len(groups) != 1:

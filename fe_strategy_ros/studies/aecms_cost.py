@@ -8,7 +8,7 @@ still costs more than any feasible one, but a swarm that starts entirely infeasi
 paper-faithful run without the safety layer) gets a direction instead of a flat 1e5 everywhere;
 ``graded=False`` is the paper's flat value. Particles are evaluated in chunks to bound memory.
 
-Under other regulations than the paper's (issue 12, docs/regulations.md) the races run under
+Under other regulations than the paper's (docs/regulations.md) the races run under
 those rules, with the strategist in its planning frame (:class:`~..strategies.regulated.
 PlanningFrameStrategy`, the tables indexed by the planning track's laps). A timed race is won
 on distance, so a race run with fewer laps than the clairvoyant DP's (its lexicographic optimum:

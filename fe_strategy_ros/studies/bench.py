@@ -131,7 +131,7 @@ def bench_backend_overhead(tasks: int = 200) -> dict:
 
 def bench_montecarlo(quick: bool = False, track_file: str | None = None, seed: int = 0,
                      n: int | None = None) -> dict:
-    """Monte Carlo races/s, today's code vs the batched one, in the same run (issue 13).
+    """Monte Carlo races/s, today's code vs the batched one, in the same run.
 
     Today's code: one ``solve()`` per scenario (timed on a subset, in this process) and the
     corner-gather lookahead for the DP strategists. New: references per SC family with shared

@@ -100,7 +100,7 @@ def calibrate(track: Track, config: PsoConfig, options: dict, state: PsoState | 
 
     ``options``: seed, safety_layer, weighted, graded, n_be, n_tm, s_t_max, track_file and
     regulations (:class:`~..core.regulations.Regulations`; default the track's: the races of
-    the cost run under them, issue 12).
+    the cost run under them).
     ``save_checkpoint(state, lo, hi, meta)`` is called after every iteration. Returns the
     tables, the params-file text (already checked by the project's own loader) and the
     history; KeyboardInterrupt propagates (the last saved iteration is the caller's to report).

@@ -34,7 +34,7 @@ from fe_strategy_ros.solvers.dp.batch import plan_tasks, solve_task
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.backend import LocalBackend
 
-MC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)  # issue 6: SC periods of 1-6 laps
+MC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)  # SC periods of 1-6 laps
 #: Gap charged for a DNF in the penalised mean (a DNF scores nothing: 10 % is ~280 s, 20x the
 #: worst gap of any finishing strategist measured here).
 DNF_GAP_PCT = 10.0

@@ -1,4 +1,4 @@
-"""Strategists and the clairvoyant DP under each race format (issue 12): the paper's 12
+"""Strategists and the clairvoyant DP under each race format: the paper's 12
 scenarios, the Valencia-2021-like stress set and seeded random scenarios, per preset.
 
 Reference: the clairvoyant DP under the same rules with mu_SC = 1 (the least race time; the
@@ -23,7 +23,7 @@ from fe_strategy_ros.solvers.dp import solve
 from fe_strategy_ros.strategies import registry
 
 #: Random scenarios: the Monte Carlo benchmark's model (F1 statistics, SC of 1-6 laps) with a
-#: share of the periods run as FCY (no Formula E statistics: an assumption, issue 12).
+#: share of the periods run as FCY (no Formula E statistics: an assumption).
 RANDOM_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6, fcy_share=0.25)
 
 

@@ -1,5 +1,5 @@
 """What safety costs: the SDP's unfinished-but-finishable rate against its mean gap to the
-clairvoyant DP, for each lever (issue 13): the terminal penalty ``penalty_s`` of the expected
+clairvoyant DP, for each lever: the terminal penalty ``penalty_s`` of the expected
 cost, and the chance constraint ``reserve_sc_laps`` (energy held back for the worst plausible SC
 from here). One set of references, every point on the same scenarios.
 """

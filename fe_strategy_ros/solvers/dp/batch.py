@@ -1,4 +1,4 @@
-"""Clairvoyant DP optimum for many scenarios at once (Monte Carlo references, issue 13).
+"""Clairvoyant DP optimum for many scenarios at once (Monte Carlo references).
 
 The backward pass of :mod:`.solver` depends on a scenario's SC mask and on T0 only through the
 temperature nodes: T0 sets the bottom of the thermal band. Scenarios with the same number of SC

@@ -1,4 +1,4 @@
-"""Memory and time of a DP solve, estimated before any table is allocated (issue 10).
+"""Memory and time of a DP solve, estimated before any table is allocated.
 
 The value tables are ``laps + 1`` arrays of ``discrete states x SOC nodes x T nodes`` doubles;
 one racing lap also holds about ``3 x n_tm`` such arrays of candidates (``solver._q_mode``). The

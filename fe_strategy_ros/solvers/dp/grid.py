@@ -63,7 +63,7 @@ GRID_PRESETS = {
 
 @dataclass(frozen=True)
 class LapPlan:
-    """Clairvoyant neutralisation of one race under some regulations (issue 12): which laps
+    """Clairvoyant neutralisation of one race under some regulations: which laps
     run neutralised, the energy each draws (a deduction at a restart included) and its time.
     ``None`` in the solver = the paper's SC laps from the scenario and the track."""
 
@@ -123,7 +123,7 @@ def state_boxes(track: Track, scenario: Scenario, grid: DPGrid,
     highest finishable T down to its coldest reachable T (the band has the same width on
     every lap, since both edges move by the least heating of each lap).
     ``soc_above_nodes`` adds nodes above the reachable band (a policy whose race can shorten,
-    issue 12, meets more SOC than the plan at a given number of laps to go).
+    meets more SOC than the plan at a given number of laps to go).
     ``temp_floor_c`` instead lays a wide grid for closed-loop policies, which meet states the
     planned race never reaches: spacing of ``n_temp`` points over [T0 - SC cooling, T_max],
     nodes down to ``temp_floor_c``.

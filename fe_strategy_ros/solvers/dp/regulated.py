@@ -1,4 +1,4 @@
-"""The clairvoyant DP under any regulations (issue 12).
+"""The clairvoyant DP under any regulations.
 
 Clairvoyant: the neutralised laps are known. Under a fixed or extended distance (paper, gen3)
 the race length follows from the scenario alone. Under a timed race it depends on the lap

@@ -1,4 +1,4 @@
-"""Stochastic DP: the safety car as a Markov event (beyond the paper, issue 6).
+"""Stochastic DP: the safety car as a Markov event (beyond the paper).
 
 SC status ``s`` before each lap: 0 = green lap coming, ``s >= 1`` = the coming lap runs behind the
 SC with ``s`` SC laps left (this one included). After a green lap an SC period starts on the next

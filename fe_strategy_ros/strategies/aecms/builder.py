@@ -6,7 +6,7 @@ The option names are the params file's keys, so ``--ros-args --params-file P.yam
 they were calibrated for (``calibrated_track``, ``calibrated_track_fingerprint``): using them on
 another track is refused unless ``allow_track_mismatch`` is set, which is then reported in the
 strategy's ``warnings``. They also name the race format they were calibrated under
-(``calibrated_regulations``, issue 12): without a params file the shipped tables of the track and
+(``calibrated_regulations``): without a params file the shipped tables of the track and
 format are used (:func:`~fe_strategy_ros.core.resources.default_aecms_params`), and tables run
 under another format than their own are reported in ``warnings``.
 """
@@ -59,7 +59,7 @@ def build(track: Track, params: str, allow_track_mismatch: bool,
           **values) -> AecmsStrategy:
     """The strategist for ``track`` (options as in :data:`OPTIONS`, already validated).
     ``binding_track``: the track the tables must have been calibrated for, when ``track`` is
-    only its planning track under other ``regulations`` (issue 12); default ``track``."""
+    only its planning track under other ``regulations``; default ``track``."""
     given = {k: v for k, v in values.items() if v is not None}
     tables_given = [k for k in TABLE_KEYS if k in given]
     bound = binding_track or track

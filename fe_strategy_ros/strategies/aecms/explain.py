@@ -1,4 +1,4 @@
-"""Why the A-ECMS strategist chose its command (issue 11), vectorised over races.
+"""Why the A-ECMS strategist chose its command, vectorised over races.
 
 Costs are eq. 6 divided by its time weight, J / ((1 - s_SOC)(1 - s_T)) = lap time + lam * dSOC +
 mu * dT: the lap time with the energy and the heat priced in seconds by the equivalence factors

@@ -157,7 +157,7 @@ def parameters_dict(tables: EquivalenceTables, safety_layer: bool = True,
                     n_tm: int = N_TM_DEFAULT, sc_reserve_laps: int = 0,
                     regulations: Regulations | None = None) -> dict[str, Any]:
     """The ``ros__parameters`` mapping (plain Python types) of a table pair; ``regulations``:
-    the race format the tables were calibrated under (issue 12; None: not recorded)."""
+    the race format the tables were calibrated under (None: not recorded)."""
     if tables.n_tables != 1:
         raise ValueError("a parameter file holds exactly one table pair")
     return {
