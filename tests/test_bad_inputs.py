@@ -214,6 +214,7 @@ CLI_CASES = [
     ("replay {out}/nosuch.mcap --out {out}/rp", "no such file or bag directory"),
     ("regulations --presets s9 --out {out}", "--presets 's9': expected names from paper, s6"),
     ("sdp-frontier --track nosuch --out {out}", NO_TRACK),
+    ("robustness --track nosuch --out {out}", NO_TRACK),
     ("nosuch", "invalid choice"),
     ("", "<command>"),
 ]
