@@ -1,4 +1,4 @@
-"""Bad inputs and faults (issue 10): every one is refused with exit code 2 (or ConfigError), the
+"""Bad inputs and faults: every one is refused with exit code 2 (or ConfigError), the
 field named, no traceback, and earlier outputs untouched.
 
 Table-driven. CLI cases run in-process (``main(argv)``) against a folder of earlier outputs whose
@@ -221,6 +221,7 @@ CLI_CASES = [
     ("replay {out}/nosuch.mcap --out {out}/rp", "no such file or bag directory"),
     ("regulations --presets s9 --out {out}", "--presets 's9': expected names from paper, s6"),
     ("sdp-frontier --track nosuch --out {out}", NO_TRACK),
+    ("robustness --track nosuch --out {out}", NO_TRACK),
     ("nosuch", "invalid choice"),
     ("", "<command>"),
 ]
