@@ -121,3 +121,16 @@ def test_a_strategist_taking_over_mid_race_starts_from_what_the_car_reports():
     assert log.feasible[0], log.reasons
     assert float(late._e.level[0]) == pytest.approx(TRACK.battery_kwh * (1 - log.soc[0, -2]),
                                                     abs=0.2)
+
+
+def test_the_team_can_tell_it_what_it_already_knows():
+    """'The car is using 2 % more than we modelled': with that prior the estimate starts there
+    and the first laps already keep the energy for it."""
+    car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), [0], TRACK.laps, 0)
+    told = make_strategy("baseline", TRACK, energy_bias_prior=0.02)
+    blind = make_strategy("baseline", TRACK)
+    a = simulate(TRACK, _batch(SCEN[:1]), told, car=car)
+    b = simulate(TRACK, _batch(SCEN[:1]), blind, car=car)
+    assert told.learnt_history()[0][0] == pytest.approx(0.02, abs=2e-3)
+    assert a.be_lap_kwh[0, 0] < b.be_lap_kwh[0, 0]  # it plans for the 2 % from lap 1
+    assert a.feasible[0] and b.feasible[0]

@@ -42,10 +42,12 @@ from fe_strategy_ros.strategies.interface import Strategist
 class CarPrior:
     """What the learner assumes of any real car before lap 1 (standard deviations)."""
 
+    energy_bias_mean: float = 0.0  # m as the team knows it before the race
     energy_bias_sd: float = 0.03  # m
     energy_lap_sd: float = 0.01  # per lap, relative (a driver hits a target to ~1 %)
     soc_sensor_bias_sd: float = 0.003  # SOC units
     soc_sensor_noise_sd: float = 0.002  # SOC units, per reading
+    heat_bias_mean: float = 0.0
     heat_bias_sd: float = 0.10  # h
     heat_lap_sd: float = 0.05  # per lap, relative
     temp_sensor_bias_sd_c: float = 0.2
@@ -157,9 +159,11 @@ class CarLearner(Strategist):
         # mid-race (a restarted node) the energy used is unknown: the reading decides it
         self._e = _Filter(np.zeros(b), 0.0 if obs.lap == 1 else kwh ** 2, pr.energy_bias_sd,
                           pr.soc_sensor_bias_sd * kwh, pr.soc_sensor_noise_sd * kwh)
+        self._e.x[:, 1] = pr.energy_bias_mean
         self._e.update(y, learn_noise=False)
         self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
                           pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
+        self._t.x[:, 1] = pr.heat_bias_mean
         self._t.update(st.battery_temp_c, learn_noise=False)
         self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
 

@@ -92,6 +92,13 @@ CAR_OPTIONS: tuple[Option, ...] = (
     Option("finish_risk", "float", 1e-3,
            "accepted chance of running the battery flat or past T_max because the car is not "
            "the model (the margin's chance constraint)", lo=1e-6, hi=0.2),
+    Option("energy_bias_prior", "float", 0.0,
+           "what the team already knows of the car: it draws (1 + this) x the model's energy "
+           "(0.02: 'the car is using 2 % more than we modelled'); learnt from there",
+           lo=-0.2, hi=0.2),
+    Option("heat_bias_prior", "float", 0.0,
+           "the same for the heating: the battery heats (1 + this) x eq. 2's rise",
+           lo=-0.2, hi=0.2),
 )
 CAR_OPTION_NAMES = tuple(o.name for o in CAR_OPTIONS)
 

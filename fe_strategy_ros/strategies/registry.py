@@ -72,14 +72,16 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     return with_car_learning(_build(b, track, regs, own), **car)
 
 
-def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-3):
+def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-3,
+                      energy_bias_prior: float = 0.0, heat_bias_prior: float = 0.0):
     """``strategy`` as it copes with a real car: learning it, with a margin (the default), or
-    trusting the model (``learn_car=False``)."""
+    trusting the model (``learn_car=False``); the priors: what the team already knows."""
     if not learn_car:
         return strategy
-    from fe_strategy_ros.strategies.car_learner import CarLearner
+    from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior
 
-    return CarLearner(strategy, finish_risk)
+    return CarLearner(strategy, finish_risk, CarPrior(energy_bias_mean=energy_bias_prior,
+                                                      heat_bias_mean=heat_bias_prior))
 
 
 def _build(b, track: Track, regs: Regulations, options: dict[str, Any]):
