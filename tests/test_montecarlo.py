@@ -27,8 +27,10 @@ def test_same_seed_same_report():
 
 
 def test_cli_writes_json_markdown_and_png(tmp_path):
-    """The files are the study's report, its table and a plot; the numbers are seed 1's."""
+    """The files are the study's report, its table and a plot; the numbers are seed 1's for
+    the even spread on the model's car (learn_car=false: the strategist itself)."""
     rc = main(["montecarlo", "--n", "3", "--seed", "1", "--strategists", "baseline",
+               "--set", "baseline.learn_car=false",
                "--grid", "coarse", "--workers", "1", "--out", str(tmp_path)])
     assert rc == 0
     report = json.loads((tmp_path / "montecarlo.json").read_text())

@@ -29,8 +29,9 @@ def _num(x):
 @pytest.fixture(scope="module")
 def logs():
     batch = ScenarioBatch.from_scenarios(SCEN, TRACK.laps)
-    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK), explain=True)
-            for name in registry.names()}
+    # each strategist's own reasons, on the model's car (the car learner's are its tests')
+    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK, learn_car=False),
+                           explain=True) for name in registry.names()}
 
 
 @pytest.mark.parametrize("name", registry.names())
