@@ -38,6 +38,24 @@ def offline(strategy: str, t0: float, sc=(), car: str | None = None, seed: int =
     return simulate(TRACK, batch, registry.make_strategy(strategy, TRACK), car=real).race(0)
 
 
+def assert_equals_offline(race: dict, off: dict) -> None:
+    """A graph race is its offline race: the race time, every series a recording carries
+    (core.record), feasibility, and no fallback lap."""
+    import numpy as np
+
+    from fe_strategy_ros.core import record
+
+    assert abs(race["race_time_s"] - off["race_time_s"]) <= 1e-9
+    for s in record.RECORDED:
+        if s.dtype == "float":
+            np.testing.assert_allclose(race[s.name], off[s.name], rtol=0, atol=1e-12,
+                                       err_msg=s.name)
+        else:
+            assert race[s.name] == off[s.name], s.name
+    assert race["feasible"] == off["feasible"]
+    assert race["fallback_laps"] == []
+
+
 def children(pid: int) -> dict[int, str]:
     """pid -> command line of every live process whose parent is ``pid``."""
     out = {}

@@ -4,11 +4,10 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 from ros_helpers import aecms_params_file
+from ros_launch_helpers import assert_equals_offline
 
-from fe_strategy_ros.core import record
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
@@ -33,15 +32,7 @@ def test_lockstep_race_equals_offline_simulator(tmp_path):
     strategy = registry.make_strategy("aecms", track, params=str(params))
     offline = simulate(track, ScenarioBatch.from_scenarios([scen], track.laps), strategy).race(0)
     race = out.race
-    assert abs(race["race_time_s"] - offline["race_time_s"]) <= 1e-9
-    for s in record.RECORDED:  # every series a recording carries (core.record)
-        if s.dtype == "float":
-            np.testing.assert_allclose(race[s.name], offline[s.name], rtol=0, atol=1e-12,
-                                       err_msg=s.name)
-        else:
-            assert race[s.name] == offline[s.name], s.name
-    assert race["feasible"] == offline["feasible"]
-    assert race["fallback_laps"] == []
+    assert_equals_offline(race, offline)
     assert all(d is not None and d > 0 for d in race["decision_time_s"])  # measured, not timed
 
     # The recording: one CarState per lap plus the grid state (lap 0), one command per lap.

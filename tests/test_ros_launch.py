@@ -4,27 +4,14 @@ import json
 
 import numpy as np
 import pytest
-from ros_launch_helpers import TRACK, offline, race_cmd, start_race
+from ros_launch_helpers import TRACK, assert_equals_offline, offline, race_cmd, start_race
 
-from fe_strategy_ros.core import record
 from fe_strategy_ros.io.bag import read_mcap_messages
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.race_layout import layout_for
 from fe_strategy_ros.nodes.recording import car_messages
 
 pytestmark = pytest.mark.ros
-
-
-def assert_equals_offline(race: dict, off: dict) -> None:
-    assert abs(race["race_time_s"] - off["race_time_s"]) <= 1e-9
-    for s in record.RECORDED:  # every series a recording carries (core.record)
-        if s.dtype == "float":
-            np.testing.assert_allclose(race[s.name], off[s.name], rtol=0, atol=1e-12,
-                                       err_msg=s.name)
-        else:
-            assert race[s.name] == off[s.name], s.name
-    assert race["feasible"] == off["feasible"]
-    assert race["fallback_laps"] == []
 
 
 def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_path):
