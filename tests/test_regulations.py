@@ -8,7 +8,7 @@ import yaml
 
 from fe_strategy_ros.cli.main import main
 from fe_strategy_ros.core import race_rules
-from fe_strategy_ros.core.race import simulate, simulate_regulated
+from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.regulations import PRESETS, RuleEvent, preset, regulations_from_dict
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import load_track, track_from_dict, track_to_dict
@@ -58,14 +58,19 @@ def test_track_file_regulations_section_round_trips(track):
         track_from_dict(d)
 
 
-def test_regulated_loop_under_paper_rules_equals_the_paper_loop(track):
+def test_paper_preset_given_is_the_tracks_fixed_race_with_its_mu_sc_weights(track):
     scens = paper_scenarios()
     batch = ScenarioBatch.from_scenarios(scens, track.laps)
     a = simulate(track, batch, EvenSpreadStrategy())
-    b = simulate_regulated(track, batch, EvenSpreadStrategy(), PRESETS["paper"])
+    b = simulate(track, batch, EvenSpreadStrategy(), regulations=PRESETS["paper"])
     np.testing.assert_array_equal(a.race_time_s, b.race_time_s)
     np.testing.assert_array_equal(a.soc, b.soc)
     assert (b.laps_run == 35).all() and a.feasible.tolist() == b.feasible.tolist()
+    # eq. 3: laps before the SC weigh mu_SC < 1, so an SC race costs less than its race time
+    sc = np.array([bool(s.sc_periods) for s in scens])
+    assert track.safety_car.weight_before < 1.0
+    assert (b.weighted_cost_s[sc] < b.race_time_s[sc]).all()
+    np.testing.assert_array_equal(b.weighted_cost_s[~sc], b.race_time_s[~sc])
 
 
 def test_s6_timed_race_length_and_full_minute_deduction(track):

@@ -150,11 +150,12 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     h, b = run.horizon, run.batch
     log = record.empty(b, h)
     state = run.state
-    record.log_state(log, 0, state, run.reported(state))
+    seen = run.reported(state)  # what the car reports of each state, computed once
+    record.log_state(log, 0, state, seen)
     for k in range(h):
         if run.done().all():
             break
-        obs = Observation(lap=k + 1, total_laps=run.total_laps(k), state=run.reported(state),
+        obs = Observation(lap=k + 1, total_laps=run.total_laps(k), state=seen,
                           sc_now=run.neutral[:, k])
         cmd = strategy.decide(track, obs)
         if why is not None:
@@ -162,7 +163,8 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
         lap = run.step(state, cmd, k)
         state = lap.result.state
         record.log_lap(log, k, lap, run)
-        record.log_state(log, k + 1, state, run.reported(state))
+        seen = run.reported(state)
+        record.log_state(log, k + 1, state, seen)
     feasible, reasons = end_of_race_check(track, state.soc, state.battery_temp_c)
     unfinished = ~run.done()
     for i in np.flatnonzero(unfinished):
@@ -175,12 +177,6 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
     return RaceLog(log, state.race_time_s, state.weighted_cost_s, feasible & ~unfinished, reasons,
                    getattr(strategy, "name", type(strategy).__name__), why, run.rules.laps_run,
                    regs.name, extra, truths)
-
-
-def simulate_regulated(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
-                       regs: Regulations) -> RaceLog:
-    """:func:`simulate` under ``regs`` (kept for its callers: there is one loop)."""
-    return simulate(track, scenarios, strategy, regulations=regs)
 
 
 class OpenLoopStrategy:

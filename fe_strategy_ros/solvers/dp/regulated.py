@@ -23,7 +23,7 @@ import numpy as np
 
 from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.car import CarRealisation
-from fe_strategy_ros.core.race import OpenLoopStrategy, simulate, simulate_regulated
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.regulations import PRESETS, Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
@@ -102,8 +102,6 @@ def resimulate(track: Track, scenario: Scenario, regs: Regulations, be, tm, am,
     ctrl = [np.concatenate([x, np.full(pad, fill)]) for x, fill in
             ((be, track.be_lap_min_kwh), (tm, track.thermal_mode_max), (am, 0))]
     batch = ScenarioBatch.from_scenarios([scenario], h)
-    if car is None:
-        return simulate_regulated(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regs)
     return simulate(track, batch, OpenLoopStrategy(*ctrl, name="dp"), regulations=regs, car=car)
 
 
