@@ -231,3 +231,17 @@ def test_a_real_cars_recording_replays_on_the_same_car(tmp_path):
     write_race_mcap(plain, TRACK, race, strategist="aecms", track_file="marrakesh")
     model = _report(tmp_path / "model", plain, "--strategist", "aecms", "--grid", "5,50,5,3")
     assert model["time_won_s"] != 0.0
+
+
+@pytest.mark.parametrize("car, field", [
+    ({"car_profile": "/etc/passwd", "car_seed": 3}, "car_profile = '/etc/passwd'"),
+    ({"car_profile": "typical", "car_seed": "x1"}, "car_seed = 'x1'"),
+])
+def test_a_bags_car_is_a_shipped_profile_and_a_seed_or_refused(tmp_path, capsys, car, field):
+    path = tmp_path / "bad.mcap"
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("baseline", TRACK)).race(0)
+    write_race_mcap(path, TRACK, race, strategist="baseline", track_file="marrakesh", car=car)
+    assert main(["replay", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err and not (tmp_path / "out").exists()

@@ -69,14 +69,23 @@ def recorded_car(track: Track, meta: dict, regs: Regulations | None = None):
     """The real car the recording raced (its bag metadata: profile and seed), drawn again as
     the plant drew it; None: the model's car (or none recorded)."""
     from fe_strategy_ros.core import car as car_model
+    from fe_strategy_ros.core.validation import printable
 
     profile = (meta or {}).get("car_profile")
     if not profile:
         return None
+    names = car_model.profile_names()
+    if str(profile) not in names:  # a bag names a shipped profile, never a file to open
+        raise ConfigError(f"bag fe_strategy_race.car_profile = {printable(profile, 80)!r}: not "
+                          f"a shipped car profile, expected one of {', '.join(names)}")
+    raw_seed = str(meta.get("car_seed", "0"))
+    if not raw_seed.isdigit() or int(raw_seed) >= 2**31:
+        raise ConfigError(f"bag fe_strategy_race.car_seed = {printable(raw_seed, 40)!r}: "
+                          f"expected an integer in [0, 2147483647]")
     prof = car_model.load_profile(str(profile), track=track.name)
     if prof.is_exact:
         return None
-    seed = int(meta.get("car_seed", 0))
+    seed = int(raw_seed)
     return car_model.draw(prof, [0], race_rules.horizon_laps(track, regs or track.regulations),
                           seed)
 
