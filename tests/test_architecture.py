@@ -7,6 +7,7 @@ counts, also one inside a function: a lazy import is still a dependency.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -128,3 +129,17 @@ def test_function_size():
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{name}.{node.name}: {n} lines")
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
+
+
+#: "issue 11", "issue #3", "(issue 12)": a history reference (docs keep the history)
+ISSUE_REF = re.compile(r"\bissues?\s*#?\d+", re.IGNORECASE)
+
+
+def test_no_issue_references_in_product_code():
+    """Product code and shipped data say what they do, not which issue asked for them."""
+    root = PKG.parent
+    files = [*PKG.rglob("*.py"), *(root / "config").rglob("*.yaml"),
+             *(root / "msg_defs").rglob("*.msg")]
+    found = [f"{p.relative_to(root)}:{i}: {line.strip()}" for p in sorted(files)
+             for i, line in enumerate(p.read_text().splitlines(), 1) if ISSUE_REF.search(line)]
+    assert not found, "issue references in product code:\n" + "\n".join(found)

@@ -1,4 +1,4 @@
-# SYNTHETIC track, not measured data: a Valencia-2021-like stress case (issue 12).
+# SYNTHETIC track, not measured data: a Valencia-2021-like stress case.
 # Ricardo Tormo, Formula E layout (3.38 km), raced under season-6/7 rules (45 min + 1 lap, 1 kWh per
 # full SC/FCY minute deducted at the restart; race 1 of 2021 ran before the Monaco cut-off rule).
 # Every number below is INVENTED to make a track where little energy can be saved per lap

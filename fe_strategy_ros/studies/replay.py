@@ -1,4 +1,4 @@
-"""What-if replay (issue 11): a recorded race's conditions re-run with another strategist.
+"""What-if replay: a recorded race's conditions re-run with another strategist.
 
 The conditions are what no strategist chooses: the track, T0 (the grid CarState's battery
 temperature) and the laps run behind the safety car as they happened (CarState

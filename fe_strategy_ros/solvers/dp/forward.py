@@ -37,7 +37,7 @@ class DPResult:
 
     @property
     def resim_gap_pct(self) -> float:
-        """|V_0 - re-simulated weighted cost| in % (issue target: < 0.05 %)."""
+        """|V_0 - re-simulated weighted cost| in % (target: < 0.05 %)."""
         return abs(self.value_s - self.weighted_cost_s) / self.weighted_cost_s * 100.0
 
     def summary(self) -> dict:
