@@ -143,3 +143,38 @@ def test_no_issue_references_in_product_code():
     found = [f"{p.relative_to(root)}:{i}: {line.strip()}" for p in sorted(files)
              for i, line in enumerate(p.read_text().splitlines(), 1) if ISSUE_REF.search(line)]
     assert not found, "issue references in product code:\n" + "\n".join(found)
+
+
+#: what a strategist offers (strategies/interface.py): called, never probed, outside strategies/
+STRATEGIST_METHODS = {"explain", "warnings", "for_races", "learnt", "learnt_history"}
+
+
+def probes_and_rule_compares(tree: ast.AST) -> list[str]:
+    """``hasattr``/``getattr`` of a strategist's method and a rule kind compared to a string
+    (``regs.length_rule == "fixed_laps"``: ask the kind, core/rule_kinds.py)."""
+    out = []
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                and node.func.id in ("hasattr", "getattr") and len(node.args) >= 2
+                and isinstance(node.args[1], ast.Constant)
+                and node.args[1].value in STRATEGIST_METHODS):
+            out.append(f"line {node.lineno}: {node.func.id}(..., {node.args[1].value!r})")
+        if isinstance(node, ast.Compare):
+            sides = [node.left, *node.comparators]
+            if (any(isinstance(s, ast.Attribute) and s.attr in ("length_rule", "energy_rule")
+                    for s in sides) and any(isinstance(s, ast.Constant) for s in sides)):
+                out.append(f"line {node.lineno}: a rule kind compared to a string")
+    return out
+
+
+def test_no_probing_of_strategists_and_no_rule_kind_strings():
+    found = [f"{name} {hit}" for name, path in modules().items()
+             if not name.startswith("fe_strategy_ros.strategies")
+             for hit in probes_and_rule_compares(ast.parse(path.read_text()))]
+    assert not found, "\n".join(found)
+
+
+def test_the_probe_check_sees_a_probe_and_a_rule_string():
+    src = ("ok = hasattr(s, 'explain')\nw = getattr(s, 'warnings', [])\n"
+           "fixed = regs.length_rule == 'fixed_laps'\n")
+    assert len(probes_and_rule_compares(ast.parse(src))) == 3

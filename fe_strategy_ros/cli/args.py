@@ -301,5 +301,5 @@ def print_table_warnings(command: str, names, options: dict, track: Track,
             continue
         extra = {"regulations": regulations} if regulations is not None else {}
         strategy = registry.make_strategy(name, track, **extra, **options.get(name, {}))
-        for warning in getattr(strategy, "warnings", []):
+        for warning in strategy.warnings:
             print(f"fe-strategy {command}: warning: {warning}", file=sys.stderr, flush=True)

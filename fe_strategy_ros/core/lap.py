@@ -78,7 +78,7 @@ class RaceRun:
         # the paper's per-lap deduction is drawn with the SC lap: logged, not applied again
         rate = race_rules.deduction_rate(track, regs)
         self.paper_ded = (np.where(self.neutral, rate * self.n_t / 60, 0.0)
-                          if regs.energy_rule == "per_neutralised_lap" else np.zeros((b, h)))
+                          if regs.energy.in_lap else np.zeros((b, h)))
         self.rules = race_rules.RuleState(track, regs, b)
         if car is not None and car.laps < h:
             raise ValueError(f"car realisation has {car.laps} laps, the race may run {h}")
@@ -95,7 +95,7 @@ class RaceRun:
     def total_laps(self, k: int):
         """The race distance as known before lap ``k + 1``: an int for a fixed distance, else
         per race (timed and extended races, where it can still change)."""
-        if self.regs.length_rule == "fixed_laps":
+        if self.regs.length.fixed:
             return race_rules.base_laps(self.track, self.regs)
         return k + self.rules.laps_left_estimate()
 

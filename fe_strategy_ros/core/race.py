@@ -43,11 +43,18 @@ ENERGY_EVENTS = (RuleEvent.DEDUCTED | RuleEvent.WAIVED_RACE_ENDED | RuleEvent.WA
 
 
 class Strategy(Protocol):
-    """Maps the (batched) observation to a command for the coming lap."""
+    """Maps the (batched) observation to a command for the coming lap; ``explain`` gives its
+    reasons for that command (a dict of batched values, :mod:`strategies.reasons`) or None
+    when it has none. Every registered strategist derives from
+    ``strategies.interface.Strategist``, which implements both (and more)."""
 
     name: str
 
     def decide(self, track: Track, obs: Observation) -> Command: ...
+
+    def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
+        """Reasons for ``cmd`` (None: this strategy gives none)."""
+        return None
 
 
 class RaceLog:
@@ -146,7 +153,7 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
         raise ValueError(f"scenario SC mask has shape {scenarios.sc.shape}, expected "
                          f"{(scenarios.batch, track.laps)}")
     run = RaceRun(track, regs, scenarios.sc, scenarios.fcy, scenarios.t0_c, car)
-    why = [] if explain and hasattr(strategy, "explain") else None
+    why = [] if explain else None
     h, b = run.horizon, run.batch
     log = record.empty(b, h)
     state = run.state
@@ -171,16 +178,18 @@ def simulate(track: Track, scenarios: ScenarioBatch, strategy: Strategy,
         reasons[i] = (reasons[i] + "; " if reasons[i] else "") + "race did not reach the flag"
     extra = None if run.fixed_paper else {"extra_time_s": run.rules.added_s,
                                           "race_clock_s": run.rules.clock_s}
+    if why is not None and all(w is None for w in why):
+        why = None  # a strategy without reasons: none kept
     truths = None if car is None else {"profile": car.profile, "energy_bias": car.energy_bias,
                                        "heat_bias": car.heat_bias,
                                        "lap_time_offset_s": car.lap_time_offset_s}
     return RaceLog(log, state.race_time_s, state.weighted_cost_s, feasible & ~unfinished, reasons,
-                   getattr(strategy, "name", type(strategy).__name__), why, run.rules.laps_run,
+                   strategy.name, why, run.rules.laps_run,
                    regs.name, extra, truths)
 
 
-class OpenLoopStrategy:
-    """Replays fixed per-lap controls ``[batch, laps]`` (e.g. a DP solution)."""
+class OpenLoopStrategy(Strategy):
+    """Replays fixed per-lap controls ``[batch, laps]`` (e.g. a DP solution); no reasons."""
 
     name = "open_loop"
 

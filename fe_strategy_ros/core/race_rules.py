@@ -28,6 +28,7 @@ from fe_strategy_ros.core.regulations import PRESETS, Regulations, RuleEvent
 from fe_strategy_ros.core.rule_kinds import (  # noqa: F401  (public here as before)
     _EPS,
     PLANNED_EXTRA_MINUTES,
+    NoDeduction,
     base_laps,
     deduction_rate,
     nominal_lap_time_s,
@@ -93,7 +94,7 @@ def planning_sc_energy_kwh(track: Track, regs: Regulations) -> np.ndarray:
     if regs.deduction_cutoff_s is not None:
         clock = np.arange(1, n + 1) * (regs.leader_lap_time_s or nominal_lap_time_s(track))
         waived = scm.drive_energy_kwh_per_lap + \
-            _planned_sc_extra_kwh(track, replace(regs, energy_rule="none"))
+            _planned_sc_extra_kwh(track, replace(regs, energy_rule=NoDeduction.name))
         out = np.where(clock > regs.deduction_cutoff_s, waived, out)
     return out
 

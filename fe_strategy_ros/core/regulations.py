@@ -89,7 +89,7 @@ class Regulations:
     @property
     def is_paper(self) -> bool:
         """The paper's rules exactly (the code path that reproduces Table 3)."""
-        return (self.length_rule == "fixed_laps" and self.energy_rule == "per_neutralised_lap"
+        return (self.length.fixed and self.energy.in_lap
                 and self.extra_time_s_per_min == 0.0 and self.laps is None
                 and self.deduction_kwh_per_min is None)
 

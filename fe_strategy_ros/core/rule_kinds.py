@@ -79,10 +79,12 @@ def _none(b: int) -> np.ndarray:
 
 # -- race length -----------------------------------------------------------------------------
 class LengthRule:
-    """How long a race is. ``by_clock``: the leader's clock decides the distance (timed)."""
+    """How long a race is. ``by_clock``: the leader's clock decides the distance (timed);
+    ``fixed``: the distance is the base laps whatever happens (known before the start)."""
 
     name = ""
     by_clock = False
+    fixed = False
 
     def horizon_laps(self, track, regs) -> int:
         """Upper bound on the laps any race can run (the length of the batched arrays)."""
@@ -119,6 +121,7 @@ class FixedLaps(LengthRule):
     """The track's (or ``laps``) laps: the paper's race."""
 
     name = "fixed_laps"
+    fixed = True
 
 
 class LapsPlusNeutralised(LengthRule):
@@ -204,9 +207,11 @@ class Timed(LengthRule):
 
 # -- energy ----------------------------------------------------------------------------------
 class EnergyRule:
-    """What a neutralisation costs in energy (besides driving it)."""
+    """What a neutralisation costs in energy (besides driving it). ``in_lap``: the deduction
+    is drawn with the neutralised lap itself (the paper's), not at the restart."""
 
     name = ""
+    in_lap = False
 
     def neutral_lap_extra_kwh(self, rate: float, lap_time_s) -> np.ndarray:
         """Energy drawn with a neutralised lap beyond its driving."""
@@ -233,6 +238,7 @@ class PerNeutralisedLap(EnergyRule):
     """The paper's: the per-minute deduction drawn with each neutralised lap."""
 
     name = "per_neutralised_lap"
+    in_lap = True
 
     def neutral_lap_extra_kwh(self, rate: float, lap_time_s) -> np.ndarray:
         return rate * lap_time_s / 60.0

@@ -121,7 +121,7 @@ def state_mismatch(track: Track, msg: CarState) -> str:
     if msg.regulations and msg.regulations != regs.name:
         return (f"CarState is from a race under {msg.regulations!r} but track {track.name} runs "
                 f"under {regs.name!r}")
-    if regs.length_rule == "fixed_laps" and msg.total_laps != race_rules.base_laps(track, regs):
+    if regs.length.fixed and msg.total_laps != race_rules.base_laps(track, regs):
         return (f"CarState has {msg.total_laps} laps but track {track.name} has "
                 f"{race_rules.base_laps(track, regs)}")
     return ""

@@ -1,9 +1,9 @@
 """What every registered strategist offers, beyond ``decide``: one base class, no probing.
 
-:class:`~fe_strategy_ros.core.race.Strategy` (core) asks only ``name`` and ``decide``; the
-strategists the registry makes derive from :class:`Strategist`, so the CLI, the studies and the
-nodes call ``explain``, read ``warnings`` and split a batch with ``for_races`` on any of them
-without ``getattr``/``hasattr``.
+:class:`~fe_strategy_ros.core.race.Strategy` (core) asks ``name``, ``decide`` and ``explain``
+(None: no reasons); the strategists the registry makes derive from :class:`Strategist`, so the
+CLI, the studies and the nodes call ``explain``, read ``warnings`` and split a batch with
+``for_races`` on any of them without ``getattr``/``hasattr``.
 """
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ from __future__ import annotations
 import numpy as np
 
 from fe_strategy_ros.core.plant import Command
-from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.race import Observation, Strategy
 from fe_strategy_ros.core.track import Track
 
 
-class Strategist:
-    """Base of every registered strategist; subclasses override what they offer."""
+class Strategist(Strategy):
+    """Base of every registered strategist (a :class:`~fe_strategy_ros.core.race.Strategy`);
+    subclasses override what they offer."""
 
     name = "strategist"
     #: what the build found worth telling the user (tables of another track, ...)

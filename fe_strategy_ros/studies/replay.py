@@ -46,7 +46,7 @@ def conditions(track: Track, race: dict, regs: Regulations | None = None) -> Sce
     """The recorded race's scenario: T0 and its SC laps (ConfigError if not this track's)."""
     regs = regs or track.regulations
     laps = len(race["lap_time_s"])
-    if regs.length_rule == "fixed_laps" and laps != race_rules.base_laps(track, regs):
+    if regs.length.fixed and laps != race_rules.base_laps(track, regs):
         raise ConfigError(f"track = {track.name}: has {track.laps} laps but the recording has "
                           f"{laps}; pass the race's track (--track)")
     most = race_rules.horizon_laps(track, regs)

@@ -74,9 +74,7 @@ def _regulated(track: Track, scenario: Scenario, grid: DPGrid) -> Cost:
     from fe_strategy_ros.core.regulations import PRESETS
     from fe_strategy_ros.solvers.dp.regulated import lap_count_range
 
-    n_lo, n_hi = lap_count_range(track, scenario, track.regulations)
-    if track.regulations.length_rule == "laps_plus_neutralised":
-        n_lo = n_hi  # one lap count (the neutralised laps added)
+    n_lo, n_hi = lap_count_range(track, scenario, track.regulations)  # one where known
     paper = PRESETS["paper"]
     costs = [_fixed(track.with_changes(laps=n, regulations=paper), scenario, grid, None)
              for n in sorted({n_hi, n_lo})]
