@@ -50,24 +50,101 @@ def test_recorded_series_round_trip_through_the_graphs_messages():
     assert back["soc"] != back["soc_reported"]  # truth and report kept apart
 
 
+def _declare(monkeypatch, extra: record.Series, free: str = "") -> None:
+    """The record with one more series, as if declared in core/record.py (every view of the
+    declaration re-derived); ``free``: a series whose CarState field the copy leaves unused."""
+    series = (*(dataclasses.replace(s, msg=None) if s.name == free else s
+                for s in record.SERIES), extra)
+    monkeypatch.setattr(record, "SERIES", series)
+    for name, view in record.views(series).items():
+        monkeypatch.setattr(record, name, view)
+
+
 def test_a_new_series_follows_from_its_declaration(monkeypatch):
     """One declared line for a quantity the plant state already has (the reported T0): logged,
     in the race dict, sent in CarState and read back from a recording with no other edit."""
     pytest.importorskip("fe_strategy_msgs")
     from fe_strategy_ros.io import race_messages
 
-    extra = record.Series("t0_reported_c", "C", record.STATE, "float", "battery_temp_start_c",
-                          "T0 as the car reports it", ("reported", "battery_temp_start_c"))
-    series = (*record.SERIES, extra)
-    monkeypatch.setattr(record, "SERIES", series)
-    monkeypatch.setattr(record, "STATE_SERIES", tuple(s for s in series
-                                                      if s.per == record.STATE))
-    monkeypatch.setattr(record, "RECORDED", tuple(s for s in series if s.msg))
+    _declare(monkeypatch, record.Series(
+        "t0_reported_c", "C", record.STATE, "float", "battery_temp_start_c",
+        "T0 as the car reports it", ("reported", "battery_temp_start_c")))
     race = _race().race(0)
     assert race["t0_reported_c"] == [26.0] * (race["laps_run"] + 1)
     msgs = race_messages.race_to_messages(TRACK, race, "baseline", 0)
     back = race_messages.race_from_messages([("/" + t, m, s) for t, m, s in msgs])
     assert back["t0_reported_c"] == race["t0_reported_c"]
+
+
+def _unplotted(layout: dict) -> list[str]:
+    """The plotted series with a CarState field that no Plot panel of ``layout`` draws."""
+    paths = {p["value"].split(".", 1)[-1] for pid, cfg in layout["configById"].items()
+             if pid.startswith("Plot!") for p in cfg.get("paths", [])
+             if p["value"].startswith("/car_state")}
+    return [s.name for s in record.PLOTTED if s.msg and s.msg not in paths]
+
+
+def test_the_layout_plots_every_plotted_series():
+    from fe_strategy_ros.nodes import race_layout
+
+    assert _unplotted(race_layout.template()) == []
+
+
+def test_a_new_lap_series_with_a_carstate_field_follows_from_its_declaration(monkeypatch):
+    """One declared lap series on a CarState field no series uses (the energy each lap drew,
+    on the lap time's field, freed in the copy): logged, in the race dict, sent in the
+    CarState after the lap by the offline bag writer and by the live plant's lap step, read
+    back from a recording, compared by the recorder, in the replay's table and the plots'
+    panels, with no other edit."""
+    pytest.importorskip("fe_strategy_msgs")
+    from fe_strategy_ros.core import plant
+    from fe_strategy_ros.core.race_session import RaceSession
+    from fe_strategy_ros.io import messages, plots, race_messages
+    from fe_strategy_ros.nodes import recording
+    from fe_strategy_ros.studies import replay
+
+    _declare(monkeypatch, record.Series(
+        "drawn_sent_kwh", "kWh", record.LAP, "float", "last_lap_time_s", "energy drawn, sent",
+        ("lap", "energy_drawn_kwh"), plot=True), free="lap_time_s")
+    race = {**_race().race(0), "t0_c": 26.0}
+    drawn = race["energy_drawn_kwh"]
+    assert race["drawn_sent_kwh"] == drawn and drawn != race["lap_time_s"]
+    msgs = race_messages.race_to_messages(TRACK, race, "baseline", 0)
+    assert [m.last_lap_time_s for t, m, _s in msgs if t == "car_state"][1:] == drawn
+    back = race_messages.race_from_messages([("/" + t, m, s) for t, m, s in msgs])
+    assert back["drawn_sent_kwh"] == drawn
+    assert recording.same_race(back, race)
+    assert not recording.same_race({**back, "drawn_sent_kwh": drawn[::-1]}, race)
+    row = replay.per_lap(race, race)[0]
+    assert row["recorded_drawn_sent_kwh"] == drawn[0]
+    assert "drawn_sent_kwh" in [key for key, _label, _state in plots._panels()]
+    # the live plant: RaceSession's lap row is what its CarState after the lap sends
+    session = RaceSession(TRACK, Scenario(26.0, ((15, 3),)))
+    state = plant.initial_state(TRACK, 26.0)
+    res = session.step(state, plant.Command.constant(1, 1.5, 1.0))
+    used = float(res.state.energy_used_kwh[0])
+    assert session.last_lap["drawn_sent_kwh"] == used
+    msg = messages.state_to_msg(TRACK, res.state, stamp_ns=0, sc_next=False,
+                                lap=session.last_lap)
+    assert msg.last_lap_time_s == used
+
+
+def test_a_series_on_a_new_carstate_field_fails_loudly_until_the_msg_has_it(monkeypatch):
+    """A plotted series declared on a field CarState.msg does not have yet: the race runs and
+    logs it; the first CarState sent names the missing field (the .msg is the file to change)
+    and the layout check names the series (the Foxglove layout is the other)."""
+    pytest.importorskip("fe_strategy_msgs")
+    from fe_strategy_ros.io import race_messages
+    from fe_strategy_ros.nodes import race_layout
+
+    _declare(monkeypatch, record.Series(
+        "deducted_lap_kwh", "kWh", record.LAP, "float", "last_deduction_kwh",
+        "the rules' deduction of the lap", ("lap", "deduction_kwh"), plot=True))
+    race = _race().race(0)
+    assert len(race["deducted_lap_kwh"]) == race["laps_run"]
+    with pytest.raises(AttributeError, match="last_deduction_kwh"):
+        race_messages.race_to_messages(TRACK, race, "baseline", 0)
+    assert _unplotted(race_layout.template()) == ["deducted_lap_kwh"]
 
 
 def test_series_names_carry_units_and_sources_exist():

@@ -10,6 +10,7 @@ from rclpy.parameter import Parameter
 from ros_helpers import private_rclpy, spin_until
 
 from fe_strategy_ros.core import plant
+from fe_strategy_ros.core.lap import STATE_FIELDS
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.resources import default_aecms_params
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
@@ -26,6 +27,9 @@ from fe_strategy_ros.strategies.aecms.tables import EquivalenceTables
 
 pytestmark = pytest.mark.ros
 TRACK = load_track("marrakesh")
+#: every PlantState field a CarState carries: all but the weighted cost (not sent: the race
+#: time stands in for it)
+SENT_FIELDS = tuple(f for f in STATE_FIELDS if f != "weighted_cost_s")
 
 
 class Probe(Node):
@@ -65,8 +69,7 @@ def test_state_message_round_trip_keeps_every_field_the_strategies_use():
         cmd = plant.Command(log.be_lap_kwh[:, k], log.thermal_mode[:, k], log.attack_mode[:, k])
         st = plant.lap_step(TRACK, st, cmd, scen.sc_mask(35)[k:k + 1]).state
         obs = c.msg_to_observation(TRACK, c.state_to_msg(TRACK, st, stamp_ns=0, sc_next=False))
-        for name in ("soc", "battery_temp_c", "battery_temp_start_c", "am_phase", "am_used",
-                     "am_last", "race_time_s", "energy_used_kwh"):
+        for name in SENT_FIELDS:
             assert np.array_equal(getattr(obs.state, name), getattr(st, name)), (k, name)
         assert obs.lap == k + 2 and obs.state.lap == k + 1
 

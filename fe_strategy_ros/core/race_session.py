@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fe_strategy_ros.core import plant
+from fe_strategy_ros.core import plant, record
 from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.lap import RaceRun
 from fe_strategy_ros.core.scenarios import Scenario
@@ -31,6 +31,7 @@ class RaceSession:
         self.neutral = self.run.neutral[0]
         self.deducted_kwh = 0.0
         self.events: list[int] = []
+        self.last_lap: dict | None = None  # the record's lap series of the last lap driven
 
     def neutral_lap(self, lap: int) -> bool:
         """Is lap ``lap`` (1-based) run behind the SC or under FCY?"""
@@ -50,9 +51,11 @@ class RaceSession:
         return self.run.reported(state)
 
     def step(self, state: plant.PlantState, cmd: plant.Command) -> plant.LapResult:
-        """Drive lap ``state.lap + 1``; the result's state carries any restart deduction."""
+        """Drive lap ``state.lap + 1``; the result's state carries any restart deduction, and
+        :attr:`last_lap` the lap's values of the record's lap series (what CarState sends)."""
         lap = self.run.step(state, cmd, state.lap)
         ded = float(lap.deduction_kwh[0] - self.run.paper_ded[0, state.lap])
         self.deducted_kwh += ded
         self.events.append(int(lap.events[0]))
+        self.last_lap = record.lap_row(lap, self.run, state.lap)
         return lap.result

@@ -9,6 +9,10 @@ new quantity, the model's equation that fills it and, for a new message field, t
 per state (index 0 = the grid, k = after lap k). ``msg``: the ``CarState`` field that carries the
 value (of the state after the lap for ``LAP`` series); ``truth``: the series is the real car's
 truth, sent on the simulator's ground-truth topic, not what the car reports.
+
+The CarState conversions (``io/messages.py``) take every field from here: the state series and
+:data:`STATE_MSG_FIELDS` (the PlantState fields a CarState carries that are no series) both ways,
+and the lap series of a lap just completed (:func:`lap_row`; a race dict's lap) one way.
 """
 
 from __future__ import annotations
@@ -38,14 +42,23 @@ class Series:
 
     @property
     def np_dtype(self):
-        return {"float": float, "int": np.int64, "bool": bool}[self.dtype]
+        return NP_DTYPE[self.dtype]
 
     def length(self, laps: int) -> int:
         return laps + 1 if self.per == STATE else laps
 
+    def cast(self, value):
+        """One value as the plain Python type of the series."""
+        return CAST[self.dtype](value)
+
     def to_json(self, values) -> list:
-        cast = {"float": float, "int": int, "bool": bool}[self.dtype]
+        cast = CAST[self.dtype]
         return [cast(v) for v in values]
+
+
+#: each dtype name as a plain Python type and as a numpy dtype
+CAST = {"float": float, "int": int, "bool": bool}
+NP_DTYPE = {"float": float, "int": np.int64, "bool": bool}
 
 
 SERIES: tuple[Series, ...] = (
@@ -83,20 +96,56 @@ SERIES: tuple[Series, ...] = (
            masked=False),
 )
 
-BY_NAME = {s.name: s for s in SERIES}
+
+
+def views(series: tuple[Series, ...]) -> dict:
+    """The module's views of a declaration (the names below; a test re-derives them all for a
+    copy of the declaration with one more series)."""
+    return {
+        "BY_NAME": {s.name: s for s in series},
+        "RECORDED": tuple(s for s in series if s.msg is not None),
+        "PLOTTED": tuple(s for s in series if s.plot),
+        "LAP_SERIES": tuple(s for s in series if s.per == LAP),
+        "STATE_SERIES": tuple(s for s in series if s.per == STATE),
+    }
+
+
+_VIEWS = views(SERIES)
+BY_NAME: dict[str, Series] = _VIEWS["BY_NAME"]
 #: the series a recording of the graph carries (a CarState field): what a bag gives back
-RECORDED = tuple(s for s in SERIES if s.msg is not None)
+RECORDED: tuple[Series, ...] = _VIEWS["RECORDED"]
 #: what people look at per lap (plots, the replay's table), controls first
-PLOTTED = tuple(s for s in SERIES if s.plot)
-LAP_SERIES = tuple(s for s in SERIES if s.per == LAP)
-STATE_SERIES = tuple(s for s in SERIES if s.per == STATE)
+PLOTTED: tuple[Series, ...] = _VIEWS["PLOTTED"]
+LAP_SERIES: tuple[Series, ...] = _VIEWS["LAP_SERIES"]
+STATE_SERIES: tuple[Series, ...] = _VIEWS["STATE_SERIES"]
 #: series that stay out of the race dict as lists (the dict says them another way)
 NOT_IN_DICT = ("deduction_kwh",)
 
+#: PlantState fields a CarState carries that are no series of the record:
+#: CarState field -> (PlantState field, dtype). ``am_state`` (``am_last``) is also the lap's
+#: ``attack_mode``; ``am_phase`` (``am_attack_laps_left``, a conversion through the track) and
+#: ``weighted_cost_s`` (not sent: the race time) are io/messages.py's.
+STATE_MSG_FIELDS: dict[str, tuple[str, str]] = {
+    "battery_temp_start_c": ("battery_temp_start_c", "float"),
+    "am_state": ("am_last", "int"),
+    "am_activations_used": ("am_used", "int"),
+    "race_time_s": ("race_time_s", "float"),
+    "energy_used_kwh": ("energy_used_kwh", "float"),
+}
 
-def state_msg_fields() -> dict[str, str]:
-    """CarState field -> PlantState field, for every state series a message carries."""
-    return {s.msg: s.source[1] for s in STATE_SERIES if s.msg is not None}
+
+def state_msg_fields() -> dict[str, tuple[str, str]]:
+    """CarState field -> (PlantState field, dtype) of every PlantState field a CarState
+    carries: the state series that have a message field, and :data:`STATE_MSG_FIELDS`."""
+    out = {s.msg: (s.source[1], s.dtype) for s in STATE_SERIES if s.msg is not None}
+    return {**out, **STATE_MSG_FIELDS}
+
+
+def lap_msg_series() -> tuple[Series, ...]:
+    """The lap series a CarState carries of the lap just completed (its field set from the lap,
+    not from the state: ``attack_mode`` travels as the state's ``am_last``)."""
+    carried = state_msg_fields()
+    return tuple(s for s in RECORDED if s.per == LAP and s.msg not in carried)
 
 
 def log_state(log: dict[str, np.ndarray], k: int, truth, reported) -> None:
@@ -106,20 +155,31 @@ def log_state(log: dict[str, np.ndarray], k: int, truth, reported) -> None:
         log[s.name][:, k] = getattr(truth if kind == "truth" else reported, attr)
 
 
+def lap_values(s: Series, lap, run, k: int) -> np.ndarray:
+    """Lap ``k`` (0-based) of the lap series ``s`` per race, from the loop's
+    :class:`~.lap.Lap` and :class:`~.lap.RaceRun`."""
+    kind, attr = s.source
+    if kind == "applied":
+        v = getattr(lap.result.applied, attr)
+    elif kind == "result":
+        v = getattr(lap.result, attr)
+    elif kind == "lap":
+        v = getattr(lap, attr)
+    else:
+        v = getattr(run, attr)[:, k]
+    return np.where(lap.active, v, 0) if s.masked else v
+
+
 def log_lap(log: dict[str, np.ndarray], k: int, lap, run) -> None:
     """Fill lap ``k`` (0-based) of every lap series from the loop's :class:`~.lap.Lap`."""
-    res = lap.result
     for s in LAP_SERIES:
-        kind, attr = s.source
-        if kind == "applied":
-            v = getattr(res.applied, attr)
-        elif kind == "result":
-            v = getattr(res, attr)
-        elif kind == "lap":
-            v = getattr(lap, attr)
-        else:
-            v = getattr(run, attr)[:, k]
-        log[s.name][:, k] = np.where(lap.active, v, 0) if s.masked else v
+        log[s.name][:, k] = lap_values(s, lap, run, k)
+
+
+def lap_row(lap, run, k: int, i: int = 0) -> dict:
+    """Race ``i``'s lap ``k`` (0-based) of every recorded lap series, as plain values (what
+    its CarState after the lap carries: :func:`lap_msg_series`)."""
+    return {s.name: s.cast(lap_values(s, lap, run, k)[i]) for s in RECORDED if s.per == LAP}
 
 
 def empty(batch: int, horizon: int) -> dict[str, np.ndarray]:

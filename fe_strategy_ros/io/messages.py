@@ -77,12 +77,13 @@ def am_phase_from_msg(track: Track, attack_laps_left: int) -> int:
 
 
 def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: bool,
-                 sc_last: bool = False, lap_time_s: float = 0.0, applied: Command | None = None,
-                 flags: int = 0, note: str = "", total_laps: int | None = None,
+                 lap: dict | None = None, note: str = "", total_laps: int | None = None,
                  energy_deducted_kwh: float = 0.0) -> CarState:
     """CarState for a batch-of-one plant state after ``state.lap`` laps.
 
-    ``total_laps``: the race distance as known so far (default: the track's fixed laps);
+    ``lap``: the lap just completed, ``{series name: value}`` of the record's lap series
+    (:func:`record.lap_row`, or lap k of a race dict; None or a missing series: 0, as on the
+    grid). ``total_laps``: the race distance as known so far (default: the track's fixed laps);
     ``energy_deducted_kwh``: what the regulations' SC/FCY energy rule has taken so far.
     """
     msg = CarState()
@@ -94,21 +95,12 @@ def state_to_msg(track: Track, state: PlantState, *, stamp_ns: int, sc_next: boo
     msg.laps_remaining = max(total - int(state.lap), 0)
     msg.energy_deducted_kwh = float(energy_deducted_kwh)
     msg.regulations = track.regulations.name
-    for field, attr in record.state_msg_fields().items():  # soc, battery_temp_c, ... (record)
-        setattr(msg, field, float(getattr(state, attr)[0]))
-    msg.battery_temp_start_c = float(state.battery_temp_start_c[0])
+    for field, (attr, dtype) in record.state_msg_fields().items():  # soc, race_time_s, ...
+        setattr(msg, field, record.CAST[dtype](getattr(state, attr)[0]))
+    for s in record.lap_msg_series():  # last_lap_time_s, command_flags, ... (record)
+        setattr(msg, s.msg, s.cast((lap or {}).get(s.name, 0)))
     msg.safety_car_next_lap = bool(sc_next)
-    msg.safety_car_last_lap = bool(sc_last)
-    msg.am_state = int(state.am_last[0])
     msg.am_attack_laps_left = int(state.attack_laps_left(track)[0])
-    msg.am_activations_used = int(state.am_used[0])
-    msg.last_lap_time_s = float(lap_time_s)
-    msg.race_time_s = float(state.race_time_s[0])
-    msg.energy_used_kwh = float(state.energy_used_kwh[0])
-    if applied is not None:
-        msg.last_be_lap_kwh = float(applied.be_lap_kwh[0])
-        msg.last_thermal_mode = float(applied.thermal_mode[0])
-    msg.command_flags = int(flags)
     msg.command_note = note
     msg.race_finished = state.lap >= total
     return msg
@@ -133,15 +125,12 @@ def msg_to_observation(track: Track, msg: CarState) -> Observation:
     ``weighted_cost_s`` is not in the message and is set to the race time (no strategy reads it).
     """
     f = np.array
-    declared = {attr: f([getattr(msg, field)]) for field, attr in
-                record.state_msg_fields().items()}  # soc, battery_temp_c, ... (record)
-    fixed = dict(
-        battery_temp_start_c=f([msg.battery_temp_start_c]),
+    declared = {attr: f([getattr(msg, field)], dtype=record.NP_DTYPE[dtype])
+                for field, (attr, dtype) in record.state_msg_fields().items()}  # (record)
+    converted = dict(
         am_phase=f([am_phase_from_msg(track, msg.am_attack_laps_left)], dtype=np.int64),
-        am_used=f([msg.am_activations_used], dtype=np.int64),
-        am_last=f([msg.am_state], dtype=np.int64), race_time_s=f([msg.race_time_s]),
-        weighted_cost_s=f([msg.race_time_s]), energy_used_kwh=f([msg.energy_used_kwh]))
-    state = PlantState(lap=int(msg.lap_completed), **{**fixed, **declared})
+        weighted_cost_s=f([msg.race_time_s]))
+    state = PlantState(lap=int(msg.lap_completed), **{**converted, **declared})
     return Observation(lap=int(msg.lap_completed) + 1, total_laps=int(msg.total_laps),
                        state=state, sc_now=f([bool(msg.safety_car_next_lap)]))
 

@@ -43,6 +43,15 @@ def truth_series(race: dict, k: int) -> dict:
             for s in record.STATE_SERIES if s.source[0] == "truth" and s.name in race}
 
 
+def lap_of(race: dict, k: int) -> dict | None:
+    """Lap ``k`` (1-based) of every recorded lap series the race dict has (None: the grid), as
+    :func:`~fe_strategy_ros.io.messages.state_to_msg` sends it."""
+    if not k:
+        return None
+    return {s.name: race[s.name][k - 1] for s in record.RECORDED
+            if s.per == record.LAP and race.get(s.name)}
+
+
 def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     """The messages the live graph would publish for ``race``: [(topic, msg, stamp_ns)].
 
@@ -55,7 +64,6 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
     truth = _disturbed(race)
     am = np.asarray(race["attack_mode"], dtype=np.int64)
     sc = np.asarray(race["safety_car"], dtype=bool)
-    flags = race.get("command_flags") or [0] * n
     dec = race.get("decision_time_s") or [0.0] * n
     times = np.concatenate([[0.0], np.cumsum(race["lap_time_s"])])
     deducted = _deducted_so_far(race, n)
@@ -85,9 +93,7 @@ def race_to_messages(track: Track, race: dict, strategist: str, t0_ns: int):
                 applied, k, strategist, float(dec[k - 1] or 0.0), cmd_stamp, why), cmd_stamp))
         sc_next = bool(sc[k]) if k < n else False
         out.append((SAFETY_CAR, Bool(data=sc_next), stamp))
-        common = dict(stamp_ns=stamp, sc_next=sc_next, sc_last=bool(k and sc[k - 1]),
-                      lap_time_s=float(race["lap_time_s"][k - 1]) if k else 0.0,
-                      applied=applied, flags=int(flags[k - 1]) if k else 0, total_laps=n,
+        common = dict(stamp_ns=stamp, sc_next=sc_next, lap=lap_of(race, k), total_laps=n,
                       energy_deducted_kwh=float(deducted[k]))
         out.append((CAR_STATE, state_to_msg(track, seen, **common), stamp))
         if truth:

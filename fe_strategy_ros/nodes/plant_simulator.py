@@ -64,7 +64,7 @@ class PlantSimulator(Node):
         self.fallback_laps: list[int] = []
         self.pending_notes: list[str] = []
         self.pending_flags = 0
-        self.driving = None  # timed pacing: (CarState args, wall start, wall duration)
+        self.driving = None  # timed pacing: (CarState args, wall start, wall duration, lap s)
         self.got_first_command = False
         self._held = None  # a first command that came before min_subscribers
         self._ack_skip: dict[str, int] = {}
@@ -87,7 +87,7 @@ class PlantSimulator(Node):
             f"{self.track.name}: {self.track.laps} laps, {self.scenario.label()}, pacing "
             f"{self.pacing}, timeout {p['command_timeout_s']:g} s, fallback "
             f"{p['fallback_policy']}")
-        self._publish_state(self.state, sc_last=False)
+        self._publish_state(self.state)
         self.last_publish = time.monotonic()
         self.wait_since = time.monotonic()
         period = p["clock_period_s"] if self.pacing == "timed" else 0.01
@@ -191,14 +191,16 @@ class PlantSimulator(Node):
     def next_lap(self) -> int:
         return self.state.lap + 1
 
-    def _publish_state(self, state, sc_last, lap_time=0.0, applied=None, flags=0, note=""):
+    def _publish_state(self, state, lap=None, note=""):
+        """CarState after ``state.lap`` laps; ``lap``: the record's lap series of the lap just
+        driven (RaceSession.last_lap, with the node's own command flags)."""
         k = state.lap
         done = self.session.finished(k)
         sc_next = self.session.neutral_lap(k + 1) and not done
         stamp = self.epoch_ns + int(round(float(state.race_time_s[0]) * 1e9))
-        common = dict(stamp_ns=stamp, sc_next=sc_next, sc_last=sc_last, lap_time_s=lap_time,
-                      applied=applied, flags=flags, note=note, total_laps=self.session.total_laps(
-                          k), energy_deducted_kwh=self.session.deducted_kwh)
+        common = dict(stamp_ns=stamp, sc_next=sc_next, lap=lap, note=note,
+                      total_laps=self.session.total_laps(k),
+                      energy_deducted_kwh=self.session.deducted_kwh)
         msg = c.state_to_msg(self.track, self.session.reported(state), **common)  # the car's
         if self.car is not None:  # the truth, for the recording and the viewer only
             self.truths[k] = c.publish_truth(self.pub_truth, self.track, state, common, done)
@@ -287,9 +289,10 @@ class PlantSimulator(Node):
         self.state = res.state
         lap_time = float(res.lap_time_s[0])
         self.lap_times.append(lap_time)
-        args = (self.state, self.session.neutral_lap(k), lap_time, res.applied, flags, note)
+        args = (self.state, {**self.session.last_lap, "command_flags": flags}, note)
         if self.pacing == "timed":
-            self.driving = (args, time.monotonic(), lap_time / self.param("time_scale"))
+            self.driving = (args, time.monotonic(), lap_time / self.param("time_scale"),
+                            lap_time)
         else:
             self._end_lap(args)
 
@@ -305,9 +308,9 @@ class PlantSimulator(Node):
             return
         now = time.monotonic()
         if self.driving is not None:
-            args, start, duration = self.driving
+            args, start, duration, lap_time = self.driving
             elapsed = min(now - start, duration) * self.param("time_scale")
-            self._publish_clock(float(self.state.race_time_s[0]) - args[2] + elapsed)
+            self._publish_clock(float(self.state.race_time_s[0]) - lap_time + elapsed)
             if now - start >= duration:
                 self._end_lap(args)
             return

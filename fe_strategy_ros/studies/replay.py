@@ -127,13 +127,12 @@ def _summary(race: dict, ref: dict) -> dict:
     return out
 
 
-_LAP_KEYS = tuple(s.name for s in record.PLOTTED if s.per == record.LAP)
-_STATE_KEYS = tuple(s.name for s in record.PLOTTED if s.per == record.STATE)
-
-
 def per_lap(recorded: dict, replayed: dict) -> list[dict]:
-    """One row per lap: both races' controls and states, and the replay's cumulative gain
-    (laps one race did not run are None: a timed race may end on another lap)."""
+    """One row per lap: both races' controls and states (the record's plotted series), and the
+    replay's cumulative gain (laps one race did not run are None: a timed race may end on
+    another lap)."""
+    lap_keys = [s.name for s in record.PLOTTED if s.per == record.LAP]
+    state_keys = [s.name for s in record.PLOTTED if s.per == record.STATE]
     n_rec, n_rep = len(recorded["lap_time_s"]), len(replayed["lap_time_s"])
     gain = np.cumsum(recorded["lap_time_s"][:n_rep]) - np.cumsum(replayed["lap_time_s"][:n_rec])
     rows = []
@@ -141,10 +140,10 @@ def per_lap(recorded: dict, replayed: dict) -> list[dict]:
         sc = recorded["safety_car"] if k < n_rec else replayed["safety_car"]
         row = {"lap": k + 1, "safety_car": bool(sc[k])}
         for tag, race, n in (("recorded", recorded, n_rec), ("replay", replayed, n_rep)):
-            for key in _LAP_KEYS:
+            for key in lap_keys:
                 v = race[key][k] if k < n else None
                 row[f"{tag}_{key}"] = None if v is None else record.BY_NAME[key].to_json([v])[0]
-            for key in _STATE_KEYS:
+            for key in state_keys:
                 row[f"{tag}_{key}"] = race[key][k + 1] if k < n else None
         row["replay_gain_s"] = float(gain[k]) if k < len(gain) else None
         rows.append(row)
