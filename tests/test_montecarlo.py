@@ -67,3 +67,76 @@ def test_several_tracks_in_one_call_each_get_their_report_and_bad_ones_stop_all(
     bad = ["montecarlo", "--n", "6", "--tracks", "marrakesh,synthetic_street",
            "--out", str(tmp_path / "bad")]
     assert main(bad) == 2 and not (tmp_path / "bad").exists()
+
+
+def _outputs(folder):
+    """The JSON without its timings, the table without its wall-time line, the PNG."""
+    report = json.loads((folder / "montecarlo.json").read_text())
+    report.pop("timing")
+    md = [line for line in (folder / "montecarlo.md").read_text().splitlines()
+          if not line.startswith("Wall time")]
+    return report, md, (folder / "montecarlo.png").read_bytes()
+
+
+def test_the_default_car_is_the_model_and_leaves_every_output_as_it_was(tmp_path):
+    """--car exact (the default), with any car seed or an override that changes nothing, gives
+    the report, table and plot of a run without car flags, byte for byte (the pinned numbers
+    of test_cli_writes_json_markdown_and_png are that run's)."""
+    common = ["montecarlo", "--n", "3", "--seed", "1", "--strategists", "baseline",
+              "--set", "baseline.learn_car=false", "--grid", "coarse", "--workers", "1"]
+    runs = {"plain": [], "exact": ["--car", "exact", "--car-seed", "9"],
+            "zero": ["--car-set", "energy_bias=0", "--car-set", "sigma_e=0"]}
+    for name, extra in runs.items():
+        assert main([*common, *extra, "--out", str(tmp_path / name)]) == 0
+    plain = _outputs(tmp_path / "plain")
+    assert "car" not in plain[0] and not any("Car:" in line for line in plain[1])
+    assert plain[0]["results"]["baseline"]["random"]["gaps_pct"] == pytest.approx(
+        [-0.11971756343655303, 0.12792280516241183, 0.12260859923679658], rel=1e-9)
+    for name in ("exact", "zero"):
+        assert _outputs(tmp_path / name) == plain, name
+
+
+def test_a_drawn_car_races_the_robustness_studys_cars_against_their_ex_post_bound():
+    """On a typical car, race i runs on the car of (car seed, i), the same car and bound as
+    the robustness study of that seed (its counts and gaps equal), whatever the workers; the
+    report says which car and splits the unfinished by energy / temperature."""
+    from fe_strategy_ros.core.car import load_profile
+    from fe_strategy_ros.studies.backend import LocalBackend
+    from fe_strategy_ros.studies.robustness import run_robustness
+
+    track, grid, typical = load_track("marrakesh"), "5,50,5,3", load_profile("typical")
+    kw = dict(n=6, seed=4, strategists=["baseline"], grid=grid)
+    mc = run_montecarlo(track, **kw, workers=1, car=typical, car_seed=4)
+    rob = run_robustness(track, 6, 4, {"typical": typical}, ["baseline"], grid=grid,
+                         workers=1)["results"]["typical"]["strategists"]["baseline"]
+    r = mc["results"]["baseline"]["random"]
+    assert (r["scenarios"], r["finished"], r["violations"], r["violations_energy"],
+            r["violations_temperature"]) == (rob["finishable"], rob["finished"],
+                                             rob["unfinished"], rob["unfinished_energy"],
+                                             rob["unfinished_temperature"])
+    assert r["violations"] >= 1  # the model-trusting plan of some race runs flat on this car
+    assert r["mean_gap_pct"] == pytest.approx(rob["mean_gap_pct"], rel=1e-12)
+    assert mc["car"]["profile"] == "typical" and mc["car"]["seed"] == 4
+    assert mc["reference"].startswith("ex-post")
+    exact = run_montecarlo(track, **kw, workers=1)
+    assert mc["dp_race_time_s"]["random"] != exact["dp_race_time_s"]["random"]
+    with LocalBackend(2) as backend:
+        two = run_montecarlo(track, **kw, backend=backend, car=typical, car_seed=4)
+    mc.pop("timing"), two.pop("timing")
+    assert json.dumps(two, sort_keys=True) == json.dumps(mc, sort_keys=True)
+    md = markdown_table(mc)
+    assert "Car: **typical** (overrides: none; car seed 4)" in md
+    assert "DNF (energy / temp.)" in md
+
+
+@pytest.mark.parametrize("flags, field", [
+    (["--car", "nope"], "car = 'nope'"),
+    (["--car", "typical", "--car-set", "sigma_e=-1"], "sigma_e = -1.0"),
+    (["--car-set", "energy_bias=0.3"], "energy_bias = 0.3"),
+    (["--car-set", "colour=red"], "car-set.colour: unknown key"),
+])
+def test_a_bad_car_exits_2_naming_the_field_before_any_work(tmp_path, capsys, flags, field):
+    out = tmp_path / "o"
+    assert main(["montecarlo", "--n", "2", *flags, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err and not out.exists()

@@ -296,3 +296,67 @@ def test_timed_distance_estimate_counts_on_the_fastest_green_lap(track):
     mean_s = (3 * fast_s + 2 * slow_s) / 5
     mean_view = np.ceil((regs.race_duration_s - clock[0]) / mean_s - 1e-9) + regs.extra_laps
     assert want[0] > mean_view  # the test tells the fastest lap from the mean
+
+
+def _study(folder, stem="random"):
+    """The study's JSON without its DP compute times (they differ run to run), its table."""
+    rep = json.loads((folder / f"{stem}.json").read_text())
+    for preset_rep in rep["presets"].values():
+        preset_rep.pop("dp_compute_s")
+        for row in preset_rep["races"]:
+            row["dp"].pop("compute_time_s")
+    return rep, (folder / f"{stem}.md").read_text()
+
+
+def test_regulations_on_the_default_car_are_as_before_and_on_a_drawn_car_race_by_race(
+        tmp_path, track):
+    """--car exact (the default) leaves the files as without car flags; on typical, race i
+    under every preset runs on the car of (car seed, i), against the clairvoyant DP of that car
+    (its ex-post bound), each figure equal to that race run alone on its car."""
+    from fe_strategy_ros.core.car import draw, load_profile
+    from fe_strategy_ros.solvers.dp import solve
+    from fe_strategy_ros.studies.regulations import race_time_track, random_scenarios
+
+    common = ["regulations", "--scenarios", "random", "--n", "3", "--seed", "2", "--presets",
+              "paper,s6", "--strategists", "baseline", "--grid", "coarse"]
+    assert main([*common, "--out", str(tmp_path / "plain")]) == 0
+    assert main([*common, "--car", "exact", "--car-seed", "5", "--out",
+                 str(tmp_path / "exact")]) == 0
+    assert _study(tmp_path / "exact") == _study(tmp_path / "plain")
+    plain = _study(tmp_path / "plain")[0]
+    assert "car" not in plain["meta"] and "violations_energy" not in \
+        plain["presets"]["s6"]["summary"]["baseline"]
+
+    assert main([*common, "--car", "typical", "--car-seed", "5", "--out",
+                 str(tmp_path / "typ")]) == 0
+    rep, md = _study(tmp_path / "typ")
+    assert rep["meta"]["car"]["profile"] == "typical" and rep["meta"]["car"]["seed"] == 5
+    assert "--car typical" in rep["meta"]["command"] and "Car: **typical**" in md
+    assert "violations (energy / temp.)" in md
+    scens = random_scenarios(track, 3, np.random.default_rng(2))
+    typical = load_profile("typical")
+    laps = max(race_rules.horizon_laps(track, preset(p)) for p in ("paper", "s6"))
+    for name in ("paper", "s6"):
+        regs = preset(name)
+        s = rep["presets"][name]["summary"]["baseline"]
+        assert s["violations"] == s["violations_energy"] + s["violations_temperature"]
+        i = 1
+        car = draw(typical, [i], laps, 5)
+        dp = solve(race_time_track(track), scens[i], "coarse", regulations=regs, car=car)
+        row = rep["presets"][name]["races"][i]
+        assert row["dp"]["race_time_s"] == pytest.approx(dp.race_time_s, rel=1e-12)
+        alone = simulate(race_time_track(track), ScenarioBatch.from_scenarios(
+            [scens[i]], race_rules.horizon_laps(track, regs)),
+            registry.make_strategy("baseline", track, regulations=regs), regulations=regs,
+            car=car)
+        assert row["baseline"]["race_time_s"] == pytest.approx(alone.race_time_s[0], rel=1e-12)
+        assert row["dp"]["race_time_s"] != plain["presets"][name]["races"][i]["dp"][
+            "race_time_s"]
+
+
+def test_regulations_refuse_a_bad_car_before_any_work(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["regulations", "--car", "typical", "--car-set", "heat_bias=0.5",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "heat_bias = 0.5" in err and "Traceback" not in err and not out.exists()

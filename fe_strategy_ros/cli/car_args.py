@@ -13,7 +13,10 @@ from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.track import Track
 
 
-def add_car_args(p: argparse.ArgumentParser, seed_flag: bool = True) -> None:
+def add_car_args(p: argparse.ArgumentParser, seed_flag: bool = True,
+                 study: bool = False) -> None:
+    """The car flags; ``study``: every race of a batch gets its own car, drawn from (car seed,
+    race index), the car seed defaulting to ``--seed`` (the robustness study's rule)."""
     p.add_argument("--car", default="exact", metavar="PROFILE",
                    help="the real car: a profile of config/cars/ (exact = the strategist's "
                         f"model itself; {', '.join(car_model.profile_names())}) or a YAML path")
@@ -21,8 +24,10 @@ def add_car_args(p: argparse.ArgumentParser, seed_flag: bool = True) -> None:
                    help="override one field of the car profile, repeatable, e.g. "
                         "--car-set energy_bias=0.02 (a fixed +2 %%) or sigma_e=0.02")
     if seed_flag:
-        p.add_argument("--car-seed", type=int_arg(0, 2**31 - 1), default=0,
-                       help="seed of the car's draws (per-race biases, per-lap spreads)")
+        p.add_argument("--car-seed", type=int_arg(0, 2**31 - 1), default=None if study else 0,
+                       help="seed of the car's draws (per-race biases, per-lap spreads)"
+                            + ("; race i's car depends only on (car seed, i) (default: "
+                               "--seed)" if study else ""))
 
 
 def car_from_args(args, track: Track, race_id: int = 0):
@@ -34,6 +39,14 @@ def car_from_args(args, track: Track, race_id: int = 0):
     seed = getattr(args, "seed", 0) if seed is None else seed
     laps = race_rules.horizon_laps(track, track.regulations)
     return prof, car_model.draw(prof, [race_id], laps, int(seed or 0))
+
+
+def study_car(args, track: Track) -> tuple[car_model.CarProfile, int]:
+    """``(profile, car seed)`` of a study's ``--car``/``--car-set``/``--car-seed``, checked
+    before any work (a bad profile: ConfigError naming the field)."""
+    prof = car_model.load_profile(args.car, args.car_set, track=track.name)
+    seed = args.car_seed if args.car_seed is not None else int(getattr(args, "seed", 0) or 0)
+    return prof, int(seed)
 
 
 def car_lines(race: dict, learnt: dict | None) -> list[str]:

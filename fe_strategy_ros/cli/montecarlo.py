@@ -17,6 +17,7 @@ from fe_strategy_ros.cli.args import (
     tqdm_bar,
     track_list,
 )
+from fe_strategy_ros.cli.car_args import add_car_args, study_car
 from fe_strategy_ros.core.scenarios import paper_scenarios
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
@@ -49,6 +50,7 @@ def register(sub) -> None:
                         "it is replaced by each track's name, e.g. cal/aecms_{track}.yaml (what "
                         "calibrate --tracks writes)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
+    add_car_args(p, study=True)
     add_backend_args(p)
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. sdp.penalty_s=300 or "
@@ -74,6 +76,7 @@ def _plan(args, track_name: str, several: bool) -> dict:
     from fe_strategy_ros.studies.montecarlo import reference_backward_passes
 
     track = load_track(track_name)
+    car, car_seed = study_car(args, track)  # a bad profile: exit 2 naming the field
     params = args.params.replace("{track}", track.name) if args.params else None
     names, opts = strategist_options(args.strategists, args.set, params, track)
     for name in names:
@@ -82,11 +85,14 @@ def _plan(args, track_name: str, several: bool) -> dict:
     grid = parse_grid(args.grid)
     out = Path(args.out) / track.name if several else Path(args.out)
     out = check_writable(out, "--out", folder=True, members=OUTPUTS)
-    # references are batched by SC mask: one backward pass per distinct mask
-    dp_cost_guard(track, paper_scenarios(), grid, args.force,
-                  runs=reference_backward_passes(track, args.n, args.seed),
+    # references are batched by SC mask: one backward pass per distinct mask; on a drawn car
+    # one per race (no two races share a car)
+    passes = (args.n + len(paper_scenarios()) if not car.is_exact
+              else reference_backward_passes(track, args.n, args.seed))
+    dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=passes,
                   parallel=max(args.workers or 1, 1), value=args.grid)
-    return {"track": track, "names": names, "opts": opts, "grid": grid, "out": out}
+    return {"track": track, "names": names, "opts": opts, "grid": grid, "out": out,
+            "car": car, "car_seed": car_seed}
 
 
 def _run_track(args, plan: dict, backend) -> None:
@@ -94,7 +100,10 @@ def _run_track(args, plan: dict, backend) -> None:
     from fe_strategy_ros.studies.montecarlo import markdown_table, run_montecarlo
 
     report = run_montecarlo(plan["track"], args.n, args.seed, plan["names"], plan["grid"],
-                            strategy_options=plan["opts"], progress=tqdm_bar, backend=backend)
+                            strategy_options=plan["opts"], progress=tqdm_bar, backend=backend,
+                            car=plan["car"], car_seed=plan["car_seed"])
+    if "car" in report:
+        report["car"]["overrides"] = list(args.car_set)
     md = markdown_table(report)
     out = plan["out"]
     with output_set(out, OUTPUTS) as tmp:

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 
 from fe_strategy_ros.cli.args import HelpFormatter
+from fe_strategy_ros.cli.car_args import add_car_args, study_car
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.regulations import PRESETS, for_track
 from fe_strategy_ros.core.scenarios import paper_scenarios, valencia_like_scenarios
@@ -41,6 +42,7 @@ def register(sub) -> None:
     p.add_argument("--n", type=int, default=40, help="random scenarios")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument("--grid", default="paper", help="DP grid of the references")
+    add_car_args(p, study=True)
     p.add_argument("--set", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="strategist option, repeatable, e.g. dp_policy.reserve_sc_laps=4")
     p.add_argument("--tag", default="", help="suffix of the output files (SET-TAG.json)")
@@ -64,6 +66,7 @@ def run(args) -> int:
     stem = args.scenarios + (f"-{args.tag}" if args.tag else "")
     out = check_writable(args.out, "--out", folder=True, members=(f"{stem}.json", f"{stem}.md"))
     track = load_track(args.track or DEFAULT_TRACK[args.scenarios])
+    profile, car_seed = study_car(args, track)  # a bad profile: exit 2 naming the field
     if args.scenarios == "paper12":
         scens = paper_scenarios()
     elif args.scenarios == "valencia":
@@ -73,12 +76,13 @@ def run(args) -> int:
     names = (registry.default_set("regulations") if args.strategists is None
              else [s.strip() for s in args.strategists.split(",") if s.strip()])
     opts = _options(args.set)
+    rules = {name: for_track(name, track.regulations) for name in presets}
+    cars = study.race_cars(track, list(rules.values()), profile, len(scens), car_seed)
     report = {}
-    for name in presets:
-        regs = for_track(name, track.regulations)
+    for name, regs in rules.items():
         report[name] = study.run_preset(
             track, regs, scens, names, args.grid, opts,
-            progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"))
+            progress=lambda it, n=name: tqdm(it, desc=f"DP {n}", unit="race"), car=cars)
         for strategist, notes in report[name].get("warnings", {}).items():
             for note in dict.fromkeys(notes):  # tables of another format: said on the console
                 print(f"fe-strategy regulations: warning: {name}: {strategist}: {note}",
@@ -92,7 +96,16 @@ def run(args) -> int:
                                           ("seed", args.seed)))
             + "".join(f" --set {x}" for x in args.set) + (f" --tag {args.tag}" if args.tag else "")}
     meta["options"] = opts
-    md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)")
+    if cars is not None:  # which car every figure is on
+        from fe_strategy_ros.studies.montecarlo import car_record
+
+        meta["car"] = car_record(profile, car_seed, args.car_set)
+        meta["reference"] = ("ex-post clairvoyant DP of each race's real car (SC laps, biases "
+                             "and every lap's disturbance known), mu_SC = 1")
+        meta["command"] += f" --car {args.car}" + "".join(
+            f" --car-set {x}" for x in args.car_set) + f" --car-seed {car_seed}"
+    md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)",
+                        meta.get("car"))
     if args.scenarios == "paper12" and len(presets) >= 2:
         md += "\n" + study.per_scenario_table(report, presets[0], presets[1], names)
     with output_set(out, (f"{stem}.json", f"{stem}.md")) as tmp:  # one set: both or neither

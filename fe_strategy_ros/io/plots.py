@@ -191,9 +191,12 @@ def plot_gaps(report: dict, path) -> None:
                       f"\nDNF {r['violations']}, penalised mean {pen:.3f} %")
     ax.boxplot(data, showfliers=True)
     ax.set_xticks(range(1, len(names) + 1), labels, fontsize=8)
-    ax.set_ylabel("gap to clairvoyant DP (mu_SC = 1) [%]")
+    car = report.get("car")
+    ax.set_ylabel("gap to the ex-post bound of each race's car [%]" if car else
+                  "gap to clairvoyant DP (mu_SC = 1) [%]")
     dnf = report.get("dnf_gap_pct", 10.0)
-    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}): boxes over the "
+    on = f", car {car['profile']} (car seed {car['seed']})" if car else ""
+    ax.set_title(f"{report['n']} random scenarios (seed {report['seed']}{on}): boxes over the "
                  f"finished races;\nranked by the mean over all finishable races with a DNF "
                  f"= {dnf:g} %", fontsize=9)
     ax.grid(alpha=0.3)

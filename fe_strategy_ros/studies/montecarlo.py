@@ -40,6 +40,9 @@ MC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)  # SC periods of 1-6
 DNF_GAP_PCT = 10.0
 REF_CHUNK = 256  # scenarios per reference task (one backward pass per task)
 SIM_CHUNK = 250  # races per strategist task
+#: race index of the first paper scenario on a drawn car (past --n's largest: never a random
+#: race's index, and independent of N)
+PAPER_RACE_ID0 = 100_000
 
 
 def race_time_track(track: Track) -> Track:
@@ -99,20 +102,65 @@ def build_cached(name: str, track: Track, options: dict):
 
 
 def _sim_task(args) -> dict:
-    track, name, options, scenarios = args
+    track, name, options, scenarios, *on_car = args  # on_car: (profile, race ids, car seed)
     strat = build_cached(name, track, options)
-    log = simulate(track, ScenarioBatch.from_scenarios(scenarios, track.laps), strat)
+    car = None
+    if on_car:
+        from fe_strategy_ros.studies.robustness import _car
+
+        profile, ids, seed = on_car
+        car = _car(profile, ids, track, seed)
+    log = simulate(track, ScenarioBatch.from_scenarios(scenarios, track.laps), strat, car=car)
     corrected = ((log.flags & ~int(CommandFlag.SAFETY_CAR)) != 0).sum(axis=1)
-    return {"race_time_s": log.race_time_s, "feasible": log.feasible, "corrected": corrected}
+    out = {"race_time_s": log.race_time_s, "feasible": log.feasible, "corrected": corrected}
+    if car is not None:  # why a race was not finished, on the truth
+        end = (np.arange(log.batch), log.laps_run)
+        out["energy_out"] = log.soc[end] < -1e-9
+        out["temp_out"] = log.battery_temp_c[end] > track.battery_temp_max_c + 1e-9
+    return out
 
 
 def run_strategist(track: Track, name: str, options: dict, scenarios: list[Scenario],
-                   backend, progress: Callable | None = None, desc: str = "") -> dict:
-    """Race times, finish flags and corrected-lap counts of one strategist, in tasks."""
-    chunks = [scenarios[i:i + SIM_CHUNK] for i in range(0, len(scenarios), SIM_CHUNK)]
-    out = backend.map(_sim_task, [(track, name, options, c) for c in chunks],
-                      [len(c) for c in chunks], progress, desc)
+                   backend, progress: Callable | None = None, desc: str = "",
+                   car: tuple | None = None) -> dict:
+    """Race times, finish flags and corrected-lap counts of one strategist, in tasks.
+    ``car``: ``(profile, race ids, car seed)``, every race on its own drawn car (and
+    ``energy_out`` / ``temp_out`` per race); None: the model's car."""
+    chunks = [(i, min(i + SIM_CHUNK, len(scenarios))) for i in range(0, len(scenarios),
+                                                                      SIM_CHUNK)]
+    tasks = [(track, name, options, scenarios[a:b])
+             + (() if car is None else (car[0], list(car[1][a:b]), car[2])) for a, b in chunks]
+    out = backend.map(_sim_task, tasks, [b - a for a, b in chunks], progress, desc)
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def car_bounds(track: Track, scenarios: list[Scenario], ids: list[int], profile, seed: int,
+               grid: DPGrid, backend, progress: Callable | None = None,
+               desc: str = "bounds") -> dict:
+    """The ex-post bound of every race on its own drawn car (the robustness study's tasks):
+    ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that)."""
+    from fe_strategy_ros.studies.robustness import CHUNK, _bound_task, _cat
+
+    tasks = [(track, scenarios[i:i + CHUNK], list(ids[i:i + CHUNK]), profile, seed, grid)
+             for i in range(0, len(scenarios), CHUNK)]
+    return _cat(backend.map(_bound_task, tasks, [len(t[1]) for t in tasks], progress, desc))
+
+
+def car_record(profile, seed: int, overrides: list[str] | None = None) -> dict:
+    """A report's ``car``: which car every figure is on."""
+    return {"profile": profile.name, "overrides": list(overrides or []), "seed": int(seed),
+            "fields": profile.as_dict(),
+            "rule": "race i's car drawn from (car seed, i) alone (core.car.draw)"}
+
+
+def car_note(car: dict | None) -> str:
+    """One line of a table saying which car its figures are on."""
+    if not car:
+        return "Car: the model's (exact)."
+    sets = ", ".join(car.get("overrides") or []) or "none"
+    return (f"Car: **{car['profile']}** (overrides: {sets}; car seed {car['seed']}), every race "
+            f"on its own car drawn from (car seed, race index); references and finishable are "
+            f"the ex-post bound of each race's car.")
 
 
 def strategist_stats(sim: dict, ref_ok: np.ndarray, ref_time_s: np.ndarray) -> dict:
@@ -171,29 +219,41 @@ def dnf_classes(scenarios: list[Scenario], unfinished: np.ndarray, laps: int) ->
 def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
                    grid: str | DPGrid = "paper", workers: int = 2,
                    strategy_options: dict[str, dict] | None = None,
-                   progress: Callable | None = None, backend=None) -> dict:
+                   progress: Callable | None = None, backend=None, car=None,
+                   car_seed: int = 0) -> dict:
     """The whole report (JSON-ready). Same seed, same report (timings under ``timing``),
-    whatever the backend. ``progress(total=, desc=)`` makes a bar (tqdm's signature)."""
+    whatever the backend. ``progress(total=, desc=)`` makes a bar (tqdm's signature).
+    ``car``: a :class:`~fe_strategy_ros.core.car.CarProfile`; a non-exact one races random
+    race i on the car of ``(car_seed, i)`` (paper scenario j: ``PAPER_RACE_ID0 + j``), against
+    the ex-post bound of that car; None or exact: the model's car, today's report."""
     own = backend is None
     backend = backend or LocalBackend(workers)
+    car = None if car is None or car.is_exact else car
     try:
         return _run(track, n, seed, strategists, DPGrid.parse(grid), strategy_options or {},
-                    progress, backend)
+                    progress, backend, car, car_seed)
     finally:
         if own:
             backend.close()
 
 
-def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
+def _run(track, n, seed, strategists, grid, options, progress, backend, car=None,
+         car_seed=0) -> dict:
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     sets = {"random": MC_DISTRIBUTION.sample(rng, n, track.laps), "paper": paper_scenarios()}
+    ids = {"random": list(range(n)), "paper": [PAPER_RACE_ID0 + j for j in range(12)]}
     if isinstance(backend, LocalBackend):  # build here: forked workers inherit the tables
         for name in strategists:
             build_cached(name, track, options.get(name, {}))
     t_builds = time.perf_counter() - t_start
-    refs = {k: dp_references(track, v, grid, backend, progress if k == "random" else None)
-            for k, v in sets.items()}
+    if car is None:
+        refs = {k: dp_references(track, v, grid, backend, progress if k == "random" else None)
+                for k, v in sets.items()}
+    else:
+        bounds = {k: car_bounds(track, v, ids[k], car, car_seed, grid, backend,
+                                progress if k == "random" else None) for k, v in sets.items()}
+        refs = {k: (b["feasible"], b["race_time_s"]) for k, b in bounds.items()}
     timing = {"backend": backend.describe(), "strategist_builds_s": t_builds,
               "dp_references_s": time.perf_counter() - t_start - t_builds}
     report = {"track": track.name, "n": n, "seed": seed, "grid": grid.as_dict(),
@@ -204,20 +264,38 @@ def _run(track, n, seed, strategists, grid, options, progress, backend) -> dict:
               "impossible_for_anyone": {k: int((~refs[k][0]).sum()) for k in sets},
               "dp_race_time_s": {k: [float(x) for x in refs[k][1]] for k in sets},
               "results": {}}
+    if car is not None:
+        report["reference"] = ("ex-post clairvoyant DP of each race's real car (SC laps, "
+                               "biases and every lap's disturbance known), mu_SC = 1")
+        report["car"] = car_record(car, car_seed)
+        report["impossible_by_cause"] = {
+            k: {"energy": int((~b["feasible"] & b["energy"]).sum()),
+                "temperature": int((~b["feasible"] & b["temperature"]).sum())}
+            for k, b in bounds.items()}
     for name in strategists:
         t0 = time.perf_counter()
         report["results"][name] = {}
         for k, scen in sets.items():
+            on_car = None if car is None else (car, ids[k], car_seed)
             sim = run_strategist(track, name, options.get(name, {}), scen, backend,
-                                 progress if k == "random" else None, name)
+                                 progress if k == "random" else None, name, on_car)
             st = report["results"][name][k] = strategist_stats(sim, *refs[k])
             st["dnf_classes"] = dnf_classes(scen, refs[k][0] & ~sim["feasible"], track.laps)
+            if car is not None:
+                st["violations_energy"] = int((refs[k][0] & sim["energy_out"]).sum())
+                st["violations_temperature"] = int((refs[k][0] & sim["temp_out"]).sum())
         timing[f"{name}_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_start
     timing["races_per_s"] = (n + 12) / timing["total_s"]
     report["ranking"] = {k: ranking(report, k) for k in sets}
     report["timing"] = timing
     return report
+
+
+def _split(r: dict) -> str:
+    if "violations_energy" not in r:
+        return ""
+    return f" ({r['violations_energy']} / {r['violations_temperature']})"
 
 
 def ranking(report: dict, key: str = "random") -> list[str]:
@@ -230,17 +308,24 @@ def markdown_table(report: dict) -> str:
     imp = report["impossible_for_anyone"]
     n_paper = len(report["scenarios"]["paper"])
     dnf = report.get("dnf_gap_pct", DNF_GAP_PCT)
+    car = report.get("car")
+    cause = report.get("impossible_by_cause")
+    why = "" if not cause else (f" (energy / temp.: {cause['random']['energy']} / "
+                                f"{cause['random']['temperature']} random, "
+                                f"{cause['paper']['energy']} / {cause['paper']['temperature']} "
+                                f"paper)")
     lines = [f"# Monte Carlo benchmark: {report['track']}, N = {report['n']}, "
-             f"seed {report['seed']}", "",
+             f"seed {report['seed']}", "", *([car_note(car), ""] if car else []),
              f"Reference: {report['reference']}. Scenarios impossible for anyone: "
-             f"{imp['random']} of {report['n']} random, {imp['paper']} of {n_paper} paper; "
-             f"every other race counts for every strategist.", "",
+             f"{imp['random']} of {report['n']} random, {imp['paper']} of {n_paper} paper"
+             f"{why}; every other race counts for every strategist.", "",
              f"Ranked by the **penalised mean gap**: the mean over every finishable race, a "
              f"race the strategist did not finish (DNF) counted as a {dnf:g} % gap. The mean, "
              f"p95 and worst gaps are over the races the strategist finished (their number is "
              f"given).", "",
              "| rank in set | strategist | set (finishable) | finished | penalised mean gap % "
-             "| mean gap % (finished) | p95 gap % | worst gap % | DNF | corrected laps |",
+             f"| mean gap % (finished) | p95 gap % | worst gap % | DNF"
+             f"{' (energy / temp.)' if car else ''} | corrected laps |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for k in ("random", "paper"):
         for rank, name in enumerate(ranking(report, k), 1):
@@ -249,7 +334,7 @@ def markdown_table(report: dict) -> str:
                 f"| {rank} | {name} | {k} ({r['scenarios']}) | {r['finished']} "
                 f"({100 * r['finished_fraction']:.2f} %) | {r['penalised_mean_gap_pct']:.3f} | "
                 f"{r['mean_gap_pct']:.3f} (over {r['finished']}) | {r['p95_gap_pct']:.3f} | "
-                f"{r['worst_gap_pct']:.3f} | {r['violations']} | "
+                f"{r['worst_gap_pct']:.3f} | {r['violations']}{_split(r)} | "
                 f"{r['fallback_or_corrected_laps']} |")
     lines += ["", "Finishable races not finished (random set), by class of their SC laps:", ""]
     for name in ranking(report, "random"):

@@ -6,6 +6,10 @@ paper's mu_SC < 1 is a planning weight, docs/model.md), solved per scenario. A t
 on distance first: a strategist that finishes with fewer laps than the DP is a lap down (counted,
 no time gap); gaps are over the races finished with the DP's laps. A violation is a race the DP
 finishes and the strategist does not. Returns data; the CLI writes the files.
+
+On a drawn car (:func:`race_cars`): race i of the set runs on the car of (car seed, i) under
+every preset, the reference is the clairvoyant DP of that car (the ex-post bound, the same
+``solve`` given the car) and the violations are split by energy and by temperature.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.regulations import Regulations
@@ -37,32 +42,59 @@ def random_scenarios(track: Track, n: int, rng: np.random.Generator) -> list[Sce
     return RANDOM_DISTRIBUTION.sample(rng, n, track.laps)
 
 
+def race_cars(track: Track, presets: list[Regulations], profile: car_model.CarProfile,
+              n: int, seed: int) -> car_model.CarRealisation | None:
+    """Race i's car drawn from ``(seed, i)`` (:func:`core.car.draw`), as long as the longest
+    race of any of ``presets``: the same car under every format; None: the model's car."""
+    if profile.is_exact:
+        return None
+    laps = max(race_rules.horizon_laps(track, r) for r in presets)
+    return car_model.draw(profile, list(range(n)), laps, seed)
+
+
 def dp_references(track: Track, regs: Regulations, scenarios: list[Scenario],
-                  grid: str = "paper", progress=None) -> list:
-    """The clairvoyant DP (mu_SC = 1) of each scenario under ``regs``: the reference."""
+                  grid: str = "paper", progress=None,
+                  car: car_model.CarRealisation | None = None) -> list:
+    """The clairvoyant DP (mu_SC = 1) of each scenario under ``regs``: the reference (on
+    ``car``, one row per scenario: the ex-post bound of each race's car)."""
     ref = race_time_track(track)
     it = progress(scenarios) if progress else scenarios
-    return [solve(ref, s, grid, regulations=regs) for s in it]
+    if car is None:
+        return [solve(ref, s, grid, regulations=regs) for s in it]
+    return [solve(ref, s, grid, regulations=regs, car=car.take([i])) for i, s in enumerate(it)]
 
 
 def run_preset(track: Track, regs: Regulations, scenarios: list[Scenario],
                strategists=None, grid: str = "paper", options: dict | None = None,
-               progress=None, dps: list | None = None) -> dict:
+               progress=None, dps: list | None = None,
+               car: car_model.CarRealisation | None = None) -> dict:
     """DP reference and every strategist on ``scenarios`` under ``regs`` (``dps``: the
     :func:`dp_references` already solved, e.g. to run strategists with several options;
-    ``strategists`` None: the registry's default set of this study)."""
+    ``strategists`` None: the registry's default set of this study; ``car``: the races'
+    cars, :func:`race_cars`)."""
     strategists = registry.default_set("regulations") if strategists is None else strategists
     ref = race_time_track(track)
-    dps = dps or dp_references(track, regs, scenarios, grid, progress)
+    dps = dps or dp_references(track, regs, scenarios, grid, progress, car)
     batch = ScenarioBatch.from_scenarios(scenarios, race_rules.horizon_laps(ref, regs))
     logs, warnings = {}, {}
     for name in strategists:  # built for the track as it is (mu_SC plays no part in them)
         strat = registry.make_strategy(name, track, regulations=regs,
                                        **(options or {}).get(name, {}))
         warnings[name] = list(strat.warnings)
-        logs[name] = simulate(ref, batch, strat, regulations=regs)
+        logs[name] = simulate(ref, batch, strat, regulations=regs, car=car)
     races = [_race_row(s, dps[i], {n: (lg, i) for n, lg in logs.items()})
              for i, s in enumerate(scenarios)]
+    if car is not None:  # why a race was not finished, on the truth (and the DP's why)
+        for name, log in logs.items():
+            end = (np.arange(log.batch), log.laps_run)
+            e_out = log.soc[end] < -1e-9
+            t_out = log.battery_temp_c[end] > track.battery_temp_max_c + 1e-9
+            for i, row in enumerate(races):
+                row[name].update(energy_out=bool(e_out[i]), temp_out=bool(t_out[i]))
+        for row in races:
+            row["dp"].update(energy=not row["dp"]["feasible"] and "SOC" in row["dp"]["reason"],
+                             temperature=not row["dp"]["feasible"]
+                             and "T(N)" in row["dp"]["reason"])
     return {"regulations": regs.as_dict(), "races": races, "warnings": warnings,
             "dp_compute_s": {"mean": float(np.mean([d.compute_time_s for d in dps])),
                              "max": float(np.max([d.compute_time_s for d in dps]))},
@@ -102,6 +134,12 @@ def summarise(races: list[dict], name: str) -> dict:
     """Counts and gaps of one strategist over ``races`` (see the module doc)."""
     gaps = [r[name]["gap_pct"] for r in races if r[name]["gap_pct"] is not None]
     dp_ok = [r for r in races if r["dp"]["feasible"]]
+    split = {}
+    if races and "energy_out" in races[0][name]:  # on a drawn car
+        split = {"violations_energy": sum(r[name]["energy_out"] for r in dp_ok),
+                 "violations_temperature": sum(r[name]["temp_out"] for r in dp_ok),
+                 "dp_unfinishable_energy": sum(r["dp"]["energy"] for r in races),
+                 "dp_unfinishable_temperature": sum(r["dp"]["temperature"] for r in races)}
     return {
         "races": len(races), "dp_finishable": len(dp_ok),
         "finished": sum(r[name]["feasible"] for r in races),
@@ -111,22 +149,34 @@ def summarise(races: list[dict], name: str) -> dict:
         "mean_gap_pct": float(np.mean(gaps)) if gaps else None,
         "p95_gap_pct": float(np.percentile(gaps, 95)) if gaps else None,
         "max_gap_pct": float(np.max(gaps)) if gaps else None,
+        **split,
     }
 
 
-def markdown(report: dict, title: str) -> str:
-    """Summary table per preset and strategist."""
-    lines = [f"## {title}", "", "| preset | strategist | finished | violations | laps down | "
+def markdown(report: dict, title: str, car: dict | None = None) -> str:
+    """Summary table per preset and strategist (``car``: the report's car, said above it)."""
+    from fe_strategy_ros.studies.montecarlo import car_note
+
+    split = " (energy / temp.)" if car else ""
+    lines = [f"## {title}", "", *([car_note(car), ""] if car else []),
+             f"| preset | strategist | finished | violations{split} | laps down | "
              "mean gap % | p95 gap % | max gap % |", "|---|---|---|---|---|---|---|---|"]
     for preset, rep in report.items():
         for name, s in rep["summary"].items():
             def f(x):
                 return "-" if x is None else f"{x:.3f}"
             lines.append(f"| {preset} | {name} | {s['finished']}/{s['races']} (DP "
-                         f"{s['dp_finishable']}) | {s['violations']} | {s['laps_down']} | "
+                         f"{s['dp_finishable']}) | {s['violations']}{_split(s)} | "
+                         f"{s['laps_down']} | "
                          f"{f(s['mean_gap_pct'])} | {f(s['p95_gap_pct'])} | "
                          f"{f(s['max_gap_pct'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _split(s: dict) -> str:
+    if "violations_energy" not in s:
+        return ""
+    return f" ({s['violations_energy']} / {s['violations_temperature']})"
 
 
 def per_scenario_table(report: dict, a: str, b: str, names) -> str:
