@@ -97,13 +97,7 @@ def run(args) -> int:
             + "".join(f" --set {x}" for x in args.set) + (f" --tag {args.tag}" if args.tag else "")}
     meta["options"] = opts
     if cars is not None:  # which car every figure is on
-        from fe_strategy_ros.studies.montecarlo import car_record
-
-        meta["car"] = car_record(profile, car_seed, args.car_set)
-        meta["reference"] = ("ex-post clairvoyant DP of each race's real car (SC laps, biases "
-                             "and every lap's disturbance known), mu_SC = 1")
-        meta["command"] += f" --car {args.car}" + "".join(
-            f" --car-set {x}" for x in args.car_set) + f" --car-seed {car_seed}"
+        meta.update(_car_meta(args, profile, car_seed, meta["command"]))
     md = study.markdown(report, f"{args.scenarios} on {track.name} ({len(scens)} races)",
                         meta.get("car"))
     if args.scenarios == "paper12" and len(presets) >= 2:
@@ -114,6 +108,16 @@ def run(args) -> int:
     print(md)
     print(f"wrote {out}/{stem}.json, {stem}.md")
     return 0
+
+
+def _car_meta(args, profile, car_seed: int, command: str) -> dict:
+    from fe_strategy_ros.studies.montecarlo import car_record
+
+    return {"car": car_record(profile, car_seed, args.car_set),
+            "reference": "ex-post clairvoyant DP of each race's real car (SC laps, biases and "
+                         "every lap's disturbance known), mu_SC = 1",
+            "command": command + f" --car {args.car}" + "".join(
+                f" --car-set {x}" for x in args.car_set) + f" --car-seed {car_seed}"}
 
 
 def _options(items: list[str]) -> dict[str, dict]:

@@ -20,6 +20,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from fe_strategy_ros.core import car as car_model
+from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import (
@@ -31,6 +33,7 @@ from fe_strategy_ros.core.scenarios import (
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid, solve
 from fe_strategy_ros.solvers.dp.batch import plan_tasks, solve_task
+from fe_strategy_ros.solvers.dp.expost import expost_bound
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.backend import LocalBackend
 
@@ -43,6 +46,7 @@ SIM_CHUNK = 250  # races per strategist task
 #: race index of the first paper scenario on a drawn car (past --n's largest: never a random
 #: race's index, and independent of N)
 PAPER_RACE_ID0 = 100_000
+BOUND_CHUNK = 100  # races per ex-post bound task
 
 
 def race_time_track(track: Track) -> Track:
@@ -106,10 +110,8 @@ def _sim_task(args) -> dict:
     strat = build_cached(name, track, options)
     car = None
     if on_car:
-        from fe_strategy_ros.studies.robustness import _car
-
         profile, ids, seed = on_car
-        car = _car(profile, ids, track, seed)
+        car = draw_cars(profile, ids, track, seed)
     log = simulate(track, ScenarioBatch.from_scenarios(scenarios, track.laps), strat, car=car)
     corrected = ((log.flags & ~int(CommandFlag.SAFETY_CAR)) != 0).sum(axis=1)
     out = {"race_time_s": log.race_time_s, "feasible": log.feasible, "corrected": corrected}
@@ -134,16 +136,36 @@ def run_strategist(track: Track, name: str, options: dict, scenarios: list[Scena
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
 
 
+def draw_cars(profile, ids, track: Track, seed: int):
+    """The cars of races ``ids`` (:func:`core.car.draw`, over the race's horizon): race i's
+    car depends only on ``(seed, i)``, whatever the batch, worker or backend."""
+    return car_model.draw(profile, ids, race_rules.horizon_laps(track, track.regulations), seed)
+
+
+def bound_task(args) -> dict:
+    """A worker's unit: ``(track, scenarios, race ids, profile, car seed, grid)`` -> the
+    ex-post bound of each of those races on its car, with its ``ids``."""
+    track, scen, ids, profile, seed, grid = args
+    out = expost_bound(race_time_track(track), scen, draw_cars(profile, ids, track, seed),
+                       grid=grid)
+    return {"ids": np.asarray(ids), **out}
+
+
+def by_race_id(out: list[dict]) -> dict:
+    """Tasks' outputs concatenated in race-id order."""
+    order = np.argsort(np.concatenate([o["ids"] for o in out]), kind="stable")
+    return {k: np.concatenate([np.atleast_1d(o[k]) for o in out])[order] for k in out[0]}
+
+
 def car_bounds(track: Track, scenarios: list[Scenario], ids: list[int], profile, seed: int,
                grid: DPGrid, backend, progress: Callable | None = None,
                desc: str = "bounds") -> dict:
     """The ex-post bound of every race on its own drawn car (the robustness study's tasks):
     ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that)."""
-    from fe_strategy_ros.studies.robustness import CHUNK, _bound_task, _cat
-
-    tasks = [(track, scenarios[i:i + CHUNK], list(ids[i:i + CHUNK]), profile, seed, grid)
-             for i in range(0, len(scenarios), CHUNK)]
-    return _cat(backend.map(_bound_task, tasks, [len(t[1]) for t in tasks], progress, desc))
+    tasks = [(track, scenarios[i:i + BOUND_CHUNK], list(ids[i:i + BOUND_CHUNK]), profile, seed,
+              grid) for i in range(0, len(scenarios), BOUND_CHUNK)]
+    return by_race_id(backend.map(bound_task, tasks, [len(t[1]) for t in tasks], progress,
+                                  desc))
 
 
 def car_record(profile, seed: int, overrides: list[str] | None = None) -> dict:

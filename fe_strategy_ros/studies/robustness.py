@@ -19,19 +19,19 @@ from collections.abc import Callable
 import numpy as np
 
 from fe_strategy_ros.core import car as car_model
-from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid
-from fe_strategy_ros.solvers.dp.expost import expost_bound
 from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import (
     MC_DISTRIBUTION,
     build_cached,
     dp_references,
-    race_time_track,
 )
+from fe_strategy_ros.studies.montecarlo import bound_task as _bound_task  # shared with montecarlo
+from fe_strategy_ros.studies.montecarlo import by_race_id as _cat
+from fe_strategy_ros.studies.montecarlo import draw_cars as _car
 
 #: SC laws: the Monte Carlo's own (the SDP's model of the SC) and one the strategists were not
 #: tuned on: more and longer periods (3-10 laps), an SC on lap 1 less often, most periods late.
@@ -50,17 +50,6 @@ def scenarios(track: Track, n: int, seed: int, sc_law: str = "mc") -> list[Scena
     return SC_LAWS[sc_law].sample(np.random.default_rng(seed), n, track.laps)
 
 
-def _car(profile: car_model.CarProfile, ids, track: Track, seed: int):
-    return car_model.draw(profile, ids, race_rules.horizon_laps(track, track.regulations), seed)
-
-
-def _bound_task(args) -> dict:
-    track, scen, ids, profile, seed, grid = args
-    out = expost_bound(race_time_track(track), scen, _car(profile, ids, track, seed),
-                       grid=grid)
-    return {"ids": np.asarray(ids), **out}
-
-
 def _race_task(args) -> dict:
     track, name, options, scen, ids, profile, seed = args
     strat = build_cached(name, track, options)
@@ -77,11 +66,6 @@ def _race_task(args) -> dict:
             "temp_out": temp_end > track.battery_temp_max_c + 1e-9,
             "soc_end": soc_end, "temp_end_c": temp_end, "bias_est_lap10": at10,
             "energy_bias": car.energy_bias}
-
-
-def _cat(out: list[dict]) -> dict:
-    order = np.argsort(np.concatenate([o["ids"] for o in out]), kind="stable")
-    return {k: np.concatenate([np.atleast_1d(o[k]) for o in out])[order] for k in out[0]}
 
 
 def _stats(track: Track, sim: dict, bound: dict, exact: dict | None) -> dict:
