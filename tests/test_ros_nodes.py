@@ -172,3 +172,22 @@ def test_plant_publishes_grid_state_and_rejects_bad_scenarios():
         ex.shutdown()
         node.destroy_node()
         probe.destroy_node()
+
+
+@pytest.mark.parametrize("params, field", [
+    (["-p", "car_profile:=nosuch"], "car_profile = 'nosuch': unknown car profile"),
+    (["-p", "car_profile:=typical", "-p", "car_set:=[sigma_e=-1]"], "sigma_e = -1.0"),
+    (["-p", "car_set:=[colour=red]"], "car_set.colour: unknown key"),
+])
+def test_plant_started_by_hand_refuses_a_bad_car_naming_the_parameter(tmp_path, params, field):
+    """``ros2 run``-style, the plant alone: a bad car exits 2 with one line naming the field
+    (no traceback), before it publishes anything."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "fe_strategy_ros.nodes.plant_simulator",
+                           "--ros-args", *params], capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "plant_simulator: error: " in proc.stderr and field in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -156,16 +156,19 @@ def profile_names() -> list[str]:
 
 
 def load_profile(name_or_path: str, overrides: list[str] | None = None,
-                 track: str | None = None) -> CarProfile:
+                 track: str | None = None, field: str = "car",
+                 set_field: str = "car-set") -> CarProfile:
     """A shipped profile by name (``typical``) or a YAML path, then ``KEY=VALUE`` overrides
-    (``--car-set``). ``track``: refuse a profile made for another track's car."""
+    (``--car-set``). ``track``: refuse a profile made for another track's car. ``field`` /
+    ``set_field``: the names the errors give the profile and the overrides (a node's
+    ``car_profile`` / ``car_set`` parameters)."""
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.parent != Path("."):
         path, label = p, str(p)
     else:
         names = profile_names()
         if name_or_path not in names:
-            raise ConfigError(f"car = {name_or_path!r}: unknown car profile, expected one of "
+            raise ConfigError(f"{field} = {name_or_path!r}: unknown car profile, expected one of "
                               f"{', '.join(names)} or a path to a .yaml file")
         path, label = cars_dir() / f"{name_or_path}.yaml", name_or_path
     d = read_yaml(path, f"car profile {label}")
@@ -175,10 +178,10 @@ def load_profile(name_or_path: str, overrides: list[str] | None = None,
     for item in overrides or []:
         key, sep, value = str(item).partition("=")
         if not sep or not key:
-            raise ConfigError(f"car-set = {item!r}: expected KEY=VALUE, KEY one of "
+            raise ConfigError(f"{set_field} = {item!r}: expected KEY=VALUE, KEY one of "
                               f"{', '.join(_NUMERIC)}")
         if key not in _NUMERIC:
-            raise ConfigError(f"car-set.{key}: unknown key, expected one of "
+            raise ConfigError(f"{set_field}.{key}: unknown key, expected one of "
                               f"{', '.join(_NUMERIC)}")
         d[key] = value
     if overrides:

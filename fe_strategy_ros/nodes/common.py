@@ -66,7 +66,8 @@ def race_car(track: Track, profile: str, overrides, seed: int):
     from fe_strategy_ros.core import car as car_model
     from fe_strategy_ros.core import race_rules
 
-    prof = car_model.load_profile(profile or "exact", list(overrides or []), track=track.name)
+    prof = car_model.load_profile(profile or "exact", list(overrides or []), track=track.name,
+                                  field="car_profile", set_field="car_set")
     if prof.is_exact:
         return None
     return car_model.draw(prof, [0], race_rules.horizon_laps(track, track.regulations), seed)
