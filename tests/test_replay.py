@@ -6,6 +6,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from fe_strategy_ros.cli.main import main
+from fe_strategy_ros.core import record
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track, track_fingerprint
@@ -171,7 +172,8 @@ def test_races_of_different_lengths_are_compared_on_distance(tmp_path):
     from fe_strategy_ros.io.plots import plot_races
 
     def race(laps, lap_s, feasible=True):
-        return {"lap_time_s": [lap_s] * laps, "be_lap_kwh": [1.5] * laps,
+        plotted = {s.name: [0.0] * s.length(laps) for s in record.PLOTTED}
+        return {**plotted, "lap_time_s": [lap_s] * laps, "be_lap_kwh": [1.5] * laps,
                 "thermal_mode": [0.0] * laps, "attack_mode": [0] * laps,
                 "safety_car": [False] * laps, "soc": [1.0] * (laps + 1),
                 "battery_temp_c": [30.0] * (laps + 1), "race_time_s": laps * lap_s,

@@ -32,6 +32,20 @@ def _panels() -> list[tuple[str, str, bool]]:
     return [(s.name, f"{s.name} [{s.unit}]", s.per == record.STATE) for s in record.PLOTTED]
 
 
+def _panel_grid(plt, n: int, width: float, height: float):
+    """A figure of ``n`` panels, two per row (``width x height`` for three rows; the spare
+    panel of an odd count removed): the figure and its ``n`` axes, row by row."""
+    rows = -(-n // 2)
+    fig, grid = plt.subplots(rows, 2, figsize=(width, height * rows / 3), sharex=True,
+                             squeeze=False)
+    for ax in grid.flat[n:]:
+        ax.remove()
+    axes = list(grid.flat[:n])
+    for ax in axes[-2:]:
+        ax.set_xlabel("lap")
+    return fig, axes
+
+
 MARKERS = ("o", "s", "^", "D", "v")
 
 
@@ -44,17 +58,18 @@ def series_styles(n: int) -> list[dict]:
 
 
 def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Path:
-    """Six panels per lap (BE, TM, AM, lap time, SOC, T) for one or more race dicts.
+    """One panel per plotted series of the race record (BE, TM, AM, lap time, SOC, T) for one
+    or more race dicts.
 
     Each race dict has the keys of ``fe-strategy simulate --json``; SC laps are shaded.
     """
     plt = _pyplot()
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
     panels = _panels()
+    fig, axes = _panel_grid(plt, len(panels), 11, 8.5)
     first = next(iter(races.values()))
     laps = np.arange(1, len(first["lap_time_s"]) + 1)
     sc = np.asarray(first.get("safety_car", np.zeros(laps.size, bool)), dtype=bool)
-    for ax, (key, label, is_state) in zip(axes.flat, panels, strict=True):
+    for ax, (key, label, is_state) in zip(axes, panels, strict=True):
         for k in np.flatnonzero(sc):
             ax.axvspan(k + 0.5, k + 1.5, color="gold", alpha=0.25, lw=0)
         styles = series_styles(len(races))
@@ -65,9 +80,7 @@ def plot_races(races: dict[str, dict], path: str | Path, title: str = "") -> Pat
                     **{**st, "marker": None if is_state else st["marker"]})
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("lap")
+    axes[0].legend(fontsize=8)
     fig.suptitle(title + ("  (SC laps shaded)" if sc.any() else ""))
     fig.tight_layout()
     path = Path(path)
@@ -126,14 +139,15 @@ def plot_table3(rows: list[dict], paper_gap_pct: list[float], path: str | Path,
 
 
 def plot_race_comparison(races: dict[str, dict], path: str | Path, title: str) -> None:
-    """Figs. 8-11: BE, TM, AM, lap time, SOC and T per lap for each race dict (simulate JSON)."""
+    """Figs. 8-11: BE, TM, AM, lap time, SOC and T (every plotted series of the race record)
+    per lap for each race dict (simulate JSON)."""
     plt = _pyplot()
-    fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
-    for ax, (key, ylabel, _) in zip(axes.ravel(), _panels(), strict=True):
+    panels = _panels()
+    fig, axes = _panel_grid(plt, len(panels), 10, 8)
+    for ax, (key, ylabel, is_state) in zip(axes, panels, strict=True):
         for name, race in races.items():
             y = np.asarray(race[key], dtype=float)  # SC laps too: what was driven there
-            laps = np.arange(1, y.size + 1) if key not in ("soc", "battery_temp_c") \
-                else np.arange(0, y.size)
+            laps = np.arange(0, y.size) if is_state else np.arange(1, y.size + 1)
             ax.step(laps, y, where="mid", label=name) if key == "attack_mode" \
                 else ax.plot(laps, y, ".-", ms=3, label=name)
         sc = np.asarray(next(iter(races.values()))["safety_car"], dtype=bool)
@@ -141,9 +155,7 @@ def plot_race_comparison(races: dict[str, dict], path: str | Path, title: str) -
             ax.axvspan(k + 0.5, k + 1.5, color="orange", alpha=0.15, lw=0)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("lap")
+    axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
