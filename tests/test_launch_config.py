@@ -62,6 +62,7 @@ def test_params_document_keys_every_node_by_its_full_name_without_yaml_aliases(t
                         "/fe_abc123/car24/aecms_strategist"}
     rec = doc["/fe_abc123/mcap_recorder"]["ros__parameters"]
     assert rec["namespaces"] == ["car23", "car24"] and rec["strip_namespace"]
+    assert "car_profiles" not in rec and "car_profile" not in rec  # the model's cars
     plant = doc["/fe_abc123/car23/plant_simulator"]["ros__parameters"]
     assert plant["t0_c"] == 26.0 and plant["sc_periods"] == [15, 3]
     assert plant["result_file"] == str(results["car23"])
@@ -69,6 +70,27 @@ def test_params_document_keys_every_node_by_its_full_name_without_yaml_aliases(t
     text = yaml.dump(doc, Dumper=_NoAliases)  # both cars share the shipped tables
     assert "&id" not in text and "*id" not in text
     assert len(doc["/fe_abc123/car24/aecms_strategist"]["ros__parameters"]["s_soc"]) == 125
+
+
+def test_a_teams_real_cars_go_to_the_recorder_per_namespace(tmp_path):
+    """Each team car with a profile (and no overrides, as for one car) is recorded under its
+    namespace with its seed; the bag metadata keys are <namespace>/car_profile, /car_seed."""
+    from fe_strategy_ros.nodes.mcap_recorder import team_cars
+
+    cfg = RaceConfig(cars=[CarConfig(name="car23", car_profile="typical", seed=11),
+                           CarConfig(name="car24"),
+                           CarConfig(name="car25", car_profile="typical",
+                                     car_set=["sigma_e=0.02"])],
+                     record=tmp_path / "r.mcap", race_id="abc123")
+    _track, track_file, plans = validate(cfg)
+    results = {p.car.name: tmp_path / f"{p.car.name}.json" for p in plans}
+    rec = params_document(cfg, plans, track_file, tmp_path / "tmp.mcap",
+                          results)["/fe_abc123/mcap_recorder"]["ros__parameters"]
+    assert (rec["car_profiles"], rec["car_seeds"]) == (["typical", "", ""], [11, 0, 0])
+    assert team_cars(rec["namespaces"], rec["car_profiles"], rec["car_seeds"]) == {
+        "car23/car_profile": "typical", "car23/car_seed": "11"}
+    with pytest.raises(ConfigError, match="car_profiles"):
+        team_cars(["car23", "car24"], ["typical"], [11])
 
 
 def test_root_namespace_rules():

@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 from ros_launch_helpers import TRACK, assert_equals_offline, offline, race_cmd, start_race
 
-from fe_strategy_ros.io.bag import read_mcap_messages
+from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
+from fe_strategy_ros.io.bag_reader import read_recording
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.race_layout import layout_for
 from fe_strategy_ros.nodes.recording import car_messages
+from fe_strategy_ros.studies import replay
 
 pytestmark = pytest.mark.ros
 
@@ -32,6 +34,17 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     assert real["reasons"][-1]["energy_bias_est"] is not None
     assert_equals_offline(out.races["car24"], offline("baseline", 31.0, ((5, 2),)))
     assert out.races["car23"]["strategy"] != out.races["car24"]["strategy"]
+
+    # The bag records each car's real car as a single race does (per namespace), so a replay
+    # of car23 races its car again and reproduces the graph's race; car24 drove the model's
+    meta = read_race_metadata(rec)
+    assert (meta["car23/car_profile"], meta["car23/car_seed"]) == ("typical", "11")
+    assert "car_profile" not in meta and not any(k.startswith("car24/") for k in meta)
+    race23, meta23 = read_recording(rec, "car23")
+    again = replay.replay_offline(TRACK, replay.conditions(TRACK, race23), "sdp",
+                                  car=replay.recorded_car(TRACK, meta23))
+    assert_equals_offline(out.races["car23"], again)
+    assert replay.recorded_car(TRACK, read_recording(rec, "car24")[1]) is None
 
     # One bag, both cars under their namespaces (relative to the run's root), and /diagnostics
     msgs = read_mcap_messages(rec)

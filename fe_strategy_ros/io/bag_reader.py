@@ -257,12 +257,26 @@ def clean(value):
     return value
 
 
+def car_metadata(meta: dict, namespace: str) -> dict:
+    """The race metadata as seen by the car of ``namespace`` (bag name, e.g. ``/car23``):
+    a team records each car's real car as ``car23/car_profile`` / ``car23/car_seed``."""
+    ns = namespace.strip("/")
+    if not ns:
+        return meta
+    own = {k: meta[f"{ns}/{k}"] for k in ("car_profile", "car_seed") if f"{ns}/{k}" in meta}
+    if not own:
+        return meta
+    return {**{k: v for k, v in meta.items() if k not in ("car_profile", "car_seed")}, **own}
+
+
 def read_recording(path: str | Path, car: str | None = None, field: str = "bag"):
     """(race dict of one car, race metadata record) of an untrusted recording."""
     p = Path(path)
     raw, meta = read_raw(p, field)
     mine = select_car(raw, car, p, field)
     check_unique(mine, p, field)
+    if mine:  # a team's car: its own car_profile / car_seed, as a single race records them
+        meta = car_metadata(meta, car_of(mine[0][0]))
     try:
         race = race_messages.race_from_messages([(t, m, lt) for t, _s, _d, m, lt in mine],
                                            require_result=False)

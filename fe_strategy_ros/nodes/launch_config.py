@@ -315,6 +315,11 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
     if one is not None and one.car_profile is not None and not one.car_set:
         rec_p.update(car_profile=plans[0].plant_params.get("car_profile", one.car_profile),
                      car_seed=int(plans[0].plant_params.get("seed", 0)))
+    recorded = [p for p in plans if p.car.car_profile is not None and not p.car.car_set]
+    if one is None and recorded:  # a team: each car's, per namespace, as for one car
+        rec_p.update(car_profiles=[str(p.plant_params.get("car_profile", "")) if p in recorded
+                                   else "" for p in plans],
+                     car_seeds=[int(p.plant_params.get("seed", 0)) for p in plans])
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
         doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)

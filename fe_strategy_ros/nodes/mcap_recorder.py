@@ -32,6 +32,7 @@ import sys
 import time
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
@@ -58,6 +59,25 @@ WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        durability=DurabilityPolicy.VOLATILE)
 
 
+def team_cars(namespaces, profiles, seeds) -> dict[str, str]:
+    """A team's real cars for the bag metadata: ``<namespace>/car_profile`` and
+    ``<namespace>/car_seed`` of every namespace with a profile (a replay of that car reads
+    them as a single race's ``car_profile`` / ``car_seed``)."""
+    profiles, seeds = list(profiles or []), list(seeds or [])
+    if not profiles and not seeds:
+        return {}
+    spaces = list(namespaces or [])
+    if len(profiles) != len(spaces) or len(seeds) != len(spaces):
+        raise ConfigError(f"car_profiles = {profiles}, car_seeds = {seeds}: expected one of "
+                          f"each per namespace ({len(spaces)}: {spaces})")
+    out = {}
+    for ns, prof, seed in zip(spaces, profiles, seeds, strict=True):
+        if prof:
+            out[f"{ns.strip('/')}/car_profile"] = str(prof)
+            out[f"{ns.strip('/')}/car_seed"] = str(int(seed))
+    return out
+
+
 class McapRecorder(Node):
     """Raw subscriptions -> BagWriter. Closes the file in ``destroy_node``."""
 
@@ -67,6 +87,7 @@ class McapRecorder(Node):
         self.bag = BagWriter(p["output"], chunk_size=p["chunk_size_bytes"])
         if p["track_file"]:  # the track, and the real car a replay can race again
             car = {k: str(p[k]) for k in ("car_profile", "car_seed") if p[k] not in ("", -1)}
+            car.update(team_cars(p["namespaces"], p["car_profiles"], p["car_seeds"]))
             self.bag.add_metadata(RACE_METADATA, {**track_metadata(p["track_file"]), **car})
         self.finished = Future()
         self.duplicates = 0
@@ -174,6 +195,11 @@ class McapRecorder(Node):
                              read_only=True),
             "car_seed": d(self, "car_seed", -1, "the seed of its draws; -1: none", -1,
                           2**31 - 1, read_only=True),
+            "car_profiles": d(self, "car_profiles", Parameter.Type.STRING_ARRAY, "a team: "
+                              "each namespace's car_profile (one per namespace, '' = the "
+                              "model), recorded as <namespace>/car_profile", read_only=True),
+            "car_seeds": d(self, "car_seeds", Parameter.Type.INTEGER_ARRAY, "a team: each "
+                           "namespace's car_seed (one per namespace)", read_only=True),
             "chunk_size_bytes": d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is "
                                   "closed and flushed once it holds this many bytes (1 = after "
                                   "every message)", 1, 2**30, read_only=True),
