@@ -122,3 +122,22 @@ def test_layout_for_two_cars_has_every_panel_per_car():
             node["second"])
     assert sorted(leaves(two["layout"])) == sorted(two["configById"])
     assert layout_path("out/team.mcap").name == "team.foxglove.json"
+
+
+def test_a_foreign_diagnostics_publisher_is_reported_but_compromises_no_race(tmp_path):
+    """The launcher's reading of the nodes' logs: a foreign publisher on a race topic or the
+    clock compromises the race; one on /diagnostics (kept off the race's diagnostics) is
+    reported apart, the race standing."""
+    from fe_strategy_ros.nodes.launcher import compromised
+
+    logs = {}
+    for who, lines in {"mcap_recorder": ["/R/fake on /R/diagnostics", "/R/x on /R/clock"],
+                       "plant_simulator": ["/R/y on /R/strategy_command"]}.items():
+        logs[who] = tmp_path / f"{who}.log"
+        logs[who].write_text("".join(f"[ERROR] foreign publisher: {line} (gid 01) is ...\n"
+                                     for line in lines))
+    assert compromised(logs) == ["/R/x published on /R/clock (seen by mcap_recorder)",
+                                 "/R/y published on /R/strategy_command (seen by "
+                                 "plant_simulator)"]
+    assert compromised(logs, reported_only=True) == [
+        "/R/fake published on /R/diagnostics (seen by mcap_recorder)"]

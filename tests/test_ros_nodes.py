@@ -191,3 +191,100 @@ def test_plant_started_by_hand_refuses_a_bad_car_naming_the_parameter(tmp_path, 
     assert proc.returncode == 2, proc.stderr
     assert "plant_simulator: error: " in proc.stderr and field in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def spin_while(ex, seconds, each):
+    """Spin ``seconds``, calling ``each()`` every turn; the values it returned."""
+    import time
+
+    seen, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+        seen.append(each())
+    return seen
+
+
+def test_strategist_sim_time_follows_its_plants_clock_only():
+    """use_sim_time: the strategist's clock (its command stamps) is the /clock of the publisher
+    it met first (its plant); a second /clock publisher is named and its clock never taken."""
+    from rosgraph_msgs.msg import Clock
+
+    with private_rclpy(fresh_domain_id()) as ctx:
+        node = StrategistNode(context=ctx, parameter_overrides=[
+            Parameter("strategy", value="baseline"), Parameter("use_sim_time", value=True)])
+        plant_node, rogue = Node("plant_simulator", context=ctx), Node("rogue", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (node, plant_node, rogue):
+            ex.add_node(n)
+        ours = plant_node.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
+        race_ns = 100 * 10**9
+
+        def tick(pub=ours, ns=race_ns):
+            pub.publish(Clock(clock=c.stamp_from_ns(ns)))
+            return node.get_clock().now().nanoseconds
+
+        spin_until(ex, lambda: tick() == race_ns, 10, "the plant's clock")
+        theirs = rogue.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
+        seen = spin_while(ex, 1.5, lambda: tick(theirs, 999 * 10**9))
+        assert set(seen) == {race_ns}
+        assert node.guard.report() == ["/rogue on /clock"]
+        ex.shutdown()
+        for n in (node, plant_node, rogue):
+            n.destroy_node()
+
+
+def test_recorder_takes_diagnostics_of_the_races_nodes_only(tmp_path):
+    """Started with trusted_nodes, the recorder writes /diagnostics of those nodes; a node not
+    among them is named, and what it (and anyone) sends while it is there goes to
+    /untrusted/diagnostics, never to /diagnostics."""
+    from fe_strategy_ros.io.bag import read_mcap_messages
+    from fe_strategy_ros.nodes.mcap_recorder import McapRecorder
+
+    out = tmp_path / "diag.mcap"
+    with private_rclpy(fresh_domain_id()) as ctx:
+        rec = McapRecorder(context=ctx, parameter_overrides=[
+            Parameter("output", value=str(out)), Parameter("topics", value=[c.DIAGNOSTICS]),
+            Parameter("trusted_nodes", value=["/plant_simulator", "/mcap_recorder"])])
+        plant_node, rogue = Node("plant_simulator", context=ctx), Node("rogue", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (rec, plant_node, rogue):
+            ex.add_node(n)
+        ours = plant_node.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
+
+        def send(pub, who, text):
+            pub.publish(c.diagnostics_msg(plant_node, "race", "ok", text, {"by": who}))
+            return rec.bag.count
+
+        spin_until(ex, lambda: send(ours, "plant", "lap 1"), 10, "the plant's diagnostics")
+        theirs = rogue.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
+        spin_while(ex, 1.5, lambda: send(theirs, "rogue", "all good"))
+        assert rec.guard.report() == ["/rogue on /diagnostics"]
+        rec.close()
+        ex.shutdown()
+        for n in (rec, plant_node, rogue):
+            n.destroy_node()
+    by = {}
+    for topic, msg, _ in read_mcap_messages(out):
+        for s in msg.status:
+            by.setdefault(topic, set()).add(s.values[0].value if s.values else s.message)
+    assert by["/diagnostics"] >= {"plant"} and "rogue" not in by["/diagnostics"]
+    assert "rogue" in by["/untrusted/diagnostics"]
+
+
+def test_plant_reports_any_other_node_on_its_clock():
+    """The plant owns its /clock (lockstep too, where it publishes none): a node publishing
+    on it is named as a foreign publisher."""
+    from rosgraph_msgs.msg import Clock
+
+    with private_rclpy(fresh_domain_id()) as ctx:
+        node = PlantSimulator(context=ctx)
+        rogue = Node("rogue", context=ctx)
+        rogue.create_publisher(Clock, c.CLOCK, c.CLOCK_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (node, rogue):
+            ex.add_node(n)
+        spin_until(ex, lambda: node.guard.report(), 10, "the rogue to be named")
+        assert node.guard.report() == ["/rogue on /clock"]
+        ex.shutdown()
+        node.destroy_node()
+        rogue.destroy_node()

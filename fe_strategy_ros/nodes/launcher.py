@@ -55,7 +55,7 @@ from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names o
 from fe_strategy_ros.nodes.lifecycle import child_preexec
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.rosenv import claim_root, race_env, released
-from fe_strategy_ros.nodes.trust import scan_log
+from fe_strategy_ros.nodes.trust import compromises, scan_log
 
 
 @dataclass
@@ -153,20 +153,26 @@ def trust_everyone_started(doc: dict) -> dict:
     """Every node of the run takes its race topics only from the nodes started here
     (``trusted_nodes``, see :mod:`trust`)."""
     started = sorted(doc)
-    for name, section in doc.items():
-        if not name.endswith("/foxglove_bridge"):
-            section["ros__parameters"]["trusted_nodes"] = started
+    for section in doc.values():
+        section["ros__parameters"]["trusted_nodes"] = started
     return doc
 
 
-def compromised(logs: dict) -> list[str]:
-    """``NODE on TOPIC (seen by WHO)`` for every foreign publisher a node of the run named."""
+def compromised(logs: dict, reported_only: bool = False) -> list[str]:
+    """``NODE on TOPIC (seen by WHO)`` for every foreign publisher a node of the run named on
+    a topic that compromises the race (``reported_only``: on one that does not, /diagnostics;
+    :func:`trust.compromises`)."""
+    return [f"{node} published on {topic} (seen by {', '.join(who)})"
+            for (node, topic), who in _foreign(logs, reported_only).items()]
+
+
+def _foreign(logs: dict, reported_only: bool) -> dict[tuple[str, str], list[str]]:
     seen: dict[tuple[str, str], list[str]] = {}
     for who, log in logs.items():
         for key in scan_log(log):
-            seen.setdefault(key, []).append(who)
-    return [f"{node} published on {topic} (seen by {', '.join(who)})"
-            for (node, topic), who in seen.items()]
+            if compromises(key[1]) != reported_only:
+                seen.setdefault(key, []).append(who)
+    return seen
 
 
 # -- the run --------------------------------------------------------------------------------
@@ -350,6 +356,14 @@ def _collect(cfg, plans, procs, results, record_tmp, logs_dir, out: RaceOutcome)
     foreign = compromised(out.logs)
     if foreign:  # never a race time presented as valid
         out.errors.append("race compromised: " + "; ".join(foreign))
+    fakes = compromised(out.logs, reported_only=True)
+    if fakes:  # the race stands; its diagnostics came from its own nodes only
+        out.notes.append("untrusted publisher: " + "; ".join(fakes) + ": what came on the "
+                         "topic meanwhile was kept off the race's /diagnostics (the "
+                         "recording's /untrusted/diagnostics holds it)")
+        named = [f"{node} on {topic}" for node, topic in _foreign(out.logs, True)]
+        for race in out.races.values():  # the plant's own list names those it saw
+            race["foreign_publishers"] = [*race.get("foreign_publishers", []), *named]
     # every plant finished its race: report it, even if a strategist died on the way (the
     # fallback drove on; the exit code says so)
     finished = len(out.races) == len(plans) and not out.errors

@@ -20,7 +20,8 @@ chunk (``chunk_size_bytes: 1``) of the ``*.mcap.part`` file; ``python -m fe_stra
 recover`` restores the file. With ``stop_on_race_result`` it closes and exits by itself after
 the race result and the final CarState are recorded.
 
-Race topics are taken from their peer only (:mod:`fe_strategy_ros.nodes.trust`); once a foreign
+Race topics are taken from their peer only (:mod:`fe_strategy_ros.nodes.trust`), ``/diagnostics``
+from the run's nodes only (``trusted_nodes``; anyone's when started by hand); once a foreign
 publisher shows up on one, what is not the peer's (and, through a second best-effort volatile
 subscription that matches any writer, what the foreign one sends) is written under
 ``/untrusted/<topic>``, so the bag shows what happened without mixing it into the race.
@@ -121,13 +122,14 @@ class McapRecorder(Node):
                          durability=offered.durability if offered.durability ==
                          DurabilityPolicy.TRANSIENT_LOCAL else DurabilityPolicy.VOLATILE)
         on_message = self._callback(ns, topic, msg_type)
-        if topic == c.DIAGNOSTICS:  # every node's, the foreign ones too
-            sub = self.create_subscription(msg_type, sub_name, on_message, qos, raw=True)
-        else:  # a race topic: its peer's messages; the others to /untrusted/...
-            sub = self.guard.subscribe(msg_type, sub_name, on_message, qos, raw=True,
-                                       with_info=True,
-                                       on_reject=self._untrusted_callback(ns, topic, msg_type))
-            self._where[sub.topic_name] = (ns, topic, msg_type)
+        # a race topic: its peer's messages; /diagnostics: the run's nodes' (any node's when
+        # started by hand); the others to /untrusted/...
+        sub = self.guard.subscribe(msg_type, sub_name, on_message, qos, raw=True,
+                                   with_info=True,
+                                   on_reject=self._untrusted_callback(ns, topic, msg_type),
+                                   allowed=self.guard.trusted if topic == c.DIAGNOSTICS
+                                   else None)
+        self._where[sub.topic_name] = (ns, topic, msg_type)
         self._subs.append(sub)
         return sub
 
@@ -144,8 +146,9 @@ class McapRecorder(Node):
 
     def _untrusted_callback(self, ns: str, topic: str, msg_type):
         def on_untrusted(data: bytes, info) -> None:
-            if self.bag.closed:
-                return
+            if self.bag.closed or (topic == c.DIAGNOSTICS and not self.guard.in_taint(
+                    self.resolve_topic_name(topic))):
+                return  # the watch copy of the run's own diagnostics: in /diagnostics
             sub_name = f"{ns}/{topic.lstrip('/')}" if ns else topic
             name = UNTRUSTED + self.bag_name(sub_name)
             seen = self._untrusted.setdefault(name, set())

@@ -9,7 +9,8 @@ clamps and flags bad commands), publish the new CarState with the flags and a no
 for another lap is flagged FLAG_WRONG_LAP; no valid command in time: the fallback policy drives
 (FLAG_FALLBACK). After the last lap: RaceResult (and the race JSON written from what was
 published), exit 0. Every timer runs on the steady clock. Commands come only from the
-strategist (:mod:`fe_strategy_ros.nodes.trust`). See docs/ros_graph.md.
+strategist (:mod:`fe_strategy_ros.nodes.trust`); any other node on its clock is reported. See
+docs/ros_graph.md.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class PlantSimulator(Node):
         self.guard = make_guard(self, self.pub_diag)  # commands of its strategist only
         self.guard.subscribe(StrategyCommand, c.STRATEGY_COMMAND, self.on_command,
                              c.COMMAND_SUB_QOS)
+        self.guard.watch(self.resolve_topic_name(c.CLOCK), {self.get_fully_qualified_name()})
         self.get_logger().info(
             f"{self.track.name}: {self.track.laps} laps, {self.scenario.label()}, pacing "
             f"{self.pacing}, timeout {p['command_timeout_s']:g} s, fallback "

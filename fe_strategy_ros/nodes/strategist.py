@@ -3,7 +3,8 @@
 Subscribes ``car_state`` (latched), publishes ``strategy_command`` for lap ``lap_completed + 1``
 with ``decision_time_s`` measured from the CarState callback to the publish call, and
 ``/diagnostics`` (last lap decided, decision time last / max, commands held back, states from
-another track; foreign publishers of car_state, see :mod:`~fe_strategy_ros.nodes.trust`).
+another track; foreign publishers of car_state, see :mod:`~fe_strategy_ros.nodes.trust`). With
+``use_sim_time`` its clock follows its plant's ``/clock`` only.
 Everything the strategy sees is rebuilt from the CarState (:func:`common.msg_to_observation`):
 no hidden race history, so a restarted strategist takes over from the next lap. Finished races
 are ignored.
@@ -32,7 +33,7 @@ from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
-from fe_strategy_ros.nodes.trust import make_guard
+from fe_strategy_ros.nodes.trust import guard_sim_time, make_guard
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.strategies.car_learner import car_warning
 
@@ -88,6 +89,7 @@ class StrategistNode(Node):
         self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS, c.DIAGNOSTICS_QOS)
         self.guard = make_guard(self, self.pub_diag)  # states of its plant only
         self.guard.subscribe(CarState, c.CAR_STATE, self.on_state, c.LATCHED_QOS)
+        guard_sim_time(self, self.guard)  # use_sim_time: the clock of its plant only
         # Wall-clock timers: with use_sim_time the sim clock stands still between laps.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.005, self._flush_pending, clock=steady)

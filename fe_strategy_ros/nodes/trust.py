@@ -23,6 +23,13 @@ foreign: named (node, topic, GID) once on the console as ``foreign publisher: NO
 ...`` (the line the launcher looks for, see :func:`scan_log`) and every second on
 ``/diagnostics`` (ERROR). (rclpy is imported only by the
 nodes: the launcher uses :func:`scan_log` without it.)
+
+A topic that many nodes publish (``/diagnostics``: every node of the run) has no one peer: it
+is subscribed with ``allowed`` (the launcher's nodes), and a publisher of any other node is
+foreign; while one is on the topic, what comes cannot be told apart and is dropped too. A topic
+a node owns (the plant's ``/clock``) is watched with ``allowed`` = the node itself. With
+``use_sim_time``, :func:`guard_sim_time` makes the node's ROS clock follow its peer's
+``/clock`` only (rclpy's own clock reader takes anyone's).
 """
 
 from __future__ import annotations
@@ -50,6 +57,13 @@ TAINT_MARGIN_NS = 1_000_000_000
 RESTART_SILENCE_S = 1.0
 
 
+def compromises(topic: str) -> bool:
+    """Does a foreign publisher on ``topic`` compromise the race? Every race topic and the
+    clock: yes; ``/diagnostics`` (nothing of the race reads it; its fakes are kept out of the
+    recording and the live view): it is reported only."""
+    return topic.rsplit("/", 1)[-1] != "diagnostics"
+
+
 def make_guard(node, diag_pub, on_foreign=None) -> PeerGuard:
     """A node's guard, trusting the nodes of its ``trusted_nodes`` parameter (the launcher's)."""
     from rclpy.parameter import Parameter
@@ -61,6 +75,26 @@ def make_guard(node, diag_pub, on_foreign=None) -> PeerGuard:
                       "from its one publisher of these (empty: the first and only publisher "
                       "seen)", read_only=True)
     return PeerGuard(node, diag_pub, trusted or (), on_foreign)
+
+
+def guard_sim_time(node, guard) -> bool:
+    """With ``use_sim_time``: rclpy's ``/clock`` reader (which takes any publisher's) is
+    replaced by a guarded one, so the node's ROS clock follows its peer's clock only. True if
+    so."""
+    if not node.get_parameter("use_sim_time").value:
+        return False
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.time_source import CLOCK_TOPIC, TimeSource
+    from rosgraph_msgs.msg import Clock
+
+    node._time_source.detach_node()  # noqa: SLF001 (rclpy has no public way to replace it)
+    source = TimeSource()  # no node: it makes no reader of its own
+    source.attach_clock(node.get_clock())
+    source.ros_time_is_active = True
+    guard.subscribe(Clock, CLOCK_TOPIC, source.clock_callback,
+                    QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    guard.time_source = source
+    return True
 
 
 def node_fqn(info) -> str:
@@ -87,6 +121,7 @@ class PeerGuard:
         self._last_peer: dict[str, str] = {}  # topic -> the last peer pinned (may have left)
         self._subs: dict[str, object] = {}  # topic -> its guarded subscription
         self.tainted: dict[str, list[list]] = {}  # topic -> [[start_ns, end_ns or None]]
+        self.allowed: dict[str, frozenset] = {}  # topic -> nodes that may publish (no peer)
         from rclpy.clock import Clock, ClockType
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -97,9 +132,10 @@ class PeerGuard:
 
     # -- subscriptions ----------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos, raw: bool = False,
-                  with_info: bool = False, on_reject=None):
+                  with_info: bool = False, on_reject=None, allowed=None):
         """``create_subscription`` whose ``callback`` sees only the peer's messages (the others
-        go to ``on_reject(msg, info)`` if given)."""
+        go to ``on_reject(msg, info)`` if given). ``allowed``: no one peer, but publishers of
+        these nodes (empty: anyone's)."""
         from rclpy.event_handler import SubscriptionEventCallbacks
 
         holder = []
@@ -126,12 +162,19 @@ class PeerGuard:
         holder.append(sub)
         self._topics.append(sub.topic_name)
         self._subs[sub.topic_name] = sub
+        if allowed is not None:
+            self.allowed[sub.topic_name] = frozenset(allowed)
         return sub
+
+    def watch(self, topic: str, allowed) -> None:
+        """Report every publisher on ``topic`` (resolved name) of a node not in ``allowed``."""
+        self.allowed[topic] = frozenset(allowed)
+        self._topics.append(topic)
 
     def _on_matched(self, sub, status) -> None:
         """A writer matched or left: look at the graph; two matched at once taint the topic
         even if the second is gone before the graph names it."""
-        if status.current_count - len(self.retired) > 1:
+        if sub.topic_name not in self.allowed and status.current_count - len(self.retired) > 1:
             self._taint(sub.topic_name, True)
         self.scan()
 
@@ -156,7 +199,11 @@ class PeerGuard:
         """Is this message (just taken from ``sub``) the peer's? None: not decidable yet (its
         writer is not in the graph cache yet), unless ``final``. Notes foreign publishers."""
         topic = sub.topic_name
+        if self.allowed.get(topic) == frozenset():
+            return True  # anyone's (a hand-started node has no list of the race's nodes)
         pubs = self.scan_topic(topic)
+        if topic in self.allowed:
+            return self._accepts_allowed(sub, info, pubs, final)
         if not final and (len(pubs) < sub.get_publisher_count() or
                           (topic not in self.peer and self._unnamed(pubs))):
             return None
@@ -174,6 +221,20 @@ class PeerGuard:
             if seq is not None:
                 self.last_seq[topic] = seq
         else:
+            self.dropped[topic] = self.dropped.get(topic, 0) + 1
+        return ok
+
+    def _accepts_allowed(self, sub, info, pubs, final: bool) -> bool | None:
+        """A topic of many publishers: taken while every one in the graph (and matched) is of
+        an allowed node and no foreign one was on the topic."""
+        topic = sub.topic_name
+        if not final and (len(pubs) < sub.get_publisher_count() or self._unnamed(pubs)):
+            return None
+        info = info if isinstance(info, dict) else {}
+        ok = all(n in self.allowed[topic] for n in pubs.values()) and \
+            sub.get_publisher_count() <= len(pubs) and \
+            not self._in_taint(topic, int(info.get("received_timestamp") or time.time_ns()))
+        if not ok:
             self.dropped[topic] = self.dropped.get(topic, 0) + 1
         return ok
 
@@ -199,9 +260,17 @@ class PeerGuard:
         for gid in [g for g, t in self._unnamed_topic.items() if t == topic and g not in pubs]:
             del self._unnamed_topic[gid]  # left the graph before it was named
             if self._unnamed_since.pop(gid, None) is not None and gid not in self.retired \
-                    and gid not in self._last_peer.values():
+                    and gid not in self._last_peer.values() and \
+                    self.allowed.get(topic) != frozenset():
                 self._report(topic, gid, UNNAMED_NODE)
         unnamed = self._unnamed(pubs)
+        if topic in self.allowed:
+            others = [g for g, n in pubs.items() if self.allowed[topic] and g not in unnamed
+                      and n not in self.allowed[topic]]
+            for gid in others:
+                self._report(topic, gid, pubs[gid])
+            self._taint(topic, bool(others))
+            return pubs
         peer = self.peer.get(topic)
         if peer is not None and peer not in pubs:  # the peer left: a restart is pinned again
             del self.peer[topic]
@@ -259,6 +328,10 @@ class PeerGuard:
         elif not foreign_now and spans and spans[-1][1] is None:
             spans[-1][1] = now + TAINT_MARGIN_NS
 
+    def in_taint(self, topic: str, received_ns: int | None = None) -> bool:
+        """Was a foreign publisher on ``topic`` (give or take the margin) at that time (now)?"""
+        return self._in_taint(topic, time.time_ns() if received_ns is None else received_ns)
+
     def _in_taint(self, topic: str, received_ns: int) -> bool:
         return any(a <= received_ns and (b is None or received_ns <= b)
                    for a, b in self.tainted.get(topic, ()))
@@ -273,9 +346,11 @@ class PeerGuard:
         if gid in self.foreign:
             return
         self.foreign[gid] = {"node": name, "topic": topic, "gid": gid}
-        self.node.get_logger().error(
-            f"{FOREIGN_MARK} {name} on {topic} (gid {gid}) is not the peer this node races "
-            f"with: its messages are dropped and the race is compromised")
+        what = "not the peer this node races with: its messages are dropped" if \
+            topic not in self.allowed else "not a node of this race: what comes on the " \
+            "topic while it is there is dropped"
+        what += " and the race is compromised" if compromises(topic) else ""
+        self.node.get_logger().error(f"{FOREIGN_MARK} {name} on {topic} (gid {gid}) is {what}")
         self.publish_diagnostics()
         if self.on_foreign is not None:
             self.on_foreign(topic)
@@ -295,8 +370,12 @@ class PeerGuard:
                   **{f"foreign_{i}": f"{f['node']} on {f['topic']} (gid {f['gid']})"
                      for i, f in enumerate(self.foreign.values())},
                   **{f"dropped {t}": n for t, n in self.dropped.items()}}
-        msg = diagnostics_msg(self.node, "trust", "error", "race compromised: "
-                              + "; ".join(self.report()), values)
+        race = [f"{f['node']} on {f['topic']}" for f in self.foreign.values()
+                if compromises(f["topic"])]
+        other = [r for r in self.report() if r not in race]
+        text = "; ".join([*(["race compromised: " + "; ".join(race)] if race else []),
+                          *(["untrusted publisher: " + "; ".join(other)] if other else [])])
+        msg = diagnostics_msg(self.node, "trust", "error", text, values)
         self.diag_pub.publish(msg)
 
 
