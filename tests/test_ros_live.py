@@ -18,7 +18,8 @@ import time
 
 import pytest
 import websockets
-from diagnostic_msgs.msg import DiagnosticArray
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from fe_strategy_msgs.msg import CarState
 from layout_check import bag_messages, check_layout
 from mcap.reader import make_reader
@@ -30,7 +31,8 @@ from test_bag_format import rosbag2_full_text
 from fe_strategy_ros.cli.main import main
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
-from fe_strategy_ros.io.messages import GRAPH_TOPICS
+from fe_strategy_ros.io.messages import CLOCK_QOS, GRAPH_TOPICS, LATCHED_QOS
+from fe_strategy_ros.nodes.common import DIAGNOSTICS_QOS
 
 pytestmark = pytest.mark.ros
 
@@ -329,25 +331,73 @@ async def first_message_on(port: int, topic: str, timeout_s: float):
                 return channel, bytes(frame[13:]), seen
 
 
-def test_bridge_discovers_another_cars_namespace(tmp_path):
+async def watch_until(port: int, done, timeout_s: float) -> Viewer:
+    """One viewer of every channel (those advertised later too) until ``done(viewer)``."""
+    loop = asyncio.get_running_loop()
+    end, viewer = loop.time() + timeout_s, Viewer(["foxglove.sdk.v1"])
+    task = asyncio.create_task(viewer.run(port, timeout_s + 5.0))
+    while not done(viewer):
+        if task.done():
+            task.result()
+        assert loop.time() < end, (f"not seen within {timeout_s} s", collections.Counter(
+            t for _s, t, _p in viewer.frames), _errors(viewer))
+        await asyncio.sleep(0.05)
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    await viewer.ws.close()
+    return viewer
+
+
+def _rogue_state(lap):
+    return CarState(lap_completed=99, total_laps=35, soc=0.01, command_note="rogue")
+
+
+def _rogue_clock(lap):
+    return Clock(clock=Time(sec=999))
+
+
+def _rogue_diag(lap):
+    return DiagnosticArray(status=[DiagnosticStatus(
+        level=0, name="/fe_run/car7/fake_car: race", message="all good (rogue)")])
+
+
+#: rogue peers in the live test: (node, topic under /fe_run, QoS, forged message)
+LIVE_ROGUES = [("rogue_state", "car7/car_state", LATCHED_QOS, _rogue_state),
+               ("rogue_clock", "clock", CLOCK_QOS, _rogue_clock),
+               ("rogue_diag", "diagnostics", DIAGNOSTICS_QOS, _rogue_diag)]
+
+
+def _errors(viewer: Viewer, topic: str = "/diagnostics") -> str:
+    return " ".join(s.message for p in viewer.data(topic)
+                    for s in deserialize_message(p, DiagnosticArray).status
+                    if s.level == DiagnosticStatus.ERROR)
+
+
+def test_bridge_discovers_another_cars_namespace_and_relays_its_peers_only(tmp_path):
     """A bridge in a run's root namespace /fe_run: a car in /fe_run/car7 appears as
-    /car7/car_state (names relative to the root, as in the bag); another run's car does not."""
+    /car7/car_state (names relative to the root, as in the bag); another run's car does not.
+    Then rogue peers publish a car state, a /clock and a healthy /diagnostics into the run:
+    none reaches the race's channels or the server time (each goes to /untrusted/...), and
+    the viewer gets an ERROR status on /diagnostics naming each rogue."""
     import subprocess
 
     from rclpy.executors import SingleThreadedExecutor
     from ros_helpers import Graph, private_rclpy
+    from ros_launch_helpers import Rogue
 
-    from fe_strategy_ros.io.messages import LATCHED_QOS
     from fe_strategy_ros.nodes.launcher import node_command
 
     g = Graph(tmp_path)
     port = free_port()
     params = g.params("bridge.yaml", {"/**": {
-        "port": port, "topics": ["race_result"], "discovery_period_s": 0.1}})
-    done = threading.Event()
+        "port": port, "topics": ["race_result", "/diagnostics"], "discovery_period_s": 0.1,
+        "trusted_nodes": ["/fe_run/car7/fake_car", "/fe_run/foxglove_bridge"]}})
+    done, rogue = threading.Event(), None
     try:
         cmd = [*node_command("foxglove_bridge", "fe_strategy_ros.nodes.foxglove_bridge"),
-               "--ros-args", "-r", "__ns:=/fe_run", "--params-file", str(params)]
+               "--ros-args", "-r", "__ns:=/fe_run", "-r", "/clock:=clock", "-r",
+               "/diagnostics:=/fe_run/diagnostics", "--params-file", str(params)]
         log = open(tmp_path / "bridge.log", "wb")  # noqa: SIM115 (closed by the process end)
         g.procs.append(("foxglove_bridge", subprocess.Popen(
             cmd, env=g.env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)))
@@ -357,6 +407,7 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
             node = rclpy.create_node("fake_car", namespace="fe_run/car7", context=ctx)
             other = rclpy.create_node("other_run", namespace="fe_other", context=ctx)
             pub = node.create_publisher(CarState, "car_state", LATCHED_QOS)
+            clock = node.create_publisher(Clock, "/fe_run/clock", CLOCK_QOS)
             stray = other.create_publisher(CarState, "car_state", LATCHED_QOS)
             sent = CarState(lap_completed=7, total_laps=35, soc=0.625, battery_temp_c=41.5)
             stray.publish(CarState(lap_completed=1))
@@ -367,6 +418,7 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
 
             def spin_until_done():
                 while not done.is_set():
+                    clock.publish(Clock(clock=Time(sec=50)))  # the race clock: 50 s
                     executor.spin_once(timeout_sec=0.05)
 
             spin = threading.Thread(target=spin_until_done)
@@ -374,9 +426,19 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
             try:
                 channel, payload, seen = asyncio.run(
                     first_message_on(port, "/car7/car_state", 30.0))
+                rogue = Rogue(g.domain_id, "/fe_run", LIVE_ROGUES, after_lap=None)
+
+                def told(v: Viewer) -> bool:
+                    return all(f"/fe_run/{r[0]} on /fe_run/{r[1]}" in _errors(v)
+                               for r in LIVE_ROGUES) and all(
+                        v.data(f"/untrusted/{r[1]}") for r in LIVE_ROGUES)
+
+                viewer = asyncio.run(watch_until(port, told, 30.0))
             finally:
                 done.set()
                 spin.join()
+                if rogue is not None:
+                    rogue.close()
                 executor.shutdown()
                 node.destroy_node()
                 other.destroy_node()
@@ -386,6 +448,21 @@ def test_bridge_discovers_another_cars_namespace(tmp_path):
     assert "/race_result" in seen and not any("fe_other" in t or "fe_run" in t for t in seen)
     got = deserialize_message(payload, CarState)
     assert (got.lap_completed, got.soc, got.battery_temp_c) == (7, 0.625, 41.5)
+    # the rogues' messages only under /untrusted; the race's channels and time untouched
+    assert {s.lap_completed for s in map(lambda p: deserialize_message(p, CarState),
+                                         viewer.data("/car7/car_state"))} == {7}
+    assert any(deserialize_message(p, CarState).lap_completed == 99
+               for p in viewer.data("/untrusted/car7/car_state"))
+    assert 999 * 10**9 not in viewer.times and set(viewer.times) <= {50 * 10**9}
+    assert {deserialize_message(p, Clock).clock.sec for p in viewer.data("/clock")} <= {50}
+    assert "all good (rogue)" not in " ".join(
+        s.message for p in viewer.data("/diagnostics")
+        for s in deserialize_message(p, DiagnosticArray).status)
+    assert "race compromised: " in _errors(viewer)
+    bridge_log = (tmp_path / "bridge.log").read_text()
+    assert all(f"foreign publisher: /fe_run/{r[0]} on /fe_run/{r[1]}" in bridge_log
+               for r in LIVE_ROGUES)
+    assert "Traceback" not in bridge_log
 
 
 def test_front_relays_to_many_viewers_past_garbage_and_cuts_a_silent_one_at_the_end():

@@ -30,6 +30,13 @@ own (the SDK's per-sink log; a client's sink id is its client id, both drawn tog
 that subscribes gets the last message at once, as DDS gives a late reader, and only that
 client: the others never see a message twice.
 
+The live view trusts what the race trusts (:mod:`fe_strategy_ros.nodes.trust`): a race topic
+(``/clock`` included) is relayed only from its peer, ``/diagnostics`` only from the race's
+nodes (``trusted_nodes``); what else comes goes to ``/untrusted/<channel>``, never to the race's
+channel (nor, for ``/clock``, to the server time), and each foreign publisher is named on the
+console and in an ERROR status on ``/diagnostics``, which this node also sends straight to
+its viewers (a foreign ``/diagnostics`` publisher cannot hide it).
+
 ``wait_for_client_s`` > 0: the DDS subscriptions are made only once a client has subscribed to a
 channel (or that many seconds passed), so a plant that waits for its subscribers (launcher
 ``--live``) holds the race until someone watches.
@@ -44,16 +51,19 @@ import time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import schema_text, type_name_of
 from fe_strategy_ros.nodes import common as c
 from fe_strategy_ros.nodes.live_server import REMOTE_WARNING, is_loopback
+from fe_strategy_ros.nodes.trust import make_guard
 from fe_strategy_ros.nodes.ws_front import WsFront
 
 LATCHED = {c.CAR_STATE, c.SAFETY_CAR, c.RACE_RESULT}
 DEFAULT_TOPICS = [*c.GRAPH_TOPICS, c.DIAGNOSTICS]
+#: channel names of what a foreign publisher's presence kept off a race channel
+UNTRUSTED = "/untrusted"
 
 
 class FoxgloveBridge(Node):
@@ -83,6 +93,11 @@ class FoxgloveBridge(Node):
         self._wanted: dict[str, tuple[str, type]] = {}
         self.clock_ns = 0  # the race clock (last /clock), 0 before the first
         self.results = 0
+        self._untrusted: dict[str, object] = {}  # DDS topic name -> its /untrusted channel
+        self._own_diag: list[bytes] = []  # our trust reports, sent to the viewers directly
+        self.pub_diag = self.create_publisher(c.DiagnosticArray, c.DIAGNOSTICS,
+                                              c.DIAGNOSTICS_QOS)
+        self.guard = make_guard(self, _TrustReports(self))
         self.server = foxglove.start_server(
             name="fe_strategy_ros", host="127.0.0.1", port=0, context=self.fox_context,
             server_listener=_Listener(self), capabilities=[Capability.Time],
@@ -151,15 +166,19 @@ class FoxgloveBridge(Node):
         if name in self.channels or local is None:
             return
         msg_type = c.RECORDABLE[key][0]
-        type_name = type_name_of(msg_type)
-        schema = self._fox.Schema(name=type_name, encoding="ros2msg",
-                                  data=schema_text(type_name).encode())
-        self.channels[name] = self._fox.Channel(local, schema=schema, message_encoding="cdr",
-                                                context=self.fox_context)
+        self.channels[name] = self._channel(local, msg_type)
         self._by_channel[local] = name
         self._wanted[name] = (key, msg_type)
         if key in LATCHED:
             self._watchers[name] = set()
+
+    def _channel(self, topic: str, msg_type):
+        """A CDR channel with rosbag2's schema text of ``msg_type``."""
+        type_name = type_name_of(msg_type)
+        schema = self._fox.Schema(name=type_name, encoding="ros2msg",
+                                  data=schema_text(type_name).encode())
+        return self._fox.Channel(topic, schema=schema, message_encoding="cdr",
+                                 context=self.fox_context)
 
     def _subscribe(self, name: str) -> None:
         key, msg_type = self._wanted[name]
@@ -171,7 +190,12 @@ class FoxgloveBridge(Node):
         def on_message(data: bytes, info) -> None:
             self.relay(name, data, info)
 
-        self._subs[name] = self.create_subscription(msg_type, name, on_message, qos, raw=True)
+        def on_reject(data: bytes, info) -> None:
+            self.relay_untrusted(name, data)
+
+        self._subs[name] = self.guard.subscribe(
+            msg_type, name, on_message, qos, raw=True, with_info=True, on_reject=on_reject,
+            allowed=self.guard.trusted if key == c.DIAGNOSTICS else None)
 
     def _tick(self) -> None:
         if self.discover:
@@ -192,6 +216,8 @@ class FoxgloveBridge(Node):
         the first /clock); latched topics to each watching client on its own."""
         key, msg_type = self._wanted[name]
         data = bytes(data)
+        if self._own(key, data):
+            return
         if key == c.CLOCK and self.race_clock:
             clock = deserialize_message(data, msg_type).clock
             self.clock_ns = max(self.clock_ns, clock.sec * 1_000_000_000 + clock.nanosec)
@@ -207,6 +233,31 @@ class FoxgloveBridge(Node):
             self._last[name] = (data, log_ns)
             for client_id in self._watchers[name]:
                 self.channels[name].log(data, log_time=log_ns, sink_id=client_id)
+
+    def relay_untrusted(self, name: str, data: bytes) -> None:
+        """A message the guard refused: to ``/untrusted/<channel>`` (made when first needed)."""
+        if self._own(self._wanted[name][0], bytes(data)):
+            return
+        if name not in self._untrusted:
+            self._untrusted[name] = self._channel(UNTRUSTED + self.local_name(name),
+                                                  self._wanted[name][1])
+        self._untrusted[name].log(bytes(data), log_time=time.time_ns())
+
+    def _own(self, key: str, data: bytes) -> bool:
+        """Our own trust report coming back from DDS (already sent by send_own_diagnostics)."""
+        if key != c.DIAGNOSTICS or data not in self._own_diag:
+            return False
+        self._own_diag.remove(data)
+        return True
+
+    def send_own_diagnostics(self, msg) -> None:
+        """Our trust report: on /diagnostics (the recorder), and to the viewers at once."""
+        self.pub_diag.publish(msg)
+        data = bytes(serialize_message(msg))
+        self._own_diag = [*self._own_diag[-19:], data]
+        for name, (key, _type) in self._wanted.items():
+            if key == c.DIAGNOSTICS:
+                self.channels[name].log(data, log_time=self.clock_ns or time.time_ns())
 
     def on_client_subscribe(self, client_id: int, topic: str) -> None:
         """(SDK thread) ``client_id`` subscribed to channel ``topic``: a latched topic's last
@@ -233,6 +284,16 @@ class FoxgloveBridge(Node):
         self.server.stop()
         self.front.stop()
         return super().destroy_node()
+
+
+class _TrustReports:
+    """What the guard publishes its /diagnostics on: :meth:`FoxgloveBridge.send_own_diagnostics`."""
+
+    def __init__(self, bridge: FoxgloveBridge):
+        self.bridge = bridge
+
+    def publish(self, msg) -> None:
+        self.bridge.send_own_diagnostics(msg)
 
 
 class _Listener:

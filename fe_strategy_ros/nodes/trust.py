@@ -122,6 +122,7 @@ class PeerGuard:
         self._subs: dict[str, object] = {}  # topic -> its guarded subscription
         self.tainted: dict[str, list[list]] = {}  # topic -> [[start_ns, end_ns or None]]
         self.allowed: dict[str, frozenset] = {}  # topic -> nodes that may publish (no peer)
+        self.me = node.get_fully_qualified_name()  # this node may publish on those, too
         from rclpy.clock import Clock, ClockType
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -231,7 +232,7 @@ class PeerGuard:
         if not final and (len(pubs) < sub.get_publisher_count() or self._unnamed(pubs)):
             return None
         info = info if isinstance(info, dict) else {}
-        ok = all(n in self.allowed[topic] for n in pubs.values()) and \
+        ok = all(n in self.allowed[topic] or n == self.me for n in pubs.values()) and \
             sub.get_publisher_count() <= len(pubs) and \
             not self._in_taint(topic, int(info.get("received_timestamp") or time.time_ns()))
         if not ok:
@@ -266,7 +267,7 @@ class PeerGuard:
         unnamed = self._unnamed(pubs)
         if topic in self.allowed:
             others = [g for g, n in pubs.items() if self.allowed[topic] and g not in unnamed
-                      and n not in self.allowed[topic]]
+                      and n not in self.allowed[topic] and n != self.me]
             for gid in others:
                 self._report(topic, gid, pubs[gid])
             self._taint(topic, bool(others))
