@@ -19,13 +19,40 @@ from fe_strategy_ros.strategies import registry
 pytestmark = pytest.mark.ros
 
 
+def _healthy(lap):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    return DiagnosticArray(status=[DiagnosticStatus(name="plant_simulator: race",
+                                                    message="all good (rogue)")])
+
+
 def test_lockstep_race_equals_offline_simulator(tmp_path):
+    """The lockstep graph races as the offline simulator does, also while a rogue peer
+    publishes a healthy /diagnostics into the run (from the grid state, for 3 s): the race
+    stands, the rogue is reported apart ("untrusted publisher", in the race's
+    foreign_publishers) and none of its statuses is in the bag's /diagnostics."""
+    from ros_launch_helpers import Rogue
+
+    from fe_strategy_ros.nodes.common import DIAGNOSTICS_QOS
+
     params = aecms_params_file(tmp_path / "aecms.yaml", 0.45, 0.1)
-    rec = tmp_path / "race.mcap"
-    out = run_race(RaceConfig(strategist="aecms", strategist_params=params, t0_c=26.0,
-                              sc_periods=[(15, 3)], record=rec, logs_dir=tmp_path / "logs",
-                              domain_id=fresh_domain_id()))
+    rec, root, domain = tmp_path / "race.mcap", "/diag_rogue", fresh_domain_id()
+    rogue = Rogue(domain, root, [("rogue_diag", "diagnostics", DIAGNOSTICS_QOS, _healthy)], 0,
+                  3.0)
+    try:  # the plant waits for the rogue's car_state reader too (its laps are quicker)
+        out = run_race(RaceConfig(
+            strategist="aecms", strategist_params=params, t0_c=26.0, sc_periods=[(15, 3)],
+            record=rec, logs_dir=tmp_path / "logs", domain_id=domain, root=root,
+            extra={"plant_simulator": {"min_subscribers": 3, "startup_timeout_s": 3.0}}))
+    finally:
+        rogue.close(gone=("plant_simulator", "aecms_strategist", "mcap_recorder"))
+    assert rogue.sent["rogue_diag"]
     assert out.ok, (out.errors, out.exit_codes)
+    assert any(n.startswith(f"untrusted publisher: {root}/rogue_diag published on "
+                            f"{root}/diagnostics (seen by ") for n in out.notes), out.notes
+    assert f"{root}/rogue_diag on {root}/diagnostics" in out.race["foreign_publishers"]
+    assert not [s for t, m, _ in read_mcap_messages(rec) if t == "/diagnostics"
+                for s in m.status if "rogue" in s.message]
     assert all(code == 0 for code in out.exit_codes.values()), out.exit_codes
     track = load_track("marrakesh")
     scen = Scenario(26.0, ((15, 3),))
