@@ -2,10 +2,13 @@
 # Keys `/**/<node>` bind the node under any namespace (`-r __ns:=/car23` works).
 # `fe-strategy race` merges its CLI flags and the strategist's tables file
 # (config/aecms_marrakesh.yaml) into a copy keyed by each node's full name.
+# This file is the one home of the defaults it lists: the nodes declare them from here, the
+# launcher and `--help` read them. Not here: track_file (default core.resources.DEFAULT_TRACK,
+# marrakesh; a name in config/tracks/ or a path) and the strategists' options (their defaults
+# are their builders': fe-strategy simulate --help, strategies/).
 # Write doubles as 1.0, not 1.
 /**/plant_simulator:
   ros__parameters:
-    track_file: marrakesh          # a name in config/tracks/ or a path
     t0_c: 30.0                     # battery temperature at the start [C]
     sc_periods: []                 # flat [start_lap, laps, ...]; empty = no safety car
     random_sc: false               # draw the SC periods from the random model (seed)
@@ -21,22 +24,17 @@
     republish_period_s: 0.5        # grid state republished until the first command [s]
 /**/aecms_strategist:
   ros__parameters:
-    track_file: marrakesh
-    safety_layer: true
+    safety_layer: true             # a setting: the option's default is the tables file's
     min_command_subscribers: 1     # the launcher sets 2 (plant + recorder)
     # s_soc, s_t, soc_breakpoints, temp_breakpoints_c, lap_breakpoints: from
     # config/aecms_marrakesh.yaml (fe-strategy race --params FILE)
 /**/strategist:                        # the generic node (--strategist baseline, ...)
   ros__parameters:
-    track_file: marrakesh
     strategy: baseline
     min_command_subscribers: 1
 /**/dp_policy_strategist:              # --strategist dp_policy | sdp
   ros__parameters:
-    track_file: marrakesh
     strategy: dp_policy            # dp_policy | sdp
-    t_ref_c: 26.0                  # T0 the value tables are solved for [C]
-    reserve_sc_laps: 0.0
     min_command_subscribers: 1
 /**/mcap_recorder:
   ros__parameters:

@@ -20,6 +20,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
@@ -94,6 +95,20 @@ def publish_truth(pub, track: Track, state, common: dict, done: bool):
 RECORDABLE = {**GRAPH_TOPICS, DIAGNOSTICS: (DiagnosticArray, DIAGNOSTICS_QOS)}
 LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
+
+
+class Shipped(dict):
+    """A node's section of ``config/race_params.yaml``: the one home of the defaults it lists
+    (the node declares them from here; the launcher and ``--help`` read the same file). A key
+    the file lacks is a ConfigError naming it."""
+
+    def __init__(self, section: str):
+        super().__init__(resources.node_defaults(section))
+        self.section = section
+
+    def __missing__(self, key: str):
+        raise ConfigError(f"{resources.race_params()}: /**/{self.section}.ros__parameters."
+                          f"{key}: missing (the node's default is kept there)")
 
 
 def declare(node: Node, name: str, default, description: str, lo=None, hi=None,

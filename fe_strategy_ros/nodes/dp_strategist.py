@@ -18,8 +18,6 @@ from fe_strategy_ros.strategies import registry
 
 
 class DpPolicyStrategist(StrategistNode):
-    DEFAULT_STRATEGY = "dp_policy"
-
     def __init__(self, **kwargs):
         super().__init__("dp_policy_strategist", **kwargs)
         choices = registry.on_node("dp_policy_strategist")

@@ -177,19 +177,22 @@ class McapRecorder(Node):
             self._gate_timer.cancel()
 
     def _declare(self) -> dict:
-        d = c.declare
+        d, s = c.declare, c.Shipped("mcap_recorder")
+
+        def shipped(name, *args, **kwargs):  # its default from config/race_params.yaml
+            return d(self, name, s[name], *args, **kwargs)
+
         p = {
-            "output": d(self, "output", "out/race.mcap", "PATH.mcap (one MCAP file) or a "
-                        "rosbag2 bag directory (DIR/DIR_0.mcap + metadata.yaml); overwritten",
-                        read_only=True),
+            "output": shipped("output", "PATH.mcap (one MCAP file) or a rosbag2 bag directory "
+                              "(DIR/DIR_0.mcap + metadata.yaml); overwritten", read_only=True),
             "topics": d(self, "topics", DEFAULT_TOPICS, "graph topics to record (relative "
                         "names; /diagnostics absolute)", read_only=True),
             "namespaces": d(self, "namespaces", [""], "record the topics under each of these "
                             "namespaces (relative; '' = the recorder's own)", read_only=True),
             "strip_namespace": d(self, "strip_namespace", False, "bag topic names relative "
                                  "to the recorder's namespace", read_only=True),
-            "record_clock": d(self, "record_clock", False, "also record /clock (timed "
-                              "pacing; one per namespace)", read_only=True),
+            "record_clock": shipped("record_clock", "also record /clock (timed pacing; one per "
+                                    "namespace)", read_only=True),
             "track_file": d(self, "track_file", "", "track YAML of the race, recorded in the "
                             "bag (metadata fe_strategy_race) for replays; empty: none",
                             read_only=True),
@@ -203,17 +206,17 @@ class McapRecorder(Node):
                               "model), recorded as <namespace>/car_profile", read_only=True),
             "car_seeds": d(self, "car_seeds", Parameter.Type.INTEGER_ARRAY, "a team: each "
                            "namespace's car_seed (one per namespace)", read_only=True),
-            "chunk_size_bytes": d(self, "chunk_size_bytes", 1, "MCAP chunk size: a chunk is "
-                                  "closed and flushed once it holds this many bytes (1 = after "
-                                  "every message)", 1, 2**30, read_only=True),
+            "chunk_size_bytes": shipped("chunk_size_bytes", "MCAP chunk size: a chunk is closed "
+                                        "and flushed once it holds this many bytes (1 = after "
+                                        "every message)", 1, 2**30, read_only=True),
         }
-        d(self, "stop_on_race_result", False, "close the file and exit once every namespace's "
-          "race_result and final car_state are recorded")
+        shipped("stop_on_race_result", "close the file and exit once every namespace's "
+                "race_result and final car_state are recorded")
         p["gate_timeout_s"] = d(self, "gate_timeout_s", 10.0, "subscribe car_state at the "
                                 "latest this long after start, strategist or not [s]", 0.0,
                                 3600.0, read_only=True)
-        d(self, "stop_grace_s", 0.3, "after the race result, keep recording this long for "
-          "stragglers [s]", 0.0, 10.0)
+        shipped("stop_grace_s", "after the race result, keep recording this long for "
+                "stragglers [s]", 0.0, 10.0)
         for t in p["topics"]:
             if t not in c.RECORDABLE or t == c.CLOCK:
                 raise ConfigError(f"topics: {t!r} is not a topic of the race graph "

@@ -103,49 +103,52 @@ class PlantSimulator(Node):
         return 0 if self.finished.done() else 130
 
     def _declare_parameters(self) -> dict:
-        d = c.declare
+        d, s = c.declare, c.Shipped("plant_simulator")
+
+        def shipped(name, *args, **kwargs):  # its default from config/race_params.yaml
+            return d(self, name, s[name], *args, **kwargs)
+
         p = {
             "track_file": d(self, "track_file", resources.DEFAULT_TRACK,
                             "track YAML (config/tracks/*.yaml)", read_only=True),
-            "t0_c": d(self, "t0_c", 30.0, "battery temperature at the start T0 [C]",
-                      *T0_RANGE_C, read_only=True),
+            "t0_c": shipped("t0_c", "battery temperature at the start T0 [C]", *T0_RANGE_C,
+                            read_only=True),
             "sc_periods": d(self, "sc_periods", Parameter.Type.INTEGER_ARRAY,
                             "safety-car periods as a flat list [start_lap, laps, start_lap, "
                             "laps, ...] (1-based; empty = no SC)", read_only=True),
-            "random_sc": d(self, "random_sc", False, "draw the SC periods from the random "
-                           "scenario model (seeded by 'seed') instead of sc_periods",
-                           read_only=True),
-            "seed": d(self, "seed", 0, "seed of the random SC draw and of the car's draws", 0,
-                      2**31 - 1, read_only=True),
+            "random_sc": shipped("random_sc", "draw the SC periods from the random scenario "
+                                 "model (seeded by 'seed') instead of sc_periods",
+                                 read_only=True),
+            "seed": shipped("seed", "seed of the random SC draw and of the car's draws", 0,
+                            2**31 - 1, read_only=True),
             **c.declare_car(self),
-            "pacing": d(self, "pacing", "lockstep", "lockstep: next lap as soon as its "
-                        "command arrives; timed: each lap takes lap_time / time_scale wall "
-                        "seconds and /clock is published", read_only=True),
-            "time_scale": d(self, "time_scale", 50.0, "timed pacing: sim seconds per wall "
-                            "second", 0.01, 100000.0),
-            "clock_period_s": d(self, "clock_period_s", 0.02, "timed pacing: wall period of "
-                                "/clock messages [s]", 0.001, 1.0, read_only=True),
-            "command_timeout_s": d(self, "command_timeout_s", 2.0, "wall time to wait for a "
-                                   "lap's command before the fallback drives it [s]", 0.01,
-                                   3600.0),
-            "startup_timeout_s": d(self, "startup_timeout_s", 30.0, "wall time to wait for "
-                                   "the first command (and min_subscribers) [s]", 0.01,
-                                   3600.0),
-            "fallback_policy": d(self, "fallback_policy", "baseline", "policy when no valid "
-                                 "command came in time: baseline (even energy spread) or safe "
-                                 "(BE min, TM max, AM 0)"),
-            "min_subscribers": d(self, "min_subscribers", 0, "do not start lap 1 before "
-                                 "car_state has this many subscribers (e.g. strategist + "
-                                 "recorder)", 0, 100, read_only=True),
-            "min_safety_car_subscribers": d(self, "min_safety_car_subscribers", 0, "likewise "
-                                            "for safety_car (e.g. the recorder)", 0, 100,
-                                            read_only=True),
+            "pacing": shipped("pacing", "lockstep: next lap as soon as its command arrives; "
+                              "timed: each lap takes lap_time / time_scale wall seconds and "
+                              "/clock is published", read_only=True),
+            "time_scale": shipped("time_scale", "timed pacing: sim seconds per wall second",
+                                  0.01, 100000.0),
+            "clock_period_s": shipped("clock_period_s", "timed pacing: wall period of /clock "
+                                      "messages [s]", 0.001, 1.0, read_only=True),
+            "command_timeout_s": shipped("command_timeout_s", "wall time to wait for a lap's "
+                                         "command before the fallback drives it [s]", 0.01,
+                                         3600.0),
+            "startup_timeout_s": shipped("startup_timeout_s", "wall time to wait for the first "
+                                         "command (and min_subscribers) [s]", 0.01, 3600.0),
+            "fallback_policy": shipped("fallback_policy", "policy when no valid command came "
+                                       "in time: baseline (even energy spread) or safe (BE "
+                                       "min, TM max, AM 0)"),
+            "min_subscribers": shipped("min_subscribers", "do not start lap 1 before car_state "
+                                       "has this many subscribers (e.g. strategist + "
+                                       "recorder)", 0, 100, read_only=True),
+            "min_safety_car_subscribers": shipped("min_safety_car_subscribers", "likewise for "
+                                                  "safety_car (e.g. the recorder)", 0, 100,
+                                                  read_only=True),
             "ack_timeout_s": d(self, "ack_timeout_s", 0.5, "wait at most this long for "
                                "subscribers to acknowledge a state before the next [s]", 0.0,
                                60.0),
-            "republish_period_s": d(self, "republish_period_s", 0.5, "republish the grid "
-                                    "state this often until the first command [s]", 0.01,
-                                    60.0, read_only=True),
+            "republish_period_s": shipped("republish_period_s", "republish the grid state "
+                                          "this often until the first command [s]", 0.01,
+                                          60.0, read_only=True),
             "publish_clock": d(self, "publish_clock", True, "timed pacing: publish /clock "
                                "(one plant per domain or remapped /clock)", read_only=True),
             "result_file": d(self, "result_file", "", "write the race JSON here at the end "

@@ -49,17 +49,22 @@ class StrategistNode(Node):
     strategy is made by ``registry.make_strategy``, exactly as offline; parameter changes
     rebuild it (validated first, used from the next decision)."""
 
-    #: fixed strategist of a subclass (None: read the ``strategy`` parameter)
+    #: fixed strategist of a subclass (None: read the ``strategy`` parameter, whose default is
+    #: the node's in config/race_params.yaml)
     STRATEGY: str | None = None
-    DEFAULT_STRATEGY = "baseline"
 
     def __init__(self, node_name: str = "strategist", **kwargs):
         super().__init__(node_name, **kwargs)
+        shipped = c.Shipped(node_name)  # config/race_params.yaml; a node without a section
+        wait = shipped.get("min_command_subscribers")  # of its own: the generic node's
+        if wait is None:
+            wait = c.Shipped("strategist")["min_command_subscribers"]
         self.track_file = c.declare(self, "track_file", resources.DEFAULT_TRACK,
                                     "track YAML the strategy plans for", read_only=True)
-        c.declare(self, "min_command_subscribers", 1, "hold the first command until "
-                  "strategy_command has this many subscribers (plant + recorder)", 0, 100)
-        name = c.declare(self, "strategy", self.STRATEGY or self.DEFAULT_STRATEGY,
+        c.declare(self, "min_command_subscribers", wait,
+                  "hold the first command until strategy_command has this many subscribers "
+                  "(plant + recorder)", 0, 100)
+        name = c.declare(self, "strategy", self.STRATEGY or shipped["strategy"],
                          f"registered strategist ({', '.join(registry.names())})",
                          read_only=True)
         if self.STRATEGY is not None and name != self.STRATEGY:
