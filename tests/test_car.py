@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from fe_strategy_ros.core import car as C
+from fe_strategy_ros.core.lap import STATE_FIELDS
 from fe_strategy_ros.core.plant import Command, initial_state, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, paper_scenarios
@@ -117,10 +118,7 @@ def test_offline_observation_cannot_tell_races_apart_before_they_differ():
             st = obs.state
             views.setdefault(obs.lap, []).append(
                 (obs.total_laps, bool(obs.sc_now[0]),
-                 *(np.asarray(getattr(st, f)).tolist() for f in (
-                     "lap", "soc", "battery_temp_c", "battery_temp_start_c", "am_phase",
-                     "am_used", "am_last", "race_time_s", "weighted_cost_s",
-                     "energy_used_kwh"))))
+                 *(np.asarray(getattr(st, f)).tolist() for f in ("lap", *STATE_FIELDS))))
             return super().decide(track, obs)
 
     n = TRACK.laps

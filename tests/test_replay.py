@@ -25,8 +25,6 @@ from fe_strategy_ros.studies import replay as study
 
 TRACK = load_track("marrakesh")
 SCEN = Scenario(27.0, ((9, 2), (24, 2)))
-KEYS = ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc", "battery_temp_c",
-        "safety_car")
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +54,7 @@ def test_same_strategist_reproduces_the_recorded_race_exactly(aecms_bag, tmp_pat
     assert rep["time_won_s"] == 0.0
     assert rep["recorded"]["race_time_s"] == rep["replay"]["race_time_s"]
     for row in rep["laps"]:
-        for k in ("be_lap_kwh", "thermal_mode", "attack_mode", "lap_time_s", "soc"):
+        for k in (s.name for s in record.PLOTTED):  # every series of the per-lap table
             assert row[f"recorded_{k}"] == row[f"replay_{k}"], (row["lap"], k)
     assert rep["sc_periods"] == [[9, 2], [24, 2]] and rep["t0_c"] == 27.0
     assert (tmp_path / "replay.png").stat().st_size > 10_000
