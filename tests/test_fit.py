@@ -39,14 +39,18 @@ def test_reconstruction_metadata_and_anchors():
 
 
 def test_fit_reduces_the_loss_from_a_perturbed_start():
+    """10 evaluations: the initial simplex (the start, then a step along each parameter: the
+    best 1 % lower) and two reflect-then-contract steps of Nelder-Mead, the second 22 % lower."""
     track = load_track("marrakesh")
     start = FitParams(75.5, 8.0, 0.2, 0.9, 0.6)
-    best, terms = fit(track, start, grid="coarse", max_evals=12)
-    from fe_strategy_ros.studies.fit import loss, objective_terms
-
-    start_loss = loss(objective_terms(start.apply(track), start.model(), "coarse"))
-    assert start_loss == pytest.approx(7.960205639479952, rel=1e-9)
+    seen = []
+    best, terms = fit(track, start, grid="coarse", max_evals=10,
+                      progress=lambda n, val: seen.append((n, val)))
+    assert [n for n, _ in seen] == list(range(1, 11))
+    assert seen[0][1] == pytest.approx(7.960205639479952, rel=1e-9)  # the start's loss
+    assert min(val for _, val in seen[:6]) == pytest.approx(7.886920098579616, rel=1e-9)
     assert terms["loss"] == pytest.approx(6.234363496245557, rel=1e-9)  # 22 % lower
-    assert terms["evaluations"] == 12
+    assert terms["loss"] == min(val for _, val in seen)  # the best evaluation, re-evaluated
+    assert terms["evaluations"] == 10
     assert dataclasses.astuple(best) == pytest.approx((75.375, 8.53, 0.213, 0.90325, 0.613),
                                                       abs=1e-12)
