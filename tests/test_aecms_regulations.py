@@ -3,6 +3,7 @@ the strategist in its planning frame, every particle keeping its own tables when
 batch are decided in groups; the params file records the rules it was calibrated under, and the
 strategist is warned when it runs under other rules."""
 
+import functools
 import json
 
 import numpy as np
@@ -25,6 +26,13 @@ from fe_strategy_ros.studies.aecms_cost import LAP_DOWN_S, SwarmCost, default_bo
 @pytest.fixture(scope="module")
 def track():
     return load_track("marrakesh")
+
+
+@pytest.fixture(scope="module")
+def swarm_cost(track):
+    """preset -> its SwarmCost on marrakesh's 12 paper races, built once for the module (under
+    other rules than the paper's that is 12 clairvoyant DP races for the reference laps)."""
+    return functools.cache(lambda name: SwarmCost(track, regulations=PRESETS[name]))
 
 
 def _particles(track, n, seed, plan=None):
@@ -69,12 +77,13 @@ def test_for_races_selects_the_table_of_each_race(track):
 
 
 @pytest.mark.parametrize("name", ["s6", "gen3"])
-def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, name):
+def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, swarm_cost,
+                                                                         name):
     """J_PSO under a preset = what make_strategy (node, CLI, studies) drives with these tables
     on the model's car (the PSO calibrates on the exact car, without the car learner's margin),
     race by race, plus LAP_DOWN_S per lap fewer than the clairvoyant DP."""
     regs = PRESETS[name]
-    cost = SwarmCost(track, regulations=regs)
+    cost = swarm_cost(name)
     x = _particles(track, 2, seed=7, plan=cost.plan)
     per_race = cost.race_costs(x)
     batch = ScenarioBatch.from_scenarios(paper_scenarios(), race_rules.horizon_laps(track, regs))
@@ -90,11 +99,12 @@ def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, 
         assert (per_race[p][~ok] >= 1e5).all()
 
 
-def test_reference_laps_are_the_dps_and_tables_span_the_planning_laps(track):
-    s6 = SwarmCost(track, regulations=PRESETS["s6"])
+def test_reference_laps_are_the_dps_and_tables_span_the_planning_laps(track, swarm_cost):
+    s6 = swarm_cost("s6")
     # docs/regulations.md: three SC laps (338.7 s) shorten the 45-min race by one lap
     assert s6.ref_laps.tolist() == [35, 34, 34, 34] * 3
-    s8 = SwarmCost(track, regulations=PRESETS["s8"])
+    # the plan and the tables' laps come from the rules alone: one race for the reference laps
+    s8 = SwarmCost(track, paper_scenarios()[:1], regulations=PRESETS["s8"])
     assert s8.plan.laps == race_rules.planning_laps(track, PRESETS["s8"]) != track.laps
     assert s8.breakpoints["lap_bp"][0] == 1 and s8.breakpoints["lap_bp"][-1] == s8.plan.laps
     assert SwarmCost(track).ref_laps is None
