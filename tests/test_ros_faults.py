@@ -86,7 +86,10 @@ def test_strategist_killed_mid_race_fallback_then_takeover(tmp_path):
             ex = SingleThreadedExecutor(context=ctx)
             w = Watcher(ctx)
             ex.add_node(w)
-            spin_until(ex, lambda: w.last_lap >= 4, 30, "lap 4")
+            # killed late: each lap after it waits ~0.5 s on the dead reader's acks (until
+            # its lease ends), so fewer laps after it are a shorter test; 15 laps (~1 s each
+            # while no strategist runs) leave the restarted one ample time to take over
+            spin_until(ex, lambda: w.last_lap >= 20, 30, "lap 20")
             g.kill(strat)
             killed_at = w.last_lap
             spin_until(ex, lambda: any(s.command_flags & F.FLAG_FALLBACK
