@@ -1,6 +1,6 @@
 """Faults around the launcher: SIGKILL / SIGSTOP of each node and of the launcher mid-race.
 
-Each test runs ``fe-strategy race`` as a process (timed pacing, ~5 s races), injects the fault
+Each test runs ``fe-strategy race`` as a process (timed pacing, ~3 s races), injects the fault
 once the recording holds a few laps, and checks what the user gets: a correct result or a
 clear failure, the previous outputs untouched, and no process left behind.
 """
@@ -32,6 +32,11 @@ from fe_strategy_ros.io.bag import read_mcap_messages
 
 pytestmark = pytest.mark.ros
 T0 = "25"
+#: Recorded laps before a fault after which the race drives on to the flag. Late: every lap after
+#: a dead or frozen node costs the plant ~0.5 s waiting for that reader's acks (plus the command
+#: timeout when it is the strategist), a lap before it 0.08 s; 11 laps (~0.9 s) still to drive
+#: when the fault lands, so it lands mid-race.
+LATE = 25
 
 
 def timed_race(tmp_path, *extra, record="r.mcap", env=None):
@@ -40,7 +45,7 @@ def timed_race(tmp_path, *extra, record="r.mcap", env=None):
         rec.write_bytes(b"previous recording")
     js.write_text("{}")
     proc = start_race("--strategist", "baseline", "--t0", T0, "--pacing", "timed",
-                      "--time-scale", "300", "--command-timeout", "0.15", "--quiet",
+                      "--time-scale", "1000", "--command-timeout", "0.15", "--quiet",
                       "--record", str(rec), "--json", str(js), *extra, env=env)
     return proc, rec, js
 
@@ -72,7 +77,7 @@ def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_pa
     kids = {}
     try:
         pid = node_pid(proc, "mcap_recorder")
-        kids = mid_race(tmp_path, proc, record=record)
+        kids = mid_race(tmp_path, proc, laps=LATE, record=record)
         os.kill(pid, sig)
         so, se = finish(proc, kids)
     finally:
@@ -83,7 +88,7 @@ def test_dead_or_frozen_recorder_is_recovered_and_the_race_still_reported(tmp_pa
     off = offline("baseline", float(T0))
     assert abs(race["race_time_s"] - off["race_time_s"]) <= 1e-9
     laps = [m.lap_completed for t, m, _ in read_mcap_messages(rec) if t == "/car_state"]
-    assert laps == list(range(len(laps))) and 3 <= len(laps) < 36
+    assert laps == list(range(len(laps))) and LATE <= len(laps) < 36
     assert f"laps 0-{laps[-1]}" in se
 
 
@@ -145,7 +150,7 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
     kids = {}
     try:
         pid = node_pid(proc, "strategist")
-        kids = mid_race(tmp_path, proc)
+        kids = mid_race(tmp_path, proc, laps=LATE)
         os.kill(pid, sig)
         so, se = finish(proc, kids)
     finally:
@@ -172,7 +177,9 @@ def test_strategist_dead_or_frozen_mid_race_fallback_drives_on(tmp_path, sig):
 
 
 def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
-    proc, rec, js = timed_race(tmp_path, "--timeout", "10")
+    # --timeout runs from the nodes' start; the freeze lands ~0.3 s after their start-up
+    # (3 laps of 0.08 s), so 7 s times out soon after it with room for a slow start-up
+    proc, rec, js = timed_race(tmp_path, "--timeout", "7")
     kids = {}
     try:
         pid = node_pid(proc, "plant_simulator")
@@ -181,7 +188,7 @@ def test_plant_frozen_mid_race_times_out_and_every_node_is_stopped(tmp_path):
         so, se = finish(proc, kids, 60)
     finally:
         reap(kids)
-    assert proc.returncode == 1 and "did not finish within 10 s" in se, se
+    assert proc.returncode == 1 and "did not finish within 7 s" in se, se
     assert "Traceback" not in se
     assert rec.read_bytes() == b"previous recording" and js.read_text() == "{}"
 
@@ -212,7 +219,7 @@ def test_live_bridge_killed_mid_race_leaves_the_earlier_outputs(tmp_path):
     kids = {}
     try:
         pid = node_pid(proc, "foxglove_bridge")
-        kids = mid_race(tmp_path, proc)
+        kids = mid_race(tmp_path, proc, laps=LATE)
         os.kill(pid, signal.SIGKILL)
         so, se = finish(proc, kids)
     finally:
