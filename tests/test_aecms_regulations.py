@@ -3,7 +3,6 @@ the strategist in its planning frame, every particle keeping its own tables when
 batch are decided in groups; the params file records the rules it was calibrated under, and the
 strategist is warned when it runs under other rules."""
 
-import functools
 import json
 
 import numpy as np
@@ -28,11 +27,25 @@ def track():
     return load_track("marrakesh")
 
 
-@pytest.fixture(scope="module")
-def swarm_cost(track):
-    """preset -> its SwarmCost on marrakesh's 12 paper races, built once for the module (under
-    other rules than the paper's that is 12 clairvoyant DP races for the reference laps)."""
-    return functools.cache(lambda name: SwarmCost(track, regulations=PRESETS[name]))
+@pytest.fixture(scope="module", autouse=True)
+def reference_laps_once():
+    """The DP reference laps of a swarm cost solved once per (track model, races, rules) for the
+    module: under s6 that is 12 clairvoyant DP races (~8 s on CI), which the s6 swarm-cost test,
+    the reference-laps test and the s6 calibration all need. The cached value is what the DP
+    returned; the DP runs under the rules it is given, whatever rules the track carries."""
+    from fe_strategy_ros.studies import aecms_cost
+
+    solve_laps, solved = aecms_cost.reference_laps, {}
+
+    def once(track, scenarios, regs):
+        key = (track_fingerprint(track), tuple(scenarios), regs.fingerprint())
+        if key not in solved:
+            solved[key] = solve_laps(track, scenarios, regs)
+        return solved[key].copy()
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(aecms_cost, "reference_laps", once)
+        yield solved
 
 
 def _particles(track, n, seed, plan=None):
@@ -77,13 +90,12 @@ def test_for_races_selects_the_table_of_each_race(track):
 
 
 @pytest.mark.parametrize("name", ["s6", "gen3"])
-def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, swarm_cost,
-                                                                         name):
+def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, name):
     """J_PSO under a preset = what make_strategy (node, CLI, studies) drives with these tables
     on the model's car (the PSO calibrates on the exact car, without the car learner's margin),
     race by race, plus LAP_DOWN_S per lap fewer than the clairvoyant DP."""
     regs = PRESETS[name]
-    cost = swarm_cost(name)
+    cost = SwarmCost(track, regulations=regs)
     x = _particles(track, 2, seed=7, plan=cost.plan)
     per_race = cost.race_costs(x)
     batch = ScenarioBatch.from_scenarios(paper_scenarios(), race_rules.horizon_laps(track, regs))
@@ -99,8 +111,8 @@ def test_swarm_cost_is_the_deployed_strategists_race_time_plus_laps_down(track, 
         assert (per_race[p][~ok] >= 1e5).all()
 
 
-def test_reference_laps_are_the_dps_and_tables_span_the_planning_laps(track, swarm_cost):
-    s6 = swarm_cost("s6")
+def test_reference_laps_are_the_dps_and_tables_span_the_planning_laps(track):
+    s6 = SwarmCost(track, regulations=PRESETS["s6"])
     # docs/regulations.md: three SC laps (338.7 s) shorten the 45-min race by one lap
     assert s6.ref_laps.tolist() == [35, 34, 34, 34] * 3
     # the plan and the tables' laps come from the rules alone: one race for the reference laps
