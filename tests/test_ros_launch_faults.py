@@ -34,9 +34,10 @@ pytestmark = pytest.mark.ros
 T0 = "25"
 #: Recorded laps before a fault after which the race drives on to the flag. Late: every lap after
 #: a dead or frozen node costs the plant ~0.5 s waiting for that reader's acks (plus the command
-#: timeout when it is the strategist), a lap before it 0.08 s; 11 laps (~0.9 s) still to drive
-#: when the fault lands, so it lands mid-race.
-LATE = 25
+#: timeout when it is the strategist), a lap before it ~0.1 s; 8 laps (~0.8 s) are still to drive
+#: when the recording shows lap 27, against ~0.06 s (0.09 s at most) for a look at the recording,
+#: so the fault lands mid-race.
+LATE = 28
 
 
 def timed_race(tmp_path, *extra, record="r.mcap", env=None):
