@@ -17,7 +17,8 @@ There is no ``ros2 launch`` in the PyPI wheels, so this module does its job:
 - every node takes its race topics only from the nodes started here (:mod:`trust`); a foreign
   publisher any of them names makes the run fail with "race compromised: ..." (no race is
   reported, the recording stays in the logs folder as evidence); a second run on the same
-  root namespace and domain is refused before any node starts (:func:`rosenv.claim_root`).
+  root namespace and domain is refused before any node starts (:func:`rosenv.claim_root`;
+  with discovery beyond this machine also one seen in the graph: :mod:`graph_probe`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import yaml
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import recording
+from fe_strategy_ros.nodes.graph_probe import check_graph
 from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
     BRIDGE,
     BY_NAME_NODES,
@@ -189,6 +191,8 @@ def run_race(cfg: RaceConfig) -> RaceOutcome:
     notes = [*live_notes, *notes]
     with released(claim):
         with claim_root(int(env["ROS_DOMAIN_ID"]), cfg.root_ns):
+            # discovery beyond this machine: the lock cannot see the others, the graph can
+            notes += check_graph(env, cfg.root_ns, [cfg.root_ns, *(p.ns for p in plans)])
             return _run(cfg, track, track_file, plans, env, notes)
 
 
