@@ -8,8 +8,10 @@ import pytest
 
 from fe_strategy_ros.core import car as C
 from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.regulations import preset
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.strategies.car_learner import CarLearner
 from fe_strategy_ros.strategies.registry import make_strategy
 
@@ -66,8 +68,12 @@ def test_every_shipped_strategist_survives_a_car_using_more_energy(name):
     """A car drawing 2 % more than the model on every lap: trusting the model runs the battery
     flat (or, for the SDP, into its SC reserve); learning it finishes every race."""
     car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), range(4), TRACK.laps, 0)
-    learn = simulate(TRACK, _batch(), make_strategy(name, TRACK), car=car)
-    trust = simulate(TRACK, _batch(), make_strategy(name, TRACK, learn_car=False), car=car)
+    # no SC reserve on either side (a reserve would absorb 2 % too): only the learning differs
+    own = {"dp_policy": {"reserve_sc_laps": 0.0}}.get(name, {})
+    learn = simulate(TRACK, _batch(), make_strategy(name, TRACK, sc_reserve_laps=0.0, **own),
+                     car=car)
+    trust = simulate(TRACK, _batch(), make_strategy(name, TRACK, learn_car=False, **own),
+                     car=car)
     assert learn.feasible.all(), learn.reasons
     if name != "sdp":  # the SDP's own SC reserve absorbs 2 % here
         assert not trust.feasible.all()
@@ -134,3 +140,45 @@ def test_the_team_can_tell_it_what_it_already_knows():
     assert told.learnt_history()[0][0] == pytest.approx(0.02, abs=2e-3)
     assert a.be_lap_kwh[0, 0] < b.be_lap_kwh[0, 0]  # it plans for the 2 % from lap 1
     assert a.feasible[0] and b.feasible[0]
+
+
+LATE_SC = [Scenario(26.0, ((s, n),)) for s, n in ((28, 4), (30, 4), (31, 3), (29, 5))]
+
+
+@pytest.mark.parametrize("name", ["aecms", "baseline", "dp_policy"])
+def test_the_default_sc_reserve_pays_for_a_late_safety_car(name):
+    """A 3-5-lap SC in the last 8 laps runs every strategist that plans no SC flat; with its
+    default reserve (the car learner's for A-ECMS and the baseline, the DP policy's own tables)
+    every race finishes, and the reasons say how much is held back."""
+    batch = ScenarioBatch.from_scenarios(LATE_SC, TRACK.laps)
+    off = {"sc_reserve_laps": 0.0, **({"reserve_sc_laps": 0.0} if name == "dp_policy" else {})}
+    bare = simulate(TRACK, batch, make_strategy(name, TRACK, **off))
+    kept = simulate(TRACK, batch, make_strategy(name, TRACK), explain=True)
+    assert not bare.feasible.any()
+    assert kept.feasible.all(), kept.reasons
+    reserve = [w["sc_reserve_kwh"] for w in kept.race(0)["reasons"]]
+    extra = TRACK.safety_car.energy_kwh_per_lap - TRACK.be_lap_min_kwh
+    assert reserve[0] == pytest.approx(6 * extra, rel=1e-9)  # an SC of 6 laps, from lap 2 on
+    assert reserve[-1] == pytest.approx(0.0, abs=1e-12)  # no lap after the last
+
+
+def test_the_sc_reserve_defaults_per_strategist_and_is_off_under_a_preset():
+    def reserve(name, regs=None, **given):
+        return make_strategy(name, TRACK, regs, **given).sc_reserve_laps
+
+    assert [reserve(n) for n in ("aecms", "baseline", "dp_policy", "sdp")] == [6, 6, 0, 0]
+    assert reserve("aecms", preset("s8")) == 0  # a preset prices an SC lap its own way
+    assert reserve("aecms", preset("s8"), sc_reserve_laps=2) == 2
+    with pytest.raises(ConfigError, match="aecms.sc_reserve_laps = -1"):
+        make_strategy("aecms", TRACK, sc_reserve_laps=-1)
+
+
+def test_the_sc_reserve_never_leaves_the_model_race_unfinishable():
+    """After an SC has eaten the reserve the view keeps what the model needs to finish (the
+    reserve is clipped), so the strategist still plans a race rather than none."""
+    batch = ScenarioBatch.from_scenarios([Scenario(26.0, ((20, 6),))], TRACK.laps)
+    log = simulate(TRACK, batch, make_strategy("baseline", TRACK, sc_reserve_laps=40),
+                   explain=True)
+    assert log.feasible.all()
+    for k, why in enumerate(log.race(0)["reasons"]):
+        assert why["energy_margin_kwh"] >= -1e-9, (k, why)

@@ -29,8 +29,11 @@ def _num(x):
 @pytest.fixture(scope="module")
 def logs():
     batch = ScenarioBatch.from_scenarios(SCEN, TRACK.laps)
-    # each strategist's own reasons, on the model's car (the car learner's are its tests')
-    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK, learn_car=False),
+    # each strategist's own reasons, on the model's car (the car learner's are its tests'); the
+    # DP policy without its SC reserve (test_dp_policy_reports_the_sc_reserve_it_keeps has it)
+    own = {"dp_policy": {"reserve_sc_laps": 0.0}}
+    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK, learn_car=False,
+                                                                **own.get(name, {})),
                            explain=True) for name in registry.names()}
 
 

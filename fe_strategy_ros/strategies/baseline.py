@@ -12,6 +12,11 @@ from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
 
+#: SC laps of energy the car learner holds back from the baseline's view under the paper rules
+#: (what it costs and saves: docs/robustness.md)
+SC_RESERVE_LAPS = 6.0
+
+
 class EvenSpreadStrategy(Strategist):
     """Honest heuristic with no foresight and no attack mode.
 
@@ -49,4 +54,5 @@ class EvenSpreadStrategy(Strategist):
 BUILDER = Builder("baseline", (
     Option("reserve_kwh", "float", 0.0, "energy held back to the flag [kWh]", 0.0, 1000.0),
 ), lambda track, reserve_kwh: EvenSpreadStrategy(reserve_kwh),
-    "even energy spread, TM just enough for T_max, no attack mode", studies=("regulations",))
+    "even energy spread, TM just enough for T_max, no attack mode", studies=("regulations",),
+    sc_reserve_laps=SC_RESERVE_LAPS)

@@ -16,6 +16,10 @@ strategist the state *in the model's units*, less a margin:
   energy kept is z x the standard deviation of the energy the rest of the race will really draw
   (the estimate of E, the bias over the energy still to spend, the per-lap spread of the laps to
   go); likewise the heat margin;
+* safety-car reserve (``sc_reserve_laps`` = R): the extra energy of an SC of min(R, laps
+  after this one) laps (an SC lap's energy less a BE_min lap's, :func:`sc_reserve_kwh`) is
+  added to the energy margin, so that an SC the strategist cannot foresee can still be paid
+  for; the margin and the reserve never take more than keeps the model's race finishable;
 * the inner strategist sees SOC' = (E_batt - E - margin_E) / ((1 + m) E_batt) and
   T' = T_max - (T_max - T - margin_T) / (1 + h): spending all of SOC' in the model spends the
   real energy less the margin.
@@ -32,7 +36,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from fe_strategy_ros.core.plant import Command
+from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.interface import Strategist
@@ -133,10 +137,12 @@ class _Filter:
 class CarLearner(Strategist):
     """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
 
-    def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None):
+    def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None,
+                 sc_reserve_laps: float = 0.0):
         if not 0.0 < finish_risk < 0.5:
             raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
         self.inner, self.finish_risk = inner, float(finish_risk)
+        self.sc_reserve_laps = max(float(sc_reserve_laps), 0.0)
         self.prior = prior or CarPrior()
         self.z = NormalDist().inv_cdf(1.0 - self.finish_risk)
         self.name = getattr(inner, "name", type(inner).__name__)
@@ -201,10 +207,13 @@ class CarLearner(Strategist):
         a_e = np.minimum(laps_to_go, pr.adapt_laps_energy)
         e_margin = self.z * self._e.spread_to_go(a_e * lap_kwh,
                                                  a_e * (lap_kwh * pr.energy_lap_sd) ** 2)
-        # never more than keeps the model's race finishable (else no plan exists at all)
-        e_room = left_kwh - (1.0 + m) * track.be_lap_min_kwh * laps_to_go
-        e_margin = np.clip(e_margin, 0.0, np.maximum(e_room, 0.0))
-        soc_model = (left_kwh - e_margin) / ((1.0 + m) * kwh)
+        sc_kwh = sc_reserve_kwh(track, laps_to_go - 1.0, self.sc_reserve_laps)
+        # never more than keeps the model's race finishable (else no plan exists at all); the
+        # car's margin first, then the SC reserve
+        e_room = np.maximum(left_kwh - (1.0 + m) * track.be_lap_min_kwh * laps_to_go, 0.0)
+        e_margin = np.clip(e_margin, 0.0, e_room)
+        sc_kwh = np.clip(sc_kwh, 0.0, e_room - e_margin)
+        soc_model = (left_kwh - e_margin - sc_kwh) / ((1.0 + m) * kwh)
         h = np.clip(self._t.bias, -0.5, 0.5)
         t_max = track.battery_temp_max_c
         headroom = t_max - self._t.level
@@ -216,6 +225,7 @@ class CarLearner(Strategist):
         t_margin = np.clip(t_margin, 0.0, np.maximum(t_room, 0.0))
         temp_model = t_max - (headroom - t_margin) / (1.0 + h)
         self.margins = (e_margin, t_margin)
+        self.sc_reserve = sc_kwh
         seen = replace(st, soc=soc_model, battery_temp_c=temp_model,
                        energy_used_kwh=(1.0 - soc_model) * kwh)
         return replace(obs, state=seen)
@@ -264,6 +274,8 @@ class CarLearner(Strategist):
                                                              real["thermal_margin_c"])
         got = self.learnt()
         out.update(got)
+        inner_sc = np.nan_to_num(np.asarray(out.get("sc_reserve_kwh", 0.0), dtype=float))
+        out["sc_reserve_kwh"] = inner_sc + self.sc_reserve
         if "note" in out:
             out["note"] = [
                 f"car m {100 * m:+.2f}+-{100 * sd:.2f} %, h {100 * h:+.1f} %, keeps "
