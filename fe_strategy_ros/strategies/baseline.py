@@ -11,7 +11,6 @@ from fe_strategy_ros.strategies import reasons
 from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
-
 #: SC laps of energy the car learner holds back from the baseline's view under the paper rules
 #: (what it costs and saves: docs/robustness.md)
 SC_RESERVE_LAPS = 6.0
