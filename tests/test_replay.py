@@ -134,15 +134,25 @@ def test_an_unfinished_race_is_reported_not_compared_on_time(tmp_path):
 
 
 @pytest.mark.ros
-def test_replay_through_the_graph_equals_offline(aecms_bag, tmp_path):
-    path, _ = aecms_bag
-    rep = _report(tmp_path, path, "--strategist", "dp_policy", "--graph")
+def test_replay_through_the_graph_equals_offline_on_the_recorded_car(tmp_path):
+    """A bag of a real car (typical, seed 3) replayed through the graph: the plant races that
+    car again, so the graph equals the offline replay, and not the model's race."""
+    from fe_strategy_ros.core import car as car_model
+
+    real = car_model.draw(car_model.load_profile("typical"), [0], TRACK.laps, 3)
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK), car=real).race(0)
+    path = tmp_path / "real.mcap"
+    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
+                    car={"car_profile": "typical", "car_seed": 3})
+    rep = _report(tmp_path / "out", path, "--strategist", "dp_policy", "--graph")
     g = rep["graph"]
     assert g["ok"], g
     assert g["max_lap_time_diff_vs_offline_s"] <= 1e-9
     assert g["race_time_s"] == pytest.approx(rep["replay"]["race_time_s"], abs=1e-9)
-    # dp_policy's gain over the recorded A-ECMS race (both learning the car: the model's here)
-    assert rep["time_won_s"] == pytest.approx(7.084973800000171, abs=1e-9)
+    model = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                     registry.make_strategy("dp_policy", TRACK)).race(0)
+    assert abs(g["race_time_s"] - model["race_time_s"]) > 1e-3  # the car, not the model
 
 
 def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):

@@ -98,7 +98,7 @@ def run(args) -> int:
     report["bag"] = str(args.bag)
     if args.graph:
         report["graph"] = graph_replay(args, track, track_file, scen, opts, out, replayed,
-                                       meta)
+                                       meta, car is not None)
     write_outputs(out, report, recorded, replayed, dp, track, scen)
     if not args.quiet:
         print(lap_table(report))
@@ -110,8 +110,10 @@ def run(args) -> int:
 
 
 def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict,
-                 meta: dict) -> dict:
-    """The replay through the ROS graph; compared with the offline replay lap by lap."""
+                 meta: dict, real_car: bool = False) -> dict:
+    """The replay through the ROS graph; compared with the offline replay lap by lap.
+    ``real_car``: the bag's car (its profile and seed, checked by ``recorded_car``) drives the
+    plant, as it drives the offline replay."""
     from fe_strategy_ros.nodes.launcher import RaceConfig, run_race, strategist_node
 
     if track_file is None:  # the bag's own track: hand the nodes a file of it
@@ -121,8 +123,10 @@ def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict,
     typed = registry.builder(args.strategist).validate(opts)  # ROS parameters are typed
     given = {k: typed[k] for k in opts if k != "params"}
     extra = {node: given} if given else {}
+    car = ({"car_profile": str(meta["car_profile"]), "seed": int(meta.get("car_seed", 0))}
+           if real_car else {})
     res = run_race(RaceConfig(track=str(track_file), strategist=args.strategist,
-                              t0_c=scen.t0_c, sc_periods=list(scen.sc_periods) or None,
+                              t0_c=scen.t0_c, sc_periods=list(scen.sc_periods) or None, **car,
                               strategist_params=opts.get("params"),
                               record=out / "replay_graph.mcap", extra=extra,
                               logs_dir=out / "graph_logs"))
