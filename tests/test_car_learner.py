@@ -182,3 +182,20 @@ def test_the_sc_reserve_never_leaves_the_model_race_unfinishable():
     assert log.feasible.all()
     for k, why in enumerate(log.race(0)["reasons"]):
         assert why["energy_margin_kwh"] >= -1e-9, (k, why)
+
+
+def test_energy_the_flag_would_waste_is_spent_on_the_last_laps():
+    """BE moves no heat, so energy the laps after this one could not spend even at BE_max is
+    spent now: with the SC reserve released on the last laps A-ECMS used to cross the line with
+    about 3.7 kWh; raised to that floor it keeps less, is faster and still finishes."""
+    batch = ScenarioBatch.from_scenarios([Scenario(26.0), Scenario(26.0, ((10, 3),))],
+                                         TRACK.laps)
+    ae = make_strategy("aecms", TRACK)
+    ae.spend_at_flag = False
+    kept = simulate(TRACK, batch, ae)
+    spent = simulate(TRACK, batch, make_strategy("aecms", TRACK))
+    assert spent.feasible.all() and kept.feasible.all()
+    left_kept, left_spent = kept.race(0)["soc"][-1], spent.race(0)["soc"][-1]
+    assert left_spent < left_kept - 0.01  # > 0.5 kWh less left at the flag
+    assert (spent.race_time_s < kept.race_time_s - 1.0).all()
+    assert spent.race(0)["be_lap_kwh"][-1] == pytest.approx(TRACK.be_lap_max_kwh)
