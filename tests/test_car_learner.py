@@ -160,6 +160,7 @@ def test_the_default_sc_reserve_pays_for_a_late_safety_car(name):
     extra = TRACK.safety_car.energy_kwh_per_lap - TRACK.be_lap_min_kwh
     assert reserve[0] == pytest.approx(6 * extra, rel=1e-9)  # an SC of 6 laps, from lap 2 on
     assert reserve[-1] == pytest.approx(0.0, abs=1e-12)  # no lap after the last
+    assert f"SC reserve {6 * extra:.2f} kWh" in kept.race(0)["reasons"][0]["note"]
 
 
 def test_the_sc_reserve_defaults_per_strategist_and_is_off_under_a_preset():

@@ -301,10 +301,11 @@ class CarLearner(Strategist):
         if "note" in out:
             out["note"] = [
                 f"car m {100 * m:+.2f}+-{100 * sd:.2f} %, h {100 * h:+.1f} %, keeps "
-                f"{e:.2f} kWh / {t:.1f} C; {n}" for m, sd, h, e, t, n in zip(
+                f"{e:.2f} kWh / {t:.1f} C" + (f", SC reserve {r:.2f} kWh" if r > 0 else "")
+                + f"; {n}" for m, sd, h, e, t, r, n in zip(
                     got["energy_bias_est"], got["energy_bias_sd"], got["heat_bias_est"],
-                    got["car_energy_margin_kwh"], got["car_thermal_margin_c"], out["note"],
-                    strict=True)]
+                    got["car_energy_margin_kwh"], got["car_thermal_margin_c"], self.sc_reserve,
+                    out["note"], strict=True)]
         return out
 
 
