@@ -105,16 +105,19 @@ def test_a_drawn_car_races_the_robustness_studys_cars_against_their_ex_post_boun
     from fe_strategy_ros.studies.robustness import run_robustness
 
     track, grid, typical = load_track("marrakesh"), "5,50,5,3", load_profile("typical")
-    kw = dict(n=6, seed=4, strategists=["baseline"], grid=grid)
+    # without its SC reserve, so that some race runs flat and the unfinished counts are tested
+    opts = {"baseline": {"sc_reserve_laps": 0.0}}
+    kw = dict(n=6, seed=4, strategists=["baseline"], grid=grid, strategy_options=opts)
     mc = run_montecarlo(track, **kw, workers=1, car=typical, car_seed=4)
     rob = run_robustness(track, 6, 4, {"typical": typical}, ["baseline"], grid=grid,
-                         workers=1)["results"]["typical"]["strategists"]["baseline"]
+                         workers=1, strategy_options=opts
+                         )["results"]["typical"]["strategists"]["baseline"]
     r = mc["results"]["baseline"]["random"]
     assert (r["scenarios"], r["finished"], r["violations"], r["violations_energy"],
             r["violations_temperature"]) == (rob["finishable"], rob["finished"],
                                              rob["unfinished"], rob["unfinished_energy"],
                                              rob["unfinished_temperature"])
-    assert r["violations"] >= 1  # the model-trusting plan of some race runs flat on this car
+    assert r["violations"] >= 1  # an SC runs the reserve-less plan of some race flat
     assert r["mean_gap_pct"] == pytest.approx(rob["mean_gap_pct"], rel=1e-12)
     assert mc["car"]["profile"] == "typical" and mc["car"]["seed"] == 4
     assert mc["reference"].startswith("ex-post")

@@ -138,12 +138,12 @@ class CarLearner(Strategist):
     """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
 
     def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None,
-                 sc_reserve_laps: float = 0.0):
+                 sc_reserve_laps: float = 0.0, spend_at_flag: bool = True):
         if not 0.0 < finish_risk < 0.5:
             raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
         self.inner, self.finish_risk = inner, float(finish_risk)
         self.sc_reserve_laps = max(float(sc_reserve_laps), 0.0)
-        self.spend_at_flag = True
+        self.spend_at_flag = bool(spend_at_flag)  # only where the race distance is fixed
         self.prior = prior or CarPrior()
         self.z = NormalDist().inv_cdf(1.0 - self.finish_risk)
         self.name = getattr(inner, "name", type(inner).__name__)
@@ -254,15 +254,14 @@ class CarLearner(Strategist):
     def _spend_at_flag(track: Track, obs: Observation, view: Observation, cmd: Command, be):
         """BE raised to what the laps after this one could no longer spend: energy left at the
         flag is worth nothing, and BE moves no heat (eq. 2), so a faster lap costs nothing the
-        race needs. Under a fixed distance only (a timed race's laps are an estimate); the
-        view's energy already excludes the margin and the SC reserve; later laps are counted
-        at BE_max in attack mode (the most they could draw), so the floor never overspends."""
-        if not np.isscalar(obs.total_laps):
-            return be
+        race needs. For a fixed distance only (``spend_at_flag``: a timed race's laps are an
+        estimate); the view's energy already excludes the margin and the SC reserve; later
+        laps are counted at BE_max in attack mode (the most they could draw), so the floor
+        never overspends."""
         am = track.attack
         attack = np.broadcast_to(np.asarray(cmd.attack_mode), be.shape) == 2
         a_now = np.where(attack, am.soc_mult, 1.0)
-        laps_after = max(int(obs.total_laps) - obs.lap, 0)
+        laps_after = np.maximum(np.asarray(obs.total_laps) - obs.lap, 0)
         left_kwh = view.state.soc * track.battery_kwh
         floor = (left_kwh - laps_after * am.soc_mult * track.be_lap_max_kwh) / a_now
         return np.maximum(be, np.minimum(floor, track.be_lap_max_kwh))
