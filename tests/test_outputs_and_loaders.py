@@ -14,7 +14,7 @@ import yaml
 from file_helpers import snapshot
 
 from fe_strategy_ros.cli.main import main
-from fe_strategy_ros.core import resources
+from fe_strategy_ros.core import resources, validation
 from fe_strategy_ros.core.regulations import PRESETS
 from fe_strategy_ros.core.scenarios import Scenario
 from fe_strategy_ros.core.track import load_track, resolve_track_path
@@ -119,6 +119,61 @@ def test_bad_output_or_input_is_refused_at_once(files, capsys, argv, needle):
     assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
     assert not (os.path.dirname(files["dir"]) + "/escaped").startswith(files["out"])
     assert not os.path.exists(os.path.join(os.path.dirname(files["out"]), "..", "escaped"))
+
+
+def _nested(levels: int) -> str:
+    return "[" * levels + "]" * levels
+
+
+def _aliases(n: int) -> str:
+    return "a: &a 1\nb: [" + ", ".join(["*a"] * n) + "]\n"
+
+
+# (YAML text, what the refusal says; None: taken) at each limit and one past it
+LIMIT_CASES = [
+    (_nested(validation.MAX_DEPTH), None),
+    (_nested(validation.MAX_DEPTH + 1), f"nested deeper than {validation.MAX_DEPTH} levels"),
+    (_aliases(validation.MAX_ALIASES), None),
+    (_aliases(validation.MAX_ALIASES + 1), f"more than {validation.MAX_ALIASES} aliases"),
+    ("a: &a [1, *a]\n", "alias *a refers to a node that contains it (a recursive alias)"),
+    ("laps: 1\nname: x\nlaps: 2\n", "duplicate key 'laps' (line 3)"),
+    (BOMB, "its aliases expand to more than 1,000,000 values"),
+    ("x" * (validation.MAX_BYTES + 1), f"{validation.MAX_BYTES + 1:,} characters, expected at "
+                                        f"most {validation.MAX_BYTES:,}"),
+]
+
+
+@pytest.mark.parametrize(("text", "refusal"), LIMIT_CASES,
+                         ids=["depth", "depth+1", "aliases", "aliases+1", "recursive",
+                              "duplicate", "bomb", "size+1"])
+def test_yaml_limits_hold_exactly_at_their_bounds(text, refusal):
+    """Each limit of the YAML loader (nesting, alias count, recursive alias, duplicate key,
+    alias expansion, size) takes its bound and refuses one past it, naming what crossed it."""
+    start = time.perf_counter()
+    if refusal is None:
+        assert validation.load_yaml_text(text, "t.yaml") is not None
+    else:
+        with pytest.raises(ConfigError) as err:
+            validation.load_yaml_text(text, "t.yaml")
+        assert str(err.value).startswith("t.yaml: ") and refusal in str(err.value)
+    assert time.perf_counter() - start < 5.0
+
+
+def test_a_yaml_file_past_the_size_limit_is_refused_before_it_is_read(tmp_path):
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as fh:  # sparse: nothing written but the size
+        fh.truncate(validation.MAX_BYTES + 1)
+    start = time.perf_counter()
+    with pytest.raises(ConfigError, match=rf"track {big}: {validation.MAX_BYTES + 1:,} bytes, "
+                                          rf"expected at most {validation.MAX_BYTES:,}"):
+        validation.read_yaml(big, "track")
+    assert time.perf_counter() - start < 0.5  # from fstat: not a byte read, nothing parsed
+    at = tmp_path / "at.yaml"
+    at.write_text("laps: 1\n#\n")  # 10 bytes
+    assert validation.read_regular(at, "track", max_bytes=10) == b"laps: 1\n#\n"
+    at.write_text("laps: 1\n#\n\n")  # 11 bytes
+    with pytest.raises(ConfigError, match="11 bytes, expected at most 10"):
+        validation.read_regular(at, "track", max_bytes=10)
 
 
 def test_a_symlinked_output_is_followed_never_replaced(tmp_path):
