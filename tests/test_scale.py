@@ -232,7 +232,9 @@ def _worker_pids(pid: int) -> list[int]:
       "--out", "o"], signal.SIGTERM),
     (["calibrate", "--swarm", "6", "--iters", "50", "--chunk", "2", "--no-progress",
       "--out", "p.yaml"], signal.SIGKILL),
-], ids=["montecarlo-kill", "montecarlo-term", "calibrate-kill"])
+    (["calibrate", "--swarm", "6", "--iters", "50", "--chunk", "2", "--no-progress",
+      "--out", "p.yaml"], signal.SIGTERM),
+], ids=["montecarlo-kill", "montecarlo-term", "calibrate-kill", "calibrate-term"])
 def test_no_worker_outlives_its_parent(tmp_path, command, sig):
     """SIGKILL (the OOM killer) or SIGTERM (a job scheduler) to a ``--workers 2`` study: both
     workers end with it (parent-death signal), none is left reparented to init."""
