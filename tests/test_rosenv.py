@@ -91,6 +91,22 @@ def test_garbage_discovery_variables_are_refused_naming_the_variable(name, value
         ros_env(base={name: value})
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize("name, value", [("ROS_STATIC_PEERS", "10.0.0.1;;pit wall"),
+                                         ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN")])
+def test_a_node_started_by_hand_refuses_garbage_discovery_naming_the_variable(name, value):
+    """``ros2 run``-style, a strategist alone: exit 2 with one line (was rcl's traceback)."""
+    import subprocess
+
+    env = {**os.environ, name: value}
+    proc = subprocess.run([sys.executable, "-m", "fe_strategy_ros.nodes.strategist",
+                           "--ros-args", "-p", "strategy:=baseline"], env=env, timeout=60,
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith(f"strategist: error: {name} = {value!r}: "), proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) == 1
+
+
 @pytest.mark.parametrize("peers", ["192.0.2.7", "10.0.0.1;fe80::1", "pit-wall.local; car2",
                                    "localhost"])
 def test_good_static_peers_are_taken(peers):

@@ -49,7 +49,7 @@ from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for t
 )
 from fe_strategy_ros.nodes.launch_config import FALLBACKS
 from fe_strategy_ros.nodes.lifecycle import StopFlag
-from fe_strategy_ros.nodes.rosenv import default_loopback
+from fe_strategy_ros.nodes.rosenv import check_user_env, default_loopback
 from fe_strategy_ros.strategies.baseline import EvenSpreadStrategy
 
 FALLBACK_POLICIES = FALLBACKS
@@ -176,6 +176,11 @@ def run_node(prog: str, make_node: Callable[[], Node], args=None) -> int:
 
 
 def _run(prog: str, make_node: Callable[[], Node], args, flag: StopFlag) -> int:
+    try:  # a garbage discovery setting: one line naming it, not rcl's traceback
+        check_user_env()
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
     note = default_loopback()
     if flag.stop:
         return 130
