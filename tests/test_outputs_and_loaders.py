@@ -219,6 +219,21 @@ def test_tables_of_another_race_format_warn_on_the_console(files):
     assert table_warnings(args) == []
 
 
+@pytest.mark.parametrize("tables, warned", [("aecms_marrakesh_s6.yaml", True),
+                                            ("aecms_marrakesh.yaml", False)])
+def test_table3_says_on_the_console_when_tables_are_of_another_format(tmp_path, capsys,
+                                                                       tables, warned):
+    """Before any work: the warning, then (a grid past the cost guard) the refusal."""
+    rc = main(["table3", "--params", str(resources.config_dir() / tables), "--grid",
+               "101,410,201,61", "--out", str(tmp_path / "t3")])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2 and err[-1].startswith("fe-strategy table3: error: --grid = ")
+    assert err[:-1] == ([] if not warned else [err[0]])
+    assert err[0].startswith("fe-strategy table3: warning: aecms.calibrated_regulations = "
+                             "'s6': the tables were calibrated under s6") == warned
+    assert not (tmp_path / "t3").exists()
+
+
 def test_montecarlo_and_replay_warn_once_per_table_strategist(capsys):
     from fe_strategy_ros.cli.args import print_table_warnings
 
