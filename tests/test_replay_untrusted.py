@@ -150,6 +150,17 @@ def _conflict(lap):
     return make
 
 
+def _second_result(d, race):
+    def edit(items):
+        t, m, s = next(x for x in items if x[0].endswith("/race_result"))
+        other = type(m)()
+        for f in m.get_fields_and_field_types():
+            setattr(other, f, getattr(m, f))
+        other.race_time_s = 1.0  # the forged result of a rogue
+        return [*items, (t, other, s + 1)]
+    return write_bag(d / "res.mcap", race, edit=edit)
+
+
 def _fifo(d, race):
     os.mkfifo(d / "pipe.mcap")
     return d / "pipe.mcap"
@@ -181,6 +192,7 @@ CASES = [
     ("car_state of another type", _wrong_type, [], "std_msgs/msg/String", False),
     ("conflicting lap 7", _conflict(7), [], "car_state for lap 7", False),
     ("second grid state", _conflict(0), [], "grid state (lap 0)", False),
+    ("second race result", _second_result, [], "a second, different race_result", False),
     ("track_yaml alias bomb", lambda d, r: write_bag(d / "b.mcap", r, track_yaml=BOMB), [],
      "track_yaml", False),
     ("track named to escape", lambda d, r: write_bag(
