@@ -91,6 +91,20 @@ def test_garbage_discovery_variables_are_refused_naming_the_variable(name, value
         ros_env(base={name: value})
 
 
+@pytest.mark.parametrize("name, value", [("ROS_STATIC_PEERS", "10.0.0.1;;pit wall"),
+                                         ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN")])
+def test_race_refuses_garbage_discovery_before_any_node(tmp_path, monkeypatch, capsys, name,
+                                                        value):
+    from fe_strategy_ros.cli.main import main
+
+    monkeypatch.setenv(name, value)
+    rc = main(["race", "--strategist", "baseline", "--record", str(tmp_path / "r.mcap"),
+               "--logs", str(tmp_path / "logs"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"fe-strategy race: error: {name} = {value!r}: " in err, err
+    assert "Traceback" not in err and not (tmp_path / "logs").exists()
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("name, value", [("ROS_STATIC_PEERS", "10.0.0.1;;pit wall"),
                                          ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN")])
