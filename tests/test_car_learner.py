@@ -69,11 +69,9 @@ def test_every_shipped_strategist_survives_a_car_using_more_energy(name):
     flat (or, for the SDP, into its SC reserve); learning it finishes every race."""
     car = C.draw(C.load_profile("exact", ["energy_bias=0.02"]), range(4), TRACK.laps, 0)
     # no SC reserve on either side (a reserve would absorb 2 % too): only the learning differs
-    own = {"dp_policy": {"reserve_sc_laps": 0.0}}.get(name, {})
-    learn = simulate(TRACK, _batch(), make_strategy(name, TRACK, sc_reserve_laps=0.0, **own),
+    learn = simulate(TRACK, _batch(), make_strategy(name, TRACK, sc_reserve_quantile=0.0),
                      car=car)
-    trust = simulate(TRACK, _batch(), make_strategy(name, TRACK, learn_car=False, **own),
-                     car=car)
+    trust = simulate(TRACK, _batch(), make_strategy(name, TRACK, learn_car=False), car=car)
     assert learn.feasible.all(), learn.reasons
     if name != "sdp":  # the SDP's own SC reserve absorbs 2 % here
         assert not trust.feasible.all()
@@ -148,37 +146,39 @@ LATE_SC = [Scenario(26.0, ((s, n),)) for s, n in ((28, 4), (30, 4), (31, 3), (29
 @pytest.mark.parametrize("name", ["aecms", "baseline", "dp_policy"])
 def test_the_default_sc_reserve_pays_for_a_late_safety_car(name):
     """A 3-5-lap SC in the last 8 laps runs every strategist that plans no SC flat; with its
-    default reserve (the car learner's for A-ECMS and the baseline, the DP policy's own tables)
-    every race finishes, and the reasons say how much is held back."""
+    default reserve every race finishes, and the reasons say how much is held back: after lap
+    20 the SC laps that 15 laps hold at the strategist's quantile (0.995 for A-ECMS: 7 laps,
+    0.99: 6), none after the last lap."""
     batch = ScenarioBatch.from_scenarios(LATE_SC, TRACK.laps)
-    off = {"sc_reserve_laps": 0.0, **({"reserve_sc_laps": 0.0} if name == "dp_policy" else {})}
-    bare = simulate(TRACK, batch, make_strategy(name, TRACK, **off))
+    bare = simulate(TRACK, batch, make_strategy(name, TRACK, sc_reserve_quantile=0.0))
     kept = simulate(TRACK, batch, make_strategy(name, TRACK), explain=True)
     assert not bare.feasible.any()
     assert kept.feasible.all(), kept.reasons
     reserve = [w["sc_reserve_kwh"] for w in kept.race(0)["reasons"]]
     extra = TRACK.safety_car.energy_kwh_per_lap - TRACK.be_lap_min_kwh
-    assert reserve[0] == pytest.approx(6 * extra, rel=1e-9)  # an SC of 6 laps, from lap 2 on
+    laps = 7 if name == "aecms" else 6
+    assert reserve[19] == pytest.approx(laps * extra, rel=1e-9)
     assert reserve[-1] == pytest.approx(0.0, abs=1e-12)  # no lap after the last
-    assert f"SC reserve {6 * extra:.2f} kWh" in kept.race(0)["reasons"][0]["note"]
+    assert f"SC reserve {laps * extra:.2f} kWh" in kept.race(0)["reasons"][19]["note"]
 
 
 def test_the_sc_reserve_defaults_per_strategist_and_is_off_under_a_preset():
     def reserve(name, regs=None, **given):
-        return make_strategy(name, TRACK, regs, **given).sc_reserve_laps
+        return make_strategy(name, TRACK, regs, **given).sc_reserve_quantile
 
-    assert [reserve(n) for n in ("aecms", "baseline", "dp_policy", "sdp")] == [6, 6, 0, 0]
+    assert [reserve(n) for n in ("aecms", "baseline", "dp_policy", "sdp")] == [0.995, 0.99,
+                                                                              0.99, 0.0]
     assert reserve("aecms", preset("s8")) == 0  # a preset prices an SC lap its own way
-    assert reserve("aecms", preset("s8"), sc_reserve_laps=2) == 2
-    with pytest.raises(ConfigError, match="aecms.sc_reserve_laps = -1"):
-        make_strategy("aecms", TRACK, sc_reserve_laps=-1)
+    assert reserve("aecms", preset("s8"), sc_reserve_quantile=0.9) == 0.9
+    with pytest.raises(ConfigError, match="aecms.sc_reserve_quantile = 1"):
+        make_strategy("aecms", TRACK, sc_reserve_quantile=1)
 
 
 def test_the_sc_reserve_never_leaves_the_model_race_unfinishable():
     """After an SC has eaten the reserve the view keeps what the model needs to finish (the
     reserve is clipped), so the strategist still plans a race rather than none."""
     batch = ScenarioBatch.from_scenarios([Scenario(26.0, ((20, 6),))], TRACK.laps)
-    log = simulate(TRACK, batch, make_strategy("baseline", TRACK, sc_reserve_laps=40),
+    log = simulate(TRACK, batch, make_strategy("baseline", TRACK, sc_reserve_quantile=0.9999),
                    explain=True)
     assert log.feasible.all()
     for k, why in enumerate(log.race(0)["reasons"]):
@@ -200,3 +200,35 @@ def test_energy_the_flag_would_waste_is_spent_on_the_last_laps():
     assert left_spent < left_kept - 0.01  # > 0.5 kWh less left at the flag
     assert (spent.race_time_s < kept.race_time_s - 1.0).all()
     assert spent.race(0)["be_lap_kwh"][-1] == pytest.approx(TRACK.be_lap_max_kwh)
+
+
+def test_window_sc_laps_is_the_quantile_of_every_path():
+    """The forward pass against brute force: every SC start / length path of a 5-lap race with
+    a hazard per lap and periods of 1-2 laps, its probability and its SC laps in the last n."""
+    import itertools
+
+    from fe_strategy_ros.strategies.sc_reserve import window_sc_laps
+
+    start_p, dur_p = np.array([0.3, 0.2, 0.25, 0.1, 0.4]), np.array([0.6, 0.4])
+    for n in range(1, 6):
+        dist = np.zeros(n + 1)
+        # each lap of the window: green, or an SC starting with length d (when green before)
+        for path in itertools.product((0, 1, 2), repeat=n):
+            p, left, c, ok = 1.0, 0, 0, True
+            for j, step in enumerate(path, start=5 - n):
+                if left > 0:  # a period runs on: only "0" continues it
+                    if step != 0:
+                        ok = False
+                        break
+                    left, c = left - 1, c + 1
+                elif step == 0:
+                    p *= 1 - start_p[j]
+                else:
+                    p *= start_p[j] * dur_p[step - 1]
+                    left, c = step - 1, c + 1
+            if ok:
+                dist[c] += p
+        cdf = np.cumsum(dist)
+        for q in (0.5, 0.9, 0.99):
+            want = int(np.searchsorted(cdf, q - 1e-12))
+            assert window_sc_laps(start_p, dur_p, q)[n] == want, (n, q, dist)

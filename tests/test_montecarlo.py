@@ -106,7 +106,7 @@ def test_a_drawn_car_races_the_robustness_studys_cars_against_their_ex_post_boun
 
     track, grid, typical = load_track("marrakesh"), "5,50,5,3", load_profile("typical")
     # without its SC reserve, so that some race runs flat and the unfinished counts are tested
-    opts = {"baseline": {"sc_reserve_laps": 0.0}}
+    opts = {"baseline": {"sc_reserve_quantile": 0.0}}
     kw = dict(n=6, seed=4, strategists=["baseline"], grid=grid, strategy_options=opts)
     mc = run_montecarlo(track, **kw, workers=1, car=typical, car_seed=4)
     rob = run_robustness(track, 6, 4, {"typical": typical}, ["baseline"], grid=grid,

@@ -29,11 +29,8 @@ def _num(x):
 @pytest.fixture(scope="module")
 def logs():
     batch = ScenarioBatch.from_scenarios(SCEN, TRACK.laps)
-    # each strategist's own reasons, on the model's car (the car learner's are its tests'); the
-    # DP policy without its SC reserve (test_dp_policy_reports_the_sc_reserve_it_keeps has it)
-    own = {"dp_policy": {"reserve_sc_laps": 0.0}}
-    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK, learn_car=False,
-                                                                **own.get(name, {})),
+    # each strategist's own reasons, on the model's car (the car learner's are its tests')
+    return {name: simulate(TRACK, batch, registry.make_strategy(name, TRACK, learn_car=False),
                            explain=True) for name in registry.names()}
 
 
@@ -101,7 +98,8 @@ def test_aecms_reports_its_equivalence_factors_and_dp_its_cost_to_go(logs):
 
 
 def test_dp_policy_reports_the_sc_reserve_it_keeps():
-    strat = registry.make_strategy("dp_policy", TRACK, reserve_sc_laps=2.0)
+    strat = registry.make_strategy("dp_policy", TRACK, reserve_sc_laps=2.0,
+                                   sc_reserve_quantile=0.0)  # its own reserve alone
     log = simulate(TRACK, ScenarioBatch.from_scenarios(SCEN[:1], TRACK.laps), strat,
                    explain=True)
     extra = TRACK.safety_car.energy_kwh_per_lap - TRACK.be_lap_min_kwh

@@ -125,7 +125,7 @@ def test_an_unfinished_race_is_reported_not_compared_on_time(tmp_path):
     in this race."""
     scen = Scenario(27.0, ((9, 2), (24, 3)))
     race = simulate(TRACK, ScenarioBatch.from_scenarios([scen], TRACK.laps),
-                    registry.make_strategy("aecms", TRACK, sc_reserve_laps=0.0)).race(0)
+                    registry.make_strategy("aecms", TRACK, sc_reserve_quantile=0.0)).race(0)
     assert not race["feasible"]
     write_race_mcap(tmp_path / "dnf.mcap", TRACK, race, strategist="aecms")
     rep = _report(tmp_path / "r", tmp_path / "dnf.mcap", "--strategist", "baseline")

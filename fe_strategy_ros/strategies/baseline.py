@@ -11,9 +11,9 @@ from fe_strategy_ros.strategies import reasons
 from fe_strategy_ros.strategies.interface import Strategist
 from fe_strategy_ros.strategies.options import Builder, Option
 
-#: SC laps of energy the car learner holds back from the baseline's view under the paper rules
-#: (what it costs and saves: docs/robustness.md)
-SC_RESERVE_LAPS = 6.0
+#: the SC reserve the car learner keeps for the baseline under the paper rules
+#: (:mod:`.sc_reserve`; what it costs and saves: docs/robustness.md)
+SC_RESERVE_QUANTILE = 0.99
 
 
 class EvenSpreadStrategy(Strategist):
@@ -54,4 +54,4 @@ BUILDER = Builder("baseline", (
     Option("reserve_kwh", "float", 0.0, "energy held back to the flag [kWh]", 0.0, 1000.0),
 ), lambda track, reserve_kwh: EvenSpreadStrategy(reserve_kwh),
     "even energy spread, TM just enough for T_max, no attack mode", studies=("regulations",),
-    sc_reserve_laps=SC_RESERVE_LAPS)
+    sc_reserve_quantile=SC_RESERVE_QUANTILE)

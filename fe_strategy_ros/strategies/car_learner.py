@@ -16,10 +16,10 @@ strategist the state *in the model's units*, less a margin:
   energy kept is z x the standard deviation of the energy the rest of the race will really draw
   (the estimate of E, the bias over the energy still to spend, the per-lap spread of the laps to
   go); likewise the heat margin;
-* safety-car reserve (``sc_reserve_laps`` = R): the extra energy of an SC of min(R, laps
-  after this one) laps (an SC lap's energy less a BE_min lap's, :func:`sc_reserve_kwh`) is
-  added to the energy margin, so that an SC the strategist cannot foresee can still be paid
-  for; the margin and the reserve never take more than keeps the model's race finishable;
+* safety-car reserve (``sc_reserve_quantile``, :mod:`.sc_reserve`): the extra energy of the SC
+  laps the rest of the race holds at that quantile is held back too, so that an SC the
+  strategist cannot foresee can still be paid for; the margin and the reserve never take
+  more than keeps the model's race finishable;
 * the inner strategist sees SOC' = (E_batt - E - margin_E) / ((1 + m) E_batt) and
   T' = T_max - (T_max - T - margin_T) / (1 + h): spending all of SOC' in the model spends the
   real energy less the margin.
@@ -36,7 +36,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from fe_strategy_ros.core.plant import Command, sc_reserve_kwh
+from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.strategies.interface import Strategist
@@ -138,11 +138,12 @@ class CarLearner(Strategist):
     """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
 
     def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None,
-                 sc_reserve_laps: float = 0.0, spend_at_flag: bool = True):
+                 sc_reserve_quantile: float = 0.0, spend_at_flag: bool = True):
         if not 0.0 < finish_risk < 0.5:
             raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
         self.inner, self.finish_risk = inner, float(finish_risk)
-        self.sc_reserve_laps = max(float(sc_reserve_laps), 0.0)
+        self.sc_reserve_quantile = max(float(sc_reserve_quantile), 0.0)
+        self._sc_table: tuple | None = None  # (track name, laps, [N + 1] kWh)
         self.spend_at_flag = bool(spend_at_flag)  # only where the race distance is fixed
         self.prior = prior or CarPrior()
         self.z = NormalDist().inv_cdf(1.0 - self.finish_risk)
@@ -208,7 +209,7 @@ class CarLearner(Strategist):
         a_e = np.minimum(laps_to_go, pr.adapt_laps_energy)
         e_margin = self.z * self._e.spread_to_go(a_e * lap_kwh,
                                                  a_e * (lap_kwh * pr.energy_lap_sd) ** 2)
-        sc_kwh = sc_reserve_kwh(track, laps_to_go - 1.0, self.sc_reserve_laps)
+        sc_kwh = self._sc_reserve(track, laps_to_go - 1.0)
         # never more than keeps the model's race finishable (else no plan exists at all); the
         # car's margin first, then the SC reserve
         e_room = np.maximum(left_kwh - (1.0 + m) * track.be_lap_min_kwh * laps_to_go, 0.0)
@@ -265,6 +266,18 @@ class CarLearner(Strategist):
         left_kwh = view.state.soc * track.battery_kwh
         floor = (left_kwh - laps_after * am.soc_mult * track.be_lap_max_kwh) / a_now
         return np.maximum(be, np.minimum(floor, track.be_lap_max_kwh))
+
+    def _sc_reserve(self, track: Track, laps_after) -> np.ndarray:
+        """The SC reserve [kWh] with ``laps_after`` laps after this one (:mod:`.sc_reserve`)."""
+        if self.sc_reserve_quantile <= 0.0:
+            return np.zeros(np.shape(laps_after))
+        key = (track.name, track.laps)
+        if self._sc_table is None or self._sc_table[:2] != key:
+            from fe_strategy_ros.strategies.sc_reserve import reserve_kwh_table
+
+            self._sc_table = (*key, reserve_kwh_table(track, self.sc_reserve_quantile))
+        table = self._sc_table[2]
+        return table[np.clip(np.asarray(laps_after), 0, len(table) - 1).astype(np.int64)]
 
     def learnt_history(self) -> list:
         return self.bias_history

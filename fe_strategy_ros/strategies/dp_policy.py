@@ -100,15 +100,9 @@ def soc_headroom_nodes(track: Track, grid: DPGrid, regulations=None) -> int:
                        * (grid.n_soc - 1)))
 
 
-#: SC laps of energy the deterministic DP policy keeps above its no-SC floor by default under
-#: the paper rules (it plans for no SC, so an SC late in a race ran it flat; what the reserve
-#: costs and saves: docs/robustness.md); 0 under a race-format preset
-DP_POLICY_RESERVE_SC_LAPS = 6.0
-
-
 def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 26.0,
-              temp_floor_c: float | None = 5.0, refine: int = 4,
-              reserve_sc_laps: float = 0.0, regulations=None) -> TablePolicyStrategy:
+              temp_floor_c: float | None = 5.0, refine: int = 4, reserve_sc_laps: float = 0.0,
+              regulations=None) -> TablePolicyStrategy:
     """Deterministic DP for a no-SC future as a closed-loop policy.
 
     ``reserve_sc_laps`` keeps enough energy for that many SC laps above the no-SC floor.
@@ -121,14 +115,9 @@ def dp_policy(track: Track, grid: str | DPGrid = POLICY_GRID, t_ref_c: float = 2
     return TablePolicyStrategy(tables, refine, "dp_policy")
 
 
-def _build_dp_policy(track: Track, reserve_sc_laps: float | None = None, regulations=None,
-                     **options) -> TablePolicyStrategy:
-    """The registry's ``dp_policy``: ``reserve_sc_laps`` None is
-    :data:`DP_POLICY_RESERVE_SC_LAPS` under the paper rules, 0 under a preset."""
-    if reserve_sc_laps is None:
-        paper = regulations is None or regulations.is_paper
-        reserve_sc_laps = DP_POLICY_RESERVE_SC_LAPS if paper else 0.0
-    return dp_policy(track, reserve_sc_laps=reserve_sc_laps, regulations=regulations, **options)
+#: the SC reserve the car learner keeps for the DP policy under the paper rules
+#: (:mod:`.sc_reserve`; what it costs and saves: docs/robustness.md)
+DP_POLICY_SC_RESERVE_QUANTILE = 0.99
 
 
 #: SDP defaults (docs/beyond_paper.md, docs/results/sdp_frontier/): the SC
@@ -210,11 +199,11 @@ def table_cost(track: Track, values: dict):
 
 
 DP_POLICY = Builder("dp_policy", _COMMON + (
-    Option("reserve_sc_laps", "float", None, "energy held back for this many SC laps "
-           f"(default: {DP_POLICY_RESERVE_SC_LAPS:g} under the paper rules, 0 under a preset)",
-           0.0, 100.0),
-), _build_dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future",
-    context=("regulations",), build_cost=table_cost, node="dp_policy_strategist")
+    Option("reserve_sc_laps", "float", 0.0, "energy held back for this many SC laps", 0.0,
+           100.0),
+), dp_policy, "one-lap lookahead on the deterministic DP's value tables for a no-SC future",
+    context=("regulations",), build_cost=table_cost, node="dp_policy_strategist",
+    sc_reserve_quantile=DP_POLICY_SC_RESERVE_QUANTILE)
 SDP = Builder("sdp", _COMMON + (
     Option("penalty_s", "float", SDP_PENALTY_S, "price of not finishing [s] (plus 50 s per "
            "kWh or C of violation)", 0.0, 1e6),

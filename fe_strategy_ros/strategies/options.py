@@ -99,11 +99,12 @@ CAR_OPTIONS: tuple[Option, ...] = (
     Option("heat_bias_prior", "float", 0.0,
            "the same for the heating: the battery heats (1 + this) x eq. 2's rise",
            lo=-0.2, hi=0.2),
-    Option("sc_reserve_laps", "float", None,
-           "SC laps whose extra energy (an SC lap's energy less a BE_min lap's) is held back "
-           "from the strategist's view, fewer as laps run out, so that an SC of that many laps "
-           "can still be paid for (default: the strategist's own, Builder.sc_reserve_laps, "
-           "under the paper rules; 0 under a race-format preset)", lo=0.0, hi=40.0),
+    Option("sc_reserve_quantile", "float", None,
+           "energy held back from the strategist's view for the SC laps still to come: the "
+           "extra energy (an SC lap's less a BE_min lap's) of the SC laps that the rest of the "
+           "race holds with this probability under the SDP's SC model; 0: none (default: the "
+           "strategist's own, Builder.sc_reserve_quantile, under the paper rules; 0 under a "
+           "race-format preset)", lo=0.0, hi=0.9999),
 )
 CAR_OPTION_NAMES = tuple(o.name for o in CAR_OPTIONS)
 
@@ -129,9 +130,8 @@ class Builder:
       when none is given (its ``params`` option); None: it needs none;
     - ``node``: the ROS node that runs it (default: the generic ``strategist`` node);
     - ``studies``: the studies of :data:`STUDIES` that run it by default;
-    - ``sc_reserve_laps``: the default of the ``sc_reserve_laps`` car option: the SC laps of
-      energy held back from its view under the paper rules (0 for one that plans the SC
-      reserve in its own tables).
+    - ``sc_reserve_quantile``: the default of that car option under the paper rules
+      (:mod:`.sc_reserve`; 0 for one that plans the SC itself).
 
     ``all_options`` are its own options and the :data:`CAR_OPTIONS` every strategist has.
     """
@@ -145,7 +145,7 @@ class Builder:
     default_params: Callable[[str, str], Any] | None = None
     node: str = GENERIC_NODE
     studies: tuple[str, ...] = STUDIES
-    sc_reserve_laps: float = 0.0
+    sc_reserve_quantile: float = 0.0
 
     def __post_init__(self):
         for what, given, allowed in (("context", self.context, CONTEXT),

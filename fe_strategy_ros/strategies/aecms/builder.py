@@ -115,12 +115,12 @@ def check_regulations(regs: Regulations, opts: dict) -> list[str]:
             f"{regs.preset} ...'"]
 
 
-#: SC laps of energy the car learner holds back from A-ECMS's view under the paper rules (the
-#: tables' own safety-layer reserve, ``safety_sc_reserve_laps``, stays the params file's; what it
-#: costs and saves: docs/robustness.md)
-SC_RESERVE_LAPS = 6.0
+#: the SC reserve the car learner keeps for A-ECMS under the paper rules (:mod:`..sc_reserve`;
+#: the tables' own safety-layer reserve, ``safety_sc_reserve_laps``, stays the params file's;
+#: what it costs and saves: docs/robustness.md)
+SC_RESERVE_QUANTILE = 0.995
 
 BUILDER = Builder("aecms", OPTIONS, build, "A-ECMS (eq. 6) with PSO-calibrated tables",
                   context=("regulations", "binding_track"),
                   default_params=resources.default_aecms_params, node="aecms_strategist",
-                  sc_reserve_laps=SC_RESERVE_LAPS)
+                  sc_reserve_quantile=SC_RESERVE_QUANTILE)
