@@ -134,7 +134,12 @@ def test_aecms_parameters_validated_on_set_and_used_from_the_next_decision():
         msg = grid_state_msg(26.0)
         probe.pub.publish(msg)
         spin_until(ex, lambda: probe.commands, 10, "a command")
-        expect = AecmsStrategy(TRACK, EquivalenceTables.constant(0.62, 0.05)).decide(
+        # the node's strategist as every path makes it: the tables, learning the car
+        from fe_strategy_ros.strategies.aecms.builder import SC_RESERVE_QUANTILE
+
+        expect = registry.with_car_learning(
+            AecmsStrategy(TRACK, EquivalenceTables.constant(0.62, 0.05)),
+            sc_reserve_quantile=SC_RESERVE_QUANTILE).decide(
             TRACK, c.msg_to_observation(TRACK, msg))
         cmd = probe.commands[0]
         assert cmd.strategist == "aecms"
