@@ -36,6 +36,20 @@ def aecms_bag(tmp_path_factory):
     return path, race
 
 
+@pytest.fixture(scope="module")
+def real_car_bag(tmp_path_factory):
+    """An A-ECMS race on a typical car (seed 3), recorded with its car named."""
+    from fe_strategy_ros.core import car as car_model
+
+    real = car_model.draw(car_model.load_profile("typical"), [0], TRACK.laps, 3)
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK), car=real).race(0)
+    path = tmp_path_factory.mktemp("real") / "real.mcap"
+    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
+                    car={"car_profile": "typical", "car_seed": 3})
+    return path, race
+
+
 def _report(tmp_path, *argv):
     assert main(["replay", *map(str, argv), "--out", str(tmp_path), "--quiet"]) == 0
     return json.loads((tmp_path / "replay.json").read_text())
@@ -135,17 +149,10 @@ def test_an_unfinished_race_is_reported_not_compared_on_time(tmp_path):
 
 
 @pytest.mark.ros
-def test_replay_through_the_graph_equals_offline_on_the_recorded_car(tmp_path):
+def test_replay_through_the_graph_equals_offline_on_the_recorded_car(real_car_bag, tmp_path):
     """A bag of a real car (typical, seed 3) replayed through the graph: the plant races that
     car again, so the graph equals the offline replay, and not the model's race."""
-    from fe_strategy_ros.core import car as car_model
-
-    real = car_model.draw(car_model.load_profile("typical"), [0], TRACK.laps, 3)
-    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
-                    registry.make_strategy("aecms", TRACK), car=real).race(0)
-    path = tmp_path / "real.mcap"
-    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
-                    car={"car_profile": "typical", "car_seed": 3})
+    path, _ = real_car_bag
     rep = _report(tmp_path / "out", path, "--strategist", "dp_policy", "--graph")
     g = rep["graph"]
     assert g["ok"], g
@@ -225,17 +232,10 @@ def test_recorded_rules_refused_naming_the_field(tmp_path, capsys):
         assert sorted(p.name for p in out.iterdir()) == ["replay.json"]
 
 
-def test_a_real_cars_recording_replays_on_the_same_car(tmp_path):
+def test_a_real_cars_recording_replays_on_the_same_car(real_car_bag, tmp_path):
     """The bag names the car (profile and seed): the replay races that car again, so the same
     strategist reproduces the race, and the bound is that car's ex-post bound."""
-    from fe_strategy_ros.core import car as car_model
-
-    real = car_model.draw(car_model.load_profile("typical"), [0], TRACK.laps, 3)
-    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
-                    registry.make_strategy("aecms", TRACK), car=real).race(0)
-    path = tmp_path / "real.mcap"
-    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
-                    car={"car_profile": "typical", "car_seed": 3})
+    path, race = real_car_bag
     rep = _report(tmp_path / "same", path, "--strategist", "aecms", "--grid", "5,50,5,3")
     assert rep["time_won_s"] == 0.0
     plain = tmp_path / "plain.mcap"  # the same race, its car not named: replayed on the model

@@ -80,10 +80,9 @@ def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-
                       sc_reserve_quantile: float = 0.0, fixed_distance: bool = True):
     """``strategy`` as it copes with a real car and a safety car it cannot foresee: learning
     the car, with a margin and the SC energy of ``sc_reserve_quantile`` held back (the
-    default), or
-    trusting the model (``learn_car=False``, no reserve either); the priors: what the team
-    already knows; ``fixed_distance``: the race's laps are known, so energy the flag would
-    waste is spent (:class:`~.car_learner.CarLearner`)."""
+    default), or trusting the model (``learn_car=False``, no reserve either); the priors:
+    what the team already knows; ``fixed_distance``: the race's laps are known, so energy the
+    flag would waste is spent (:class:`~.car_learner.CarLearner`)."""
     if not learn_car:
         return strategy
     from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior

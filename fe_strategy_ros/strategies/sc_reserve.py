@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fe_strategy_ros.core.plant import sc_reserve_kwh
 from fe_strategy_ros.core.track import Track
 
 
@@ -47,5 +48,4 @@ def reserve_kwh_table(track: Track, quantile: float) -> np.ndarray:
         return np.zeros(track.laps + 1)
     hazard = sdp_hazard(track)
     laps = window_sc_laps(np.asarray(hazard.start_p), np.asarray(hazard.duration_p), quantile)
-    extra_kwh = max(track.safety_car.energy_kwh_per_lap - track.be_lap_min_kwh, 0.0)
-    return laps * extra_kwh
+    return sc_reserve_kwh(track, laps, float(track.laps))  # every one of those laps
