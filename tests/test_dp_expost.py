@@ -9,14 +9,16 @@ from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
-from fe_strategy_ros.solvers.dp import solve
+from fe_strategy_ros.solvers.dp import solve, solver
 from fe_strategy_ros.solvers.dp.batch import solve_many
 from fe_strategy_ros.solvers.dp.expost import (
+    bound_one,
     expost_bound,
     expost_task,
     plan_tasks,
     race_time_track,
 )
+from fe_strategy_ros.solvers.dp.grid import state_boxes
 from fe_strategy_ros.strategies.registry import make_strategy
 
 SCENARIOS = [Scenario(22.0, ()), Scenario(30.0, ((23, 3),)), Scenario(24.0, ((2, 2), (20, 4)))]
@@ -155,3 +157,64 @@ def test_under_a_preset_the_bound_is_the_regulated_dp_of_the_car(track):
             assert (-log.laps_run[i], log.race_time_s[i]) >= \
                 (-b["laps_run"][i], b["race_time_s"][i] * (1 - 1e-4)), name
     assert finished == 4
+
+
+def q_mode_loop(v_next, boxes, k, terms, weight, pad_value=np.inf):
+    """The recursion's inner step as first written: one :func:`solver._shift` per TM, then
+    one per BE point, with fresh arrays (the reference the buffered form must equal)."""
+    d_soc, d_temp, t_lap = terms
+    ns, nt = v_next.shape[1], v_next.shape[2]
+    s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
+    r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
+    pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
+    pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
+    vp = solver._pad_front(v_next, pad_t, axis=2, value=pad_value)
+    by_tm = np.stack([solver._shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)
+    by_tm = solver._pad_front(by_tm, pad_s, axis=2, value=pad_value)
+    cost = weight * t_lap
+    best = np.full(v_next.shape, np.inf)
+    for b, sb in enumerate(s):
+        cand = solver._shift(by_tm, pad_s + sb, ns, axis=2)
+        cand += cost[b][:, None, None, None]
+        np.minimum(best, cand.min(axis=0), out=best)
+    return best
+
+
+@pytest.mark.parametrize("pad", [np.inf, None])
+def test_the_recursion_step_equals_its_loop_form_bit_for_bit(track, pad):
+    """Random next-lap values with infeasible cells, SOC shifts on and past the nodes (the
+    clamp at the end included), both pad rules: the same array, to the last bit."""
+    scen = Scenario(24.0, ((20, 4),))
+    grid = solver.DPGrid.parse("paper")
+    boxes = state_boxes(race_time_track(track), scen, grid)
+    prob = solver.LapProblem(track, grid, boxes)
+    rng = np.random.default_rng(7)
+    v = rng.uniform(0, 900, (5, boxes.n_soc, boxes.n_temp))
+    v[rng.random(v.shape) < 0.05] = np.inf
+    d_soc, d_temp, t_lap = prob.modes["normal"]
+    for k, shift in ((3, 0.0), (3, 0.4 * boxes.h_soc), (10, 2.0 * boxes.h_soc)):
+        terms = (d_soc + shift, d_temp * 1.03, t_lap + 0.25)
+        want = q_mode_loop(v, boxes, k, terms, 0.9, pad)
+        got = solver._q_mode(v, boxes, k, terms, 0.9, pad)
+        assert np.isinf(want).any() and np.isfinite(want).any()
+        assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_the_batched_bound_equals_one_plain_dp_per_race(track, monkeypatch):
+    """A task's races (shared car-free work, one re-simulation for all) against each race
+    alone on the loop-form recursion: the same race time, value, laps and feasibility, bit for
+    bit, on disturbed cars (race 28 of seed 1 is unfinishable by temperature)."""
+    from fe_strategy_ros.studies.montecarlo import draw_cars
+    from fe_strategy_ros.studies.robustness import scenarios
+
+    ids = [0, 5, 28, 6]
+    scen = [scenarios(track, 29, 1)[i] for i in ids]
+    car = draw_cars(car_model.load_profile("typical"), ids, track, 1)
+    fast = expost_bound(track, scen, car)
+    monkeypatch.setattr(solver, "_q_mode", q_mode_loop)
+    plain = [bound_one(track, s, car.take([i])) for i, s in enumerate(scen)]
+    for key in ("feasible", "race_time_s", "value_s", "laps_run", "why"):
+        assert fast[key].tolist() == [p[key] for p in plain] or (
+            key == "race_time_s" and np.array_equal(fast[key], [p[key] for p in plain],
+                                                    equal_nan=True)), key
+    assert fast["why"].tolist() == ["", "", "temperature", ""]

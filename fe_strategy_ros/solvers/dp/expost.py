@@ -29,9 +29,9 @@ from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp.batch import forward_batch
-from fe_strategy_ros.solvers.dp.grid import DPGrid
+from fe_strategy_ros.solvers.dp.grid import DPGrid, state_boxes
 from fe_strategy_ros.solvers.dp.regulated import solve_regulated
-from fe_strategy_ros.solvers.dp.solver import backward
+from fe_strategy_ros.solvers.dp.solver import LapProblem, backward
 
 #: races per task sent to a worker (a bound is about 0.3 s on the paper grid)
 RACES_PER_TASK = 8
@@ -59,44 +59,81 @@ def bound_one(track: Track, scenario: Scenario, car: CarRealisation,
               regulations: Regulations | None = None, grid: str | DPGrid = "paper",
               refine: int = 4) -> dict:
     """The ex-post bound of one race on its car (batch 1): feasible, race time, value, why."""
+    return bound_races(track, [scenario], car, regulations, grid, refine)[0]
+
+
+def bound_races(track: Track, scenarios: list[Scenario], car: CarRealisation,
+                regulations: Regulations | None = None, grid: str | DPGrid = "paper",
+                refine: int = 4) -> list[dict]:
+    """:func:`bound_one` of every race (``car``: one row per scenario), with the same numbers:
+    the car-free work of the DP is done once, and the races under the paper's rules are
+    re-simulated in one batch (the plant is per race: batching changes no number)."""
     regs = regulations or track.regulations
     track = race_time_track(track).with_changes(regulations=regs)
     grid = DPGrid.parse(grid)
-    t_start = time.perf_counter()
-    if regs.is_paper and not scenario.fcy_periods:
-        feasible, race_time_s, value_s, laps, energy, temperature = _paper(
-            track, scenario, car, grid, refine)
-    else:
-        res = solve_regulated(track, scenario, regs, grid, refine, car=car)
-        feasible, race_time_s, value_s = res.feasible, res.race_time_s, res.value_s
-        energy, temperature = _reason_class(res.reason)
-        if not feasible and not (energy or temperature) and res.log is not None:
-            energy, temperature = _reason_class(res.log.reasons[0])
-        laps = int(res.log.laps_run[0]) if res.log is not None else 0
+    rows: list[dict] = [{} for _ in scenarios]
+    replay, like = [], None  # paper races awaiting the re-simulation; the shared LapProblem
+    for i, scenario in enumerate(scenarios):
+        t_start = time.perf_counter()
+        if regs.is_paper and not scenario.fcy_periods:
+            if like is None:
+                like = LapProblem(track, grid, state_boxes(track, scenario, grid))
+            plan = _paper_plan(track, scenario, car.take([i]), grid, refine, like)
+            feasible, value_s, energy, temperature, controls = plan
+            if controls is not None:
+                replay.append((i, controls))
+            rows[i] = _row(feasible, np.nan, value_s, 0, energy, temperature)
+        else:
+            res = solve_regulated(track, scenario, regs, grid, refine, car=car.take([i]))
+            energy, temperature = _reason_class(res.reason)
+            if not res.feasible and not (energy or temperature) and res.log is not None:
+                energy, temperature = _reason_class(res.log.reasons[0])
+            laps = int(res.log.laps_run[0]) if res.log is not None else 0
+            rows[i] = _row(res.feasible, res.race_time_s, res.value_s, laps, energy, temperature)
+        rows[i]["solve_time_s"] = time.perf_counter() - t_start
+    if replay:
+        t_start = time.perf_counter()
+        idx = [i for i, _ in replay]
+        be, tm, am = (np.concatenate([c[j] for _, c in replay]) for j in range(3))
+        log = simulate(track, ScenarioBatch.from_scenarios([scenarios[i] for i in idx],
+                                                           track.laps),
+                       OpenLoopStrategy(be, tm, am, name="expost"), car=car.take(idx))
+        share_s = (time.perf_counter() - t_start) / len(idx)
+        for j, i in enumerate(idx):
+            energy, temperature = rows[i]["_energy"], rows[i]["_temperature"]
+            if not log.feasible[j]:  # the plant's own end-of-race check
+                energy, temperature = _reason_class(log.reasons[j])
+            solve_s = rows[i]["solve_time_s"] + share_s
+            rows[i] = _row(log.feasible[j], log.race_time_s[j], rows[i]["value_s"],
+                           int(log.laps_run[j]), energy, temperature)
+            rows[i]["solve_time_s"] = solve_s
+    for r in rows:
+        r.pop("_energy"), r.pop("_temperature")
+    return rows
+
+
+def _row(feasible, race_time_s, value_s, laps: int, energy: bool, temperature: bool) -> dict:
     return {"feasible": bool(feasible),
             "race_time_s": float(race_time_s) if feasible else float("nan"),
             "value_s": float(value_s), "laps_run": laps,
             "why": "" if feasible else _why(energy, temperature),
-            "solve_time_s": time.perf_counter() - t_start}
+            "_energy": energy, "_temperature": temperature}
 
 
-def _paper(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid, refine: int):
-    """The paper's rules: backward pass on the car, the fast forward pass (the Monte Carlo
-    references' :func:`.batch.forward_batch`), re-simulated on the car."""
-    tables = backward(track, scenario, grid, car=car)
+def _paper_plan(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid,
+                refine: int, like: LapProblem):
+    """The paper's rules: backward pass on the car and the fast forward pass (the Monte Carlo
+    references' :func:`.batch.forward_batch`): ``(feasible, V_0, energy, temperature,
+    controls)``, the controls (None where V_0 is infinite) to re-simulate on the car."""
+    tables = backward(track, scenario, grid, car=car, like=like)
     b = tables.boxes
     energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
     temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
-        return False, np.nan, v0, 0, energy, temperature
-    be, tm, am = forward_batch(tables, np.array([scenario.t0_c]), refine)
-    log = simulate(track, ScenarioBatch.from_scenarios([scenario], track.laps),
-                   OpenLoopStrategy(be, tm, am, name="expost"), car=car)
-    if not log.feasible[0]:  # the plant's own end-of-race check
-        energy, temperature = _reason_class(log.reasons[0])
-    return (bool(log.feasible[0]), float(log.race_time_s[0]), v0, int(log.laps_run[0]),
-            energy, temperature)
+        return False, v0, energy, temperature, None
+    return True, v0, energy, temperature, forward_batch(tables, np.array([scenario.t0_c]),
+                                                         refine)
 
 
 def expost_task(args: tuple) -> dict:
@@ -106,8 +143,7 @@ def expost_task(args: tuple) -> dict:
     track, scenarios, car, regulations, grid, refine, index = args
     if car.batch != len(scenarios):
         raise ValueError(f"{len(scenarios)} scenarios but a car of batch {car.batch}")
-    rows = [bound_one(track, s, car.take([i]), regulations, grid, refine)
-            for i, s in enumerate(scenarios)]
+    rows = bound_races(track, list(scenarios), car, regulations, grid, refine)
     out = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
     out["index"] = tuple(index)
     return out

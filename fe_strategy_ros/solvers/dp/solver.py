@@ -115,10 +115,20 @@ class LapProblem:
     """Control-only terms and discrete-state bookkeeping shared by the DP and stochastic DP."""
 
     def __init__(self, track: Track, grid: DPGrid, boxes: StateBoxes,
-                 pad_value: float | None = np.inf, car: CarRealisation | None = None):
+                 pad_value: float | None = np.inf, car: CarRealisation | None = None,
+                 like: LapProblem | None = None):
+        """``like``: a problem of the same track and grid (another race's) whose car-free
+        terms and per-lap bookkeeping are reused instead of recomputed."""
         self.track, self.grid, self.boxes, self.pad_value = track, grid, boxes, pad_value
         self.car = None if car is None else car_laps(car, track.laps)
         rules = self.rules = track.attack
+        if like is not None:
+            if like.track is not track or like.grid != grid:
+                raise ValueError("like: a LapProblem of another track or grid")
+            for name in ("be", "tm", "n_ph", "n_used", "n_d", "phase_of", "used_of", "modes",
+                         "sc_target", "_lap_plans"):
+                setattr(self, name, getattr(like, name))
+            return
         self.be = np.linspace(track.be_lap_min_kwh, track.be_lap_max_kwh, grid.n_be)
         self.tm = np.linspace(track.thermal_mode_min, track.thermal_mode_max, grid.n_tm)
         self.n_ph, self.n_used = attack.n_phases(rules), rules.max_activations + 1
@@ -133,6 +143,7 @@ class LapProblem:
             self.modes[mode] = (d_soc[:, 0], d_temp, t_lap)
         nxt = attack.transition(rules, self.phase_of, self.used_of, np.zeros(self.n_d, int), True)
         self.sc_target = nxt[0] * self.n_used + nxt[1]  # SC lap: attack forfeited
+        self._lap_plans: dict[int, list] = {}  # lap -> racing_lap's bookkeeping
 
     def terms(self, k: int, mode: str) -> tuple:
         """(SOC drop by BE, heating by TM, lap time [BE, TM]) of lap k: the model's, or the
@@ -141,12 +152,16 @@ class LapProblem:
             return self.modes[mode]
         return car_terms(self.modes[mode], self.car, k)
 
-    def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
-        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
-        lap = k + 1
+    def lap_plan(self, lap: int) -> list[tuple]:
+        """Racing lap ``lap`` (1-based): per mode, the distinct targets of its allowed
+        (discrete state, AM) pairs and, per pair, ``(d, am, index of its target)`` (it depends
+        on the rules and the lap only: computed once per lap)."""
+        plan = self._lap_plans.get(lap)
+        if plan is not None:
+            return plan
         ok = attack.allowed_am(self.rules, lap, self.phase_of, self.used_of,
                                np.zeros(self.n_d, bool))
-        q = np.full((self.n_d, 3) + v_next.shape[1:], np.inf)
+        plan = []
         for mode, am_values in (("normal", (0, 1)), ("attack", (2,))):
             sources, targets = [], []
             for am in am_values:
@@ -158,9 +173,18 @@ class LapProblem:
             if not sources:
                 continue
             uniq, inv = np.unique(targets, return_inverse=True)
+            plan.append((mode, uniq, [(d, am, t) for (d, am), t in
+                                      zip(sources, inv, strict=True)]))
+        self._lap_plans[lap] = plan
+        return plan
+
+    def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
+        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
+        q = np.full((self.n_d, 3) + v_next.shape[1:], np.inf)
+        for mode, uniq, pairs in self.lap_plan(k + 1):
             qm = _q_mode(v_next[uniq], self.boxes, k, self.terms(k, mode), weight,
                          self.pad_value)
-            for (d, am), t in zip(sources, inv, strict=True):
+            for d, am, t in pairs:
                 q[d, am] = qm[t]
         return q.min(axis=1)
 
@@ -177,7 +201,7 @@ def car_terms(terms: tuple, car: dict[str, np.ndarray], k: int) -> tuple:
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
              temp_floor_c: float | None = None, plan: LapPlan | None = None,
              soc_above_nodes: int = 0, progress=None,
-             car: CarRealisation | None = None) -> ValueTables:
+             car: CarRealisation | None = None, like: LapProblem | None = None) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
@@ -185,14 +209,15 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
     by the regulations' neutralised laps (:class:`.grid.LapPlan`). ``progress(laps_done)``, if
     given, is called after each lap. ``car``: the real car of this race (a
     :class:`~fe_strategy_ros.core.car.CarRealisation` of batch 1), known lap by lap
-    (clairvoyant: the ex-post optimum); ``None``: the model.
+    (clairvoyant: the ex-post optimum); ``None``: the model. ``like``: a :class:`LapProblem`
+    of the same track and grid (another race's) whose car-free work is reused.
     """
     n = track.laps
     boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes, car)
     sc = scenario.sc_mask(n) if plan is None else plan.neutral
     weights = sc_weights(sc, track.safety_car.weight_before)[0] if plan is None else plan.weights
     sc_time = np.full(n, track.safety_car.lap_time_s) if plan is None else plan.time_s
-    prob = LapProblem(track, grid, boxes, car=car)
+    prob = LapProblem(track, grid, boxes, car=car, like=like)
     value = [None] * (n + 1)
     value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
     for k in range(n - 1, -1, -1):
@@ -210,7 +235,10 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
             pad_value: float | None = np.inf) -> np.ndarray:
     """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
 
-    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT].
+    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT]. Each BE point's candidates are
+    :func:`_shift`'s two products and sum, then the lap cost, written into two buffers reused
+    across the BE points (the same operations on every value: the same numbers, bit for bit);
+    the T-shifted values are laid [TM, SOC, targets, T], so each BE point reads one block per TM.
     """
     d_soc, d_temp, t_lap = terms
     ns, nt = v_next.shape[1], v_next.shape[2]
@@ -221,11 +249,33 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
     vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
     by_tm = np.stack([_shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)  # [TM,tg,nS,nT]
-    by_tm = _pad_front(by_tm, pad_s, axis=2, value=pad_value)
+    by_tm = _pad_front(by_tm.transpose(0, 2, 1, 3), pad_s, axis=1, value=pad_value)
+    f_max = int(np.floor(pad_s + s.max() + SNAP))
+    by_tm = _pad_end(by_tm, f_max + ns + 1 - by_tm.shape[1], axis=1)  # _shift's clamp
     cost = weight * t_lap  # [BE, TM]
-    best = np.full(v_next.shape, np.inf)
+    cand = np.empty((by_tm.shape[0], ns) + by_tm.shape[2:])  # [TM, nS, tg, nT]
+    upper = np.empty_like(cand)
+    best_tm = np.empty(cand.shape[1:])
+    best = np.full(cand.shape[1:], np.inf)
     for b, sb in enumerate(s):
-        cand = _shift(by_tm, pad_s + sb, ns, axis=2)  # [TM, tg, nS, nT]
+        pos = pad_s + sb
+        f = int(np.floor(pos + SNAP))
+        w = pos - f
+        if abs(w) < SNAP:
+            np.copyto(cand, by_tm[:, f:f + ns])
+        else:
+            np.multiply(by_tm[:, f:f + ns], 1.0 - w, out=cand)
+            np.multiply(by_tm[:, f + 1:f + 1 + ns], w, out=upper)
+            cand += upper
         cand += cost[b][:, None, None, None]
-        np.minimum(best, cand.min(axis=0), out=best)
-    return best
+        np.minimum.reduce(cand, axis=0, out=best_tm)
+        np.minimum(best, best_tm, out=best)
+    return np.ascontiguousarray(best.transpose(1, 0, 2))
+
+
+def _pad_end(a: np.ndarray, pad: int, axis: int) -> np.ndarray:
+    """Append ``pad`` copies of the last cell along ``axis`` (as :func:`_shift` clamps)."""
+    if pad <= 0:
+        return a
+    last = np.take(a, [a.shape[axis] - 1], axis=axis)
+    return np.concatenate([a, np.repeat(last, pad, axis=axis)], axis=axis)
