@@ -241,17 +241,13 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
     the T-shifted values are laid [TM, SOC, targets, T], so each BE point reads one block per TM.
     """
     d_soc, d_temp, t_lap = terms
-    ns, nt = v_next.shape[1], v_next.shape[2]
+    ns = v_next.shape[1]
     # successor position on lap k+1's nodes: SOC index i + s(BE), T index j + r(TM)
     s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
     r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
     pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
-    vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
-    by_tm = np.stack([_shift(vp, pad_t + rm, nt, axis=2) for rm in r], axis=0)  # [TM,tg,nS,nT]
-    by_tm = _pad_front(by_tm.transpose(0, 2, 1, 3), pad_s, axis=1, value=pad_value)
-    f_max = int(np.floor(pad_s + s.max() + SNAP))
-    by_tm = _pad_end(by_tm, f_max + ns + 1 - by_tm.shape[1], axis=1)  # _shift's clamp
+    by_tm = _by_tm(v_next, r, pad_t, pad_s, int(np.floor(pad_s + s.max() + SNAP)), pad_value)
     cost = weight * t_lap  # [BE, TM]
     cand = np.empty((by_tm.shape[0], ns) + by_tm.shape[2:])  # [TM, nS, tg, nT]
     upper = np.empty_like(cand)
@@ -271,6 +267,36 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
         np.minimum.reduce(cand, axis=0, out=best_tm)
         np.minimum(best, best_tm, out=best)
     return np.ascontiguousarray(best.transpose(1, 0, 2))
+
+
+def _by_tm(v_next: np.ndarray, r: np.ndarray, pad_t: int, pad_s: int, f_max: int,
+           pad_value: float | None) -> np.ndarray:
+    """``_shift(v_next front-padded by pad_t, pad_t + r[m], nT, axis=2)`` for every TM point m
+    (the same products and sum, on T-major copies so that each reads whole blocks), laid [TM,
+    SOC, targets, T] with ``pad_s`` SOC cells in front (``pad_value``, None: the edge) and the
+    end cells :func:`_shift`'s clamp reads up to SOC position ``f_max + nS``."""
+    tg, ns, nt = v_next.shape
+    vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
+    f_all = np.floor(pad_t + r + SNAP).astype(np.int64)
+    vp = _pad_end(vp, int(f_all.max()) + nt + 1 - vp.shape[2], axis=2)
+    v_t = np.ascontiguousarray(vp.transpose(2, 0, 1))  # [T + pads, tg, nS]
+    end = max(f_max + 1 - pad_s, 0)
+    out = np.empty((len(r), pad_s + ns + end, tg, nt))
+    lo_part, hi_part = np.empty((nt, tg, ns)), np.empty((nt, tg, ns))
+    for m, rm in enumerate(r):
+        pos = pad_t + rm
+        f = int(np.floor(pos + SNAP))
+        w = pos - f
+        if abs(w) < SNAP:
+            np.copyto(lo_part, v_t[f:f + nt])
+        else:
+            np.multiply(v_t[f:f + nt], 1.0 - w, out=lo_part)
+            np.multiply(v_t[f + 1:f + 1 + nt], w, out=hi_part)
+            lo_part += hi_part
+        out[m, pad_s:pad_s + ns] = lo_part.transpose(2, 1, 0)
+    out[:, :pad_s] = out[:, pad_s:pad_s + 1] if pad_value is None else pad_value
+    out[:, pad_s + ns:] = out[:, pad_s + ns - 1:pad_s + ns]
+    return out
 
 
 def _pad_end(a: np.ndarray, pad: int, axis: int) -> np.ndarray:
