@@ -232,3 +232,29 @@ def test_window_sc_laps_is_the_quantile_of_every_path():
         for q in (0.5, 0.9, 0.99):
             want = int(np.searchsorted(cdf, q - 1e-12))
             assert window_sc_laps(start_p, dur_p, q)[n] == want, (n, q, dist)
+
+
+def test_an_sc_period_costs_the_energy_filter_nothing_it_had_learnt():
+    """Under the paper's rules an SC lap draws the rules' deduction plus its driving energy x
+    (1 + m): the filter predicts it instead of re-anchoring on the readings after it (which
+    threw away what the laps before the SC had taught it)."""
+    n = 64
+    car = C.draw(C.load_profile("exact", ["energy_bias=0.02", "soc_sensor_sigma=0.002"]),
+                 range(n), TRACK.laps, 3)
+    s = make_strategy("baseline", TRACK)
+    assert s.neutral_energy_known and not make_strategy(
+        "baseline", TRACK, regulations=preset("s6")).neutral_energy_known
+    simulate(TRACK, _batch([Scenario(26.0, ((4, 5),))] * n), s, car=car)
+    err_pct = 100 * np.abs(s.learnt_history()[11] - 0.02)
+    # the noisy SOC sensor's floor; re-anchoring after the SC laps gave 1.28 % here
+    assert np.median(err_pct) < 0.9
+
+
+def test_a_car_needing_less_than_the_model_still_pays_the_rules_sc_deduction():
+    """The model view scales energy by 1 / (1 + m), so on a car needing 2.5 % less it prices an
+    SC lap's deduction 2.5 % low; the learner holds that back for the SC laps to come (this
+    race ran flat, SOC -0.002, when it did not)."""
+    car = C.draw(C.load_profile("exact", ["energy_bias=-0.025"]), range(1), TRACK.laps, 0)
+    s = make_strategy("sdp", TRACK)
+    log = simulate(TRACK, _batch([Scenario(26.0, ((21, 6), (32, 4)))]), s, car=car)
+    assert log.feasible[0], log.reasons[0]

@@ -8,8 +8,10 @@ strategist the state *in the model's units*, less a margin:
   bias m (the car draws (1 + m) x the model's energy) and the SOC sensor's bias c [kWh]; the
   reading is ``battery_kwh * (1 - SOC_reported) = E + c + noise``, the grid is E = 0. A lap of
   model energy u (a_SOC x BE) moves E by u (1 + m) with a spread u sigma_e; a neutralised lap
-  (whose energy the rules set, a restart deduction included) by its model energy with a wide
-  spread, so the filter re-anchors on the readings after it;
+  under the paper's rules by the rules' deduction plus its driving energy x (1 + m), so an SC
+  costs the filter nothing it had learnt; under other rules (whose price of a neutralised lap,
+  a restart deduction included, is not the model's) by its model energy with a wide spread,
+  so the filter re-anchors on the readings after it;
 * heat: the same filter over (T, h, d): temperature, heating bias (eq. 2's rise x (1 + h)) and
   the temperature sensor's bias;
 * margin (a chance constraint): with z the one-sided normal quantile of ``finish_risk``, the
@@ -18,8 +20,9 @@ strategist the state *in the model's units*, less a margin:
   go); likewise the heat margin;
 * safety-car reserve (``sc_reserve_quantile``, :mod:`.sc_reserve`): the extra energy of the SC
   laps the rest of the race holds at that quantile is held back too, so that an SC the
-  strategist cannot foresee can still be paid for; the margin and the reserve never take
-  more than keeps the model's race finishable;
+  strategist cannot foresee can still be paid for; on a car that needs less than the model
+  the rules' deduction the model view under-prices is held back too; the margin and the
+  reserve never take more than keeps the model's race finishable;
 * the inner strategist sees SOC' = (E_batt - E - margin_E) / ((1 + m) E_batt) and
   T' = T_max - (T_max - T - margin_T) / (1 + h): spending all of SOC' in the model spends the
   real energy less the margin.
@@ -61,9 +64,11 @@ class CarPrior:
     bias_drift_sd: float = 0.0  # per lap random walk of the biases (0: constant per race)
     #: laps of the bias's uncertainty the margin covers: a bias error is corrected lap by lap
     #: as it is learnt, except on the last laps (energy: BE can drop to BE_min on any lap;
-    #: heat: TM can take off at most 1 - 0.95^3 = 14 % of a lap's heating, so more laps)
+    #: heat: TM can take off at most 1 - 0.95^3 = 14 % of a lap's heating, so more laps; 10
+    #: left 6 of the 9,684 finishable `typical` races of seed 1 over T_max by 0.01-0.34 C
+    #: under the SDP, 14 leaves 1)
     adapt_laps_energy: int = 3
-    adapt_laps_heat: int = 10
+    adapt_laps_heat: int = 14
 
 
 class _Filter:
@@ -89,8 +94,9 @@ class _Filter:
         self.r = noise_sd ** 2
 
     def predict(self, u, coupled, spread_sd, drift_sd=0.0):
-        """level += u (1 + bias) where ``coupled`` (else += u), spread ``spread_sd``."""
-        g = np.where(coupled, u, 0.0)
+        """level += u + coupled x bias, spread ``spread_sd``: ``coupled`` is the part of ``u``
+        that the bias scales (all of a racing lap, the driving part of a neutralised one)."""
+        g = np.asarray(coupled, dtype=float)
         f = np.zeros_like(self.p)
         f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
         f[:, 0, 1] = g
@@ -138,13 +144,17 @@ class CarLearner(Strategist):
     """Wraps ``inner``: learns the car from the reports and plans it with a margin."""
 
     def __init__(self, inner, finish_risk: float = 1e-3, prior: CarPrior | None = None,
-                 sc_reserve_quantile: float = 0.0, spend_at_flag: bool = True):
+                 sc_reserve_quantile: float = 0.0, spend_at_flag: bool = True,
+                 neutral_energy_known: bool = False):
         if not 0.0 < finish_risk < 0.5:
             raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
         self.inner, self.finish_risk = inner, float(finish_risk)
         self.sc_reserve_quantile = max(float(sc_reserve_quantile), 0.0)
         self._sc_table: tuple | None = None  # (track name, laps, [N + 1] kWh)
         self.spend_at_flag = bool(spend_at_flag)  # only where the race distance is fixed
+        #: a neutralised lap draws the rules' deduction + its driving energy x the car's bias
+        #: (the paper's rules); else the rules' price is not the model's
+        self.neutral_energy_known = bool(neutral_energy_known)
         self.prior = prior or CarPrior()
         self.z = NormalDist().inv_cdf(1.0 - self.finish_risk)
         self.name = getattr(inner, "name", type(inner).__name__)
@@ -183,14 +193,21 @@ class CarLearner(Strategist):
         attack_on = st.am_last == 2
         a_soc = np.where(attack_on, am.soc_mult, 1.0)
         a_t = np.where(attack_on, am.temp_mult, 1.0)
-        u_e = np.where(sc, track.safety_car.energy_kwh_per_lap, a_soc * be)
-        self._e.predict(u_e, ~sc, np.where(sc, pr.neutral_energy_sd_kwh, u_e * pr.energy_lap_sd),
-                        pr.bias_drift_sd)
+        scm = track.safety_car
+        u_e = np.where(sc, scm.energy_kwh_per_lap, a_soc * be)
+        if self.neutral_energy_known:  # the rules' deduction exactly, the driving part the car's
+            drive = scm.drive_energy_kwh_per_lap
+            g_e = np.where(sc, drive, u_e)
+            sd_e = np.where(sc, drive, u_e) * pr.energy_lap_sd
+        else:  # the rules price a neutralised lap their own way: re-anchor on the readings
+            g_e = np.where(sc, 0.0, u_e)
+            sd_e = np.where(sc, pr.neutral_energy_sd_kwh, u_e * pr.energy_lap_sd)
+        self._e.predict(u_e, g_e, sd_e, pr.bias_drift_sd)
         self._e.update(kwh * (1.0 - st.soc))
         u_t = np.where(sc, -track.safety_car.cooling_c_per_lap,
                        a_t * track.temp_rise_c_per_lap * track.thermal_base ** tm)
-        self._t.predict(u_t, ~sc, np.where(sc, pr.neutral_heat_sd_c, u_t * pr.heat_lap_sd),
-                        pr.bias_drift_sd)
+        self._t.predict(u_t, np.where(sc, 0.0, u_t),
+                        np.where(sc, pr.neutral_heat_sd_c, u_t * pr.heat_lap_sd), pr.bias_drift_sd)
         self._t.update(st.battery_temp_c)
 
     # -- deciding ---------------------------------------------------------------------------
@@ -209,7 +226,8 @@ class CarLearner(Strategist):
         a_e = np.minimum(laps_to_go, pr.adapt_laps_energy)
         e_margin = self.z * self._e.spread_to_go(a_e * lap_kwh,
                                                  a_e * (lap_kwh * pr.energy_lap_sd) ** 2)
-        sc_kwh = self._sc_reserve(track, laps_to_go - 1.0)
+        sc_now = np.broadcast_to(np.asarray(obs.sc_now, dtype=bool), m.shape)
+        sc_kwh = self._sc_reserve(track, laps_to_go - 1.0, sc_now, m)
         # never more than keeps the model's race finishable (else no plan exists at all); the
         # car's margin first, then the SC reserve
         e_room = np.maximum(left_kwh - (1.0 + m) * track.be_lap_min_kwh * laps_to_go, 0.0)
@@ -267,17 +285,35 @@ class CarLearner(Strategist):
         floor = (left_kwh - laps_after * am.soc_mult * track.be_lap_max_kwh) / a_now
         return np.maximum(be, np.minimum(floor, track.be_lap_max_kwh))
 
-    def _sc_reserve(self, track: Track, laps_after) -> np.ndarray:
-        """The SC reserve [kWh] with ``laps_after`` laps after this one (:mod:`.sc_reserve`)."""
-        if self.sc_reserve_quantile <= 0.0:
-            return np.zeros(np.shape(laps_after))
+    def _sc_tables(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+        """(reserve [kWh], SC laps at :data:`NEUTRAL_BIAS_QUANTILE`) by laps after this one."""
         key = (track.name, track.laps)
         if self._sc_table is None or self._sc_table[:2] != key:
-            from fe_strategy_ros.strategies.sc_reserve import reserve_kwh_table
+            from fe_strategy_ros.strategies.sc_reserve import reserve_kwh_table, reserve_laps_table
 
-            self._sc_table = (*key, reserve_kwh_table(track, self.sc_reserve_quantile))
-        table = self._sc_table[2]
-        return table[np.clip(np.asarray(laps_after), 0, len(table) - 1).astype(np.int64)]
+            self._sc_table = (*key, reserve_kwh_table(track, self.sc_reserve_quantile),
+                              reserve_laps_table(track, NEUTRAL_BIAS_QUANTILE))
+        return self._sc_table[2], self._sc_table[3]
+
+    def _sc_reserve(self, track: Track, laps_after, sc_now, m) -> np.ndarray:
+        """The energy held back for SCs to come with ``laps_after`` laps after this one [kWh]:
+        the SC reserve (:mod:`.sc_reserve`, ``sc_reserve_quantile``), plus, on a car that needs
+        less than the model (m < 0), what the model view under-prices the rules' deduction by:
+        the inner strategist prices an SC lap at (1 + m) x its model energy, but the deduction
+        is not scaled (-m x the deduction per SC lap, over this lap if neutralised and the SC
+        laps to come at :data:`NEUTRAL_BIAS_QUANTILE`)."""
+        out = np.zeros(np.shape(laps_after))
+        if self.sc_reserve_quantile <= 0.0 and not self.neutral_energy_known:
+            return out
+        kwh_table, laps_table = self._sc_tables(track)
+        i = np.clip(np.asarray(laps_after), 0, len(kwh_table) - 1).astype(np.int64)
+        if self.sc_reserve_quantile > 0.0:
+            out = out + kwh_table[i]
+        if self.neutral_energy_known:
+            scm = track.safety_car
+            deduction = scm.energy_kwh_per_lap - scm.drive_energy_kwh_per_lap
+            out = out + np.maximum(-m, 0.0) * deduction * (laps_table[i] + np.asarray(sc_now))
+        return out
 
     def learnt_history(self) -> list:
         return self.bias_history
@@ -320,6 +356,10 @@ class CarLearner(Strategist):
                     out["note"], strict=True)]
         return out
 
+
+#: the quantile of the SC laps to come over which a car that needs less than the model keeps the
+#: deduction its model view under-prices (:meth:`CarLearner._sc_reserve`)
+NEUTRAL_BIAS_QUANTILE = 0.999
 
 #: the car differs from the model when a bias is past this and past 2 standard deviations
 WARN_ENERGY_BIAS = 0.015

@@ -72,17 +72,19 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
     if car["sc_reserve_quantile"] is None:  # the strategist's own, under the paper's SC rule
         car["sc_reserve_quantile"] = b.sc_reserve_quantile if regs.is_paper else 0.0
     return with_car_learning(_build(b, track, regs, own), **car,
-                             fixed_distance=regs.length.fixed)
+                             fixed_distance=regs.length.fixed, paper_rules=regs.is_paper)
 
 
 def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-3,
                       energy_bias_prior: float = 0.0, heat_bias_prior: float = 0.0,
-                      sc_reserve_quantile: float = 0.0, fixed_distance: bool = True):
+                      sc_reserve_quantile: float = 0.0, fixed_distance: bool = True,
+                      paper_rules: bool = False):
     """``strategy`` as it copes with a real car and a safety car it cannot foresee: learning
     the car, with a margin and the SC energy of ``sc_reserve_quantile`` held back (the
     default), or trusting the model (``learn_car=False``, no reserve either); the priors:
     what the team already knows; ``fixed_distance``: the race's laps are known, so energy the
-    flag would waste is spent (:class:`~.car_learner.CarLearner`)."""
+    flag would waste is spent; ``paper_rules``: a neutralised lap's energy is the paper's rule
+    (:class:`~.car_learner.CarLearner`)."""
     if not learn_car:
         return strategy
     from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior
@@ -90,7 +92,7 @@ def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-
     return CarLearner(strategy, finish_risk, CarPrior(energy_bias_mean=energy_bias_prior,
                                                       heat_bias_mean=heat_bias_prior),
                       sc_reserve_quantile=sc_reserve_quantile,
-                      spend_at_flag=fixed_distance)
+                      spend_at_flag=fixed_distance, neutral_energy_known=paper_rules)
 
 
 def _build(b, track: Track, regs: Regulations, options: dict[str, Any]):

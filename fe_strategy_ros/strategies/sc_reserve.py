@@ -40,12 +40,17 @@ def window_sc_laps(start_p: np.ndarray, duration_p: np.ndarray, quantile: float)
     return out
 
 
-def reserve_kwh_table(track: Track, quantile: float) -> np.ndarray:
-    """``[N + 1]``: the reserve to keep with n laps after this one (n = 0..N) [kWh]."""
+def reserve_laps_table(track: Track, quantile: float) -> np.ndarray:
+    """``[N + 1]``: the SC laps to be able to pay for with n laps after this one (n = 0..N)."""
     from fe_strategy_ros.strategies.dp_policy import sdp_hazard
 
     if quantile <= 0.0:
-        return np.zeros(track.laps + 1)
+        return np.zeros(track.laps + 1, dtype=np.int64)
     hazard = sdp_hazard(track)
-    laps = window_sc_laps(np.asarray(hazard.start_p), np.asarray(hazard.duration_p), quantile)
+    return window_sc_laps(np.asarray(hazard.start_p), np.asarray(hazard.duration_p), quantile)
+
+
+def reserve_kwh_table(track: Track, quantile: float) -> np.ndarray:
+    """``[N + 1]``: the reserve to keep with n laps after this one (n = 0..N) [kWh]."""
+    laps = reserve_laps_table(track, quantile)
     return sc_reserve_kwh(track, laps, float(track.laps))  # every one of those laps
