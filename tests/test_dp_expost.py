@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 
 from fe_strategy_ros.core import car as car_model
-from fe_strategy_ros.core.race import simulate
+from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.solvers.dp import solve, solver
 from fe_strategy_ros.solvers.dp.batch import solve_many
 from fe_strategy_ros.solvers.dp.expost import (
-    bound_one,
     expost_bound,
     expost_task,
     plan_tasks,
@@ -201,20 +200,56 @@ def test_the_recursion_step_equals_its_loop_form_bit_for_bit(track, pad):
 
 
 def test_the_batched_bound_equals_one_plain_dp_per_race(track, monkeypatch):
-    """A task's races (shared car-free work, one re-simulation for all) against each race
-    alone on the loop-form recursion: the same race time, value, laps and feasibility, bit for
-    bit, on disturbed cars (race 28 of seed 1 is unfinishable by temperature)."""
+    """A task's races (shared car-free work, forward passes in groups, one re-simulation for
+    all) against each race alone as first computed (the loop-form recursion, its own
+    forward_batch and simulation): the same controls, race time, value, laps and feasibility,
+    bit for bit, on disturbed cars (race 28 of seed 1 is unfinishable by temperature)."""
+    from fe_strategy_ros.solvers.dp import expost
+    from fe_strategy_ros.solvers.dp.batch import forward_batch
+    from fe_strategy_ros.solvers.dp.forward_many import (
+        forward_races,
+        lap_arrays,
+        successor_values_many,
+    )
+    from fe_strategy_ros.solvers.dp.lookahead import successor_values
     from fe_strategy_ros.studies.montecarlo import draw_cars
     from fe_strategy_ros.studies.robustness import scenarios
 
-    ids = [0, 5, 28, 6]
+    ids = [0, 5, 28, 6, 9]
     scen = [scenarios(track, 29, 1)[i] for i in ids]
     car = draw_cars(car_model.load_profile("typical"), ids, track, 1)
+    monkeypatch.setattr(expost, "FORWARD_GROUP", 3)  # a group of 3, then one of 2
     fast = expost_bound(track, scen, car)
+    assert fast["why"].tolist() == ["", "", "temperature", "", ""]
     monkeypatch.setattr(solver, "_q_mode", q_mode_loop)
-    plain = [bound_one(track, s, car.take([i])) for i, s in enumerate(scen)]
-    for key in ("feasible", "race_time_s", "value_s", "laps_run", "why"):
-        assert fast[key].tolist() == [p[key] for p in plain] or (
-            key == "race_time_s" and np.array_equal(fast[key], [p[key] for p in plain],
-                                                    equal_nan=True)), key
-    assert fast["why"].tolist() == ["", "", "temperature", ""]
+    tr = race_time_track(track)
+    tables = [solver.backward(tr, s, solver.DPGrid.parse("paper"), car=car.take([i]))
+              for i, s in enumerate(scen)]
+    v0 = [float(t.lookup(0, 0, 1.0, s.t0_c)) for t, s in zip(tables, scen, strict=True)]
+    assert fast["value_s"].tolist() == v0 and not np.isfinite(v0[2])  # race 28: no plan
+    run = [0, 1, 3, 4]
+    # the stacked lookup: each race's own V_{k+1}, boxes and spacings, to the last bit
+    rng = np.random.default_rng(2)
+    d_next = np.array([0, 3, 1, 4])
+    for k in (3, 20):
+        bx = [tables[i].boxes for i in run]  # states across (and a little past) each box
+        soc1 = np.array([b.soc_lo[k + 1] + b.h_soc * rng.uniform(-0.5, b.n_soc - 0.5, 6)
+                         for b in bx])
+        t1 = np.array([b.temp_top[k + 1] - b.h_temp * rng.uniform(-0.5, b.n_temp - 0.5, 5)
+                       for b in bx])
+        lap = lap_arrays([tables[i] for i in run], k)
+        got = successor_values_many(lap, np.arange(4), d_next, soc1, t1)
+        want = np.concatenate([successor_values(tables[i], k, d_next[j:j + 1], soc1[j:j + 1],
+                                                t1[j:j + 1]) for j, i in enumerate(run)])
+        assert np.isfinite(want).any() and np.array_equal(got, want)
+    plain = [forward_batch(tables[i], np.array([scen[i].t0_c]), 4) for i in run]
+    together = forward_races([tables[i] for i in run], car.take(run), 4)
+    for j in range(3):
+        assert np.array_equal(together[j], np.concatenate([p[j] for p in plain]))
+    log = [simulate(tr, ScenarioBatch.from_scenarios([scen[i]], tr.laps),
+                    OpenLoopStrategy(*p), car=car.take([i]))
+           for i, p in zip(run, plain, strict=True)]
+    assert fast["feasible"][run].tolist() == [bool(g.feasible[0]) for g in log] == [True] * 4
+    assert fast["laps_run"].tolist() == [35, 35, 0, 35, 35]
+    assert [int(g.laps_run[0]) for g in log] == [track.laps] * 4
+    assert fast["race_time_s"][run].tolist() == [g.race_time_s[0] for g in log]

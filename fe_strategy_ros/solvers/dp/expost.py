@@ -4,9 +4,10 @@ It knows every race's SC laps, the car's biases and every lap's disturbance
 (:class:`~fe_strategy_ros.core.car.CarRealisation`), and minimises the race time itself
 (mu_SC = 1, as the Monte Carlo references do). No strategist, which learns the car only from
 what it reports, can beat it on that race; a race is *finishable* when this DP finishes it. One
-backward pass per race (each race has its own car, so nothing is shared across races), then the
-Monte Carlo references' fast forward pass and the re-simulation, on the same car (the exact car
-gives :func:`.batch.solve_many`'s numbers). Where no control sequence finishes, the
+backward pass per race (each race has its own car: only the car-free work is shared), then the
+Monte Carlo references' fast forward pass (several races stepped together,
+:mod:`.forward_many`) and the re-simulation, on the same car (the exact car gives
+:func:`.batch.solve_many`'s numbers). Where no control sequence finishes, the
 reason is classed: ``energy`` (the car's least energy over the race exceeds the battery),
 ``temperature`` (its least heating from T0 ends above T_max), both, or ``grid`` (neither alone,
 but no sequence on this grid).
@@ -28,13 +29,16 @@ from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.regulations import Regulations
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp.batch import forward_batch
+from fe_strategy_ros.solvers.dp.forward_many import forward_races
 from fe_strategy_ros.solvers.dp.grid import DPGrid, state_boxes
 from fe_strategy_ros.solvers.dp.regulated import solve_regulated
 from fe_strategy_ros.solvers.dp.solver import LapProblem, backward
 
-#: races per task sent to a worker (a bound is about 0.3 s on the paper grid)
+#: races per task sent to a worker (a bound is about 0.15 s on the paper grid)
 RACES_PER_TASK = 8
+#: races whose forward passes run together (their value tables are kept until then: ~3 MB
+#: each on the paper grid)
+FORWARD_GROUP = 8
 #: classes of an unfinishable race (``why``); "" = finishable
 WHY = ("", "energy", "temperature", "energy+temperature", "grid")
 
@@ -66,23 +70,26 @@ def bound_races(track: Track, scenarios: list[Scenario], car: CarRealisation,
                 regulations: Regulations | None = None, grid: str | DPGrid = "paper",
                 refine: int = 4) -> list[dict]:
     """:func:`bound_one` of every race (``car``: one row per scenario), with the same numbers:
-    the car-free work of the DP is done once, and the races under the paper's rules are
-    re-simulated in one batch (the plant is per race: batching changes no number)."""
+    the car-free work of the DP is done once, the forward passes of up to
+    :data:`FORWARD_GROUP` races run together (:func:`.forward_many.forward_races`) and the
+    races under the paper's rules are re-simulated in one batch (the plant is per race)."""
     regs = regulations or track.regulations
     track = race_time_track(track).with_changes(regulations=regs)
     grid = DPGrid.parse(grid)
     rows: list[dict] = [{} for _ in scenarios]
-    replay, like = [], None  # paper races awaiting the re-simulation; the shared LapProblem
+    pending: list[tuple] = []  # (race, tables) awaiting their forward pass
+    replay: list[tuple] = []  # (race, controls) awaiting the re-simulation
+    like = None  # the LapProblem whose car-free work every race reuses
     for i, scenario in enumerate(scenarios):
         t_start = time.perf_counter()
         if regs.is_paper and not scenario.fcy_periods:
             if like is None:
                 like = LapProblem(track, grid, state_boxes(track, scenario, grid))
-            plan = _paper_plan(track, scenario, car.take([i]), grid, refine, like)
-            feasible, value_s, energy, temperature, controls = plan
-            if controls is not None:
-                replay.append((i, controls))
+            feasible, value_s, energy, temperature, tables = _paper_backward(
+                track, scenario, car.take([i]), grid, like)
             rows[i] = _row(feasible, np.nan, value_s, 0, energy, temperature)
+            if tables is not None:
+                pending.append((i, tables))
         else:
             res = solve_regulated(track, scenario, regs, grid, refine, car=car.take([i]))
             energy, temperature = _reason_class(res.reason)
@@ -91,25 +98,45 @@ def bound_races(track: Track, scenarios: list[Scenario], car: CarRealisation,
             laps = int(res.log.laps_run[0]) if res.log is not None else 0
             rows[i] = _row(res.feasible, res.race_time_s, res.value_s, laps, energy, temperature)
         rows[i]["solve_time_s"] = time.perf_counter() - t_start
+        if pending and (len(pending) >= FORWARD_GROUP or i == len(scenarios) - 1):
+            replay += _forward(pending, car, refine, rows)
+            pending = []
     if replay:
-        t_start = time.perf_counter()
-        idx = [i for i, _ in replay]
-        be, tm, am = (np.concatenate([c[j] for _, c in replay]) for j in range(3))
-        log = simulate(track, ScenarioBatch.from_scenarios([scenarios[i] for i in idx],
-                                                           track.laps),
-                       OpenLoopStrategy(be, tm, am, name="expost"), car=car.take(idx))
-        share_s = (time.perf_counter() - t_start) / len(idx)
-        for j, i in enumerate(idx):
-            energy, temperature = rows[i]["_energy"], rows[i]["_temperature"]
-            if not log.feasible[j]:  # the plant's own end-of-race check
-                energy, temperature = _reason_class(log.reasons[j])
-            solve_s = rows[i]["solve_time_s"] + share_s
-            rows[i] = _row(log.feasible[j], log.race_time_s[j], rows[i]["value_s"],
-                           int(log.laps_run[j]), energy, temperature)
-            rows[i]["solve_time_s"] = solve_s
+        _replay(track, scenarios, car, replay, rows)
     for r in rows:
         r.pop("_energy"), r.pop("_temperature")
     return rows
+
+
+def _forward(pending: list[tuple], car: CarRealisation, refine: int, rows: list[dict]):
+    """The forward passes of ``pending`` races together: ``[(race, (BE, TM, AM))]``."""
+    t_start = time.perf_counter()
+    idx = [i for i, _ in pending]
+    be, tm, am = forward_races([t for _, t in pending], car.take(idx), refine)
+    share_s = (time.perf_counter() - t_start) / len(idx)
+    for i in idx:
+        rows[i]["solve_time_s"] += share_s
+    return [(i, (be[j:j + 1], tm[j:j + 1], am[j:j + 1])) for j, i in enumerate(idx)]
+
+
+def _replay(track: Track, scenarios, car: CarRealisation, replay: list[tuple],
+            rows: list[dict]) -> None:
+    """Re-simulate the planned races in one batch on their cars; fill their rows."""
+    t_start = time.perf_counter()
+    idx = [i for i, _ in replay]
+    be, tm, am = (np.concatenate([c[j] for _, c in replay]) for j in range(3))
+    log = simulate(track, ScenarioBatch.from_scenarios([scenarios[i] for i in idx],
+                                                       track.laps),
+                   OpenLoopStrategy(be, tm, am, name="expost"), car=car.take(idx))
+    share_s = (time.perf_counter() - t_start) / len(idx)
+    for j, i in enumerate(idx):
+        energy, temperature = rows[i]["_energy"], rows[i]["_temperature"]
+        if not log.feasible[j]:  # the plant's own end-of-race check
+            energy, temperature = _reason_class(log.reasons[j])
+        solve_s = rows[i]["solve_time_s"] + share_s
+        rows[i] = _row(log.feasible[j], log.race_time_s[j], rows[i]["value_s"],
+                       int(log.laps_run[j]), energy, temperature)
+        rows[i]["solve_time_s"] = solve_s
 
 
 def _row(feasible, race_time_s, value_s, laps: int, energy: bool, temperature: bool) -> dict:
@@ -120,11 +147,12 @@ def _row(feasible, race_time_s, value_s, laps: int, energy: bool, temperature: b
             "_energy": energy, "_temperature": temperature}
 
 
-def _paper_plan(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid,
-                refine: int, like: LapProblem):
-    """The paper's rules: backward pass on the car and the fast forward pass (the Monte Carlo
-    references' :func:`.batch.forward_batch`): ``(feasible, V_0, energy, temperature,
-    controls)``, the controls (None where V_0 is infinite) to re-simulate on the car."""
+def _paper_backward(track: Track, scenario: Scenario, car: CarRealisation, grid: DPGrid,
+                    like: LapProblem):
+    """The paper's rules: the backward pass on the car, ``(feasible, V_0, energy,
+    temperature, tables)``; the tables (None where V_0 is infinite) go on to the forward pass
+    of the Monte Carlo references (:func:`.batch.forward_batch`, here for many races at once)
+    and the re-simulation on the car."""
     tables = backward(track, scenario, grid, car=car, like=like)
     b = tables.boxes
     energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
@@ -132,8 +160,7 @@ def _paper_plan(track: Track, scenario: Scenario, car: CarRealisation, grid: DPG
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
         return False, v0, energy, temperature, None
-    return True, v0, energy, temperature, forward_batch(tables, np.array([scenario.t0_c]),
-                                                         refine)
+    return True, v0, energy, temperature, tables
 
 
 def expost_task(args: tuple) -> dict:
