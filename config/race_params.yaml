@@ -1,7 +1,7 @@
 # Parameters of the race graph, one file for all nodes (--ros-args --params-file).
 # Keys `/**/<node>` bind the node under any namespace (`-r __ns:=/car23` works).
-# `fe-strategy race` merges its CLI flags and the strategist's tables file
-# (config/aecms_marrakesh.yaml) into a copy keyed by each node's full name.
+# `fe-strategy race` merges its CLI flags and the strategist's tables file (A-ECMS:
+# config/aecms_marrakesh.yaml) into a copy keyed by each node's full name.
 # This file is the one home of the defaults it lists: the nodes declare them from here, the
 # launcher and `--help` read them. Not here: track_file (default core.resources.DEFAULT_TRACK,
 # marrakesh; a name in config/tracks/ or a path) and the strategists' options (their defaults

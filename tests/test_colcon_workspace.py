@@ -96,8 +96,8 @@ def test_race_runs_from_install_alone(workspace, tmp_path):
     env = _env()
     env["ROS_DOMAIN_ID"] = str(fresh_domain_id())
     script = (f"source {install}/setup.bash && python probe.py && "
-              f"{lib}/fe-strategy race --t0 28 --sc 12:2 --record bags/race --json race.json "
-              f"--logs logs --quiet")
+              f"{lib}/fe-strategy race --strategist aecms --t0 28 --sc 12:2 --record bags/race "
+              f"--json race.json --logs logs --quiet")
     proc = _run(["bash", "-c", script], elsewhere, env)
     probe = json.loads(proc.stdout.splitlines()[0])
     for key in ("code", "msgs", "config") if BUILD_ALL else ("code", "config"):

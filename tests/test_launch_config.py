@@ -7,7 +7,13 @@ import yaml
 
 from fe_strategy_ros.cli.race import parse_car
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.nodes.launch_config import CarConfig, RaceConfig, params_document, validate
+from fe_strategy_ros.nodes.launch_config import (
+    DEFAULT_STRATEGIST,
+    CarConfig,
+    RaceConfig,
+    params_document,
+    validate,
+)
 from fe_strategy_ros.nodes.launcher import _NoAliases
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 
@@ -51,9 +57,10 @@ def test_unwritable_outputs_are_refused(tmp_path):
 
 
 def test_params_document_keys_every_node_by_its_full_name_without_yaml_aliases(tmp_path):
-    cfg = RaceConfig(cars=[CarConfig(name="car23", t0_c=26.0, sc_periods=[(15, 3)]),
-                           CarConfig(name="car24")], record=tmp_path / "r.mcap",
-                     race_id="abc123")
+    cfg = RaceConfig(cars=[CarConfig(name="car23", strategist="aecms", t0_c=26.0,
+                                     sc_periods=[(15, 3)]),
+                           CarConfig(name="car24", strategist="aecms")],
+                     record=tmp_path / "r.mcap", race_id="abc123")
     _track, track_file, plans = validate(cfg)
     results = {p.car.name: tmp_path / f"{p.car.name}.json" for p in plans}
     doc = params_document(cfg, plans, track_file, tmp_path / "tmp.mcap", results)
@@ -91,6 +98,31 @@ def test_a_teams_real_cars_go_to_the_recorder_per_namespace(tmp_path):
         "car23/car_profile": "typical", "car23/car_seed": "11"}
     with pytest.raises(ConfigError, match="car_profiles"):
         team_cars(["car23", "car24"], ["typical"], [11])
+
+
+def test_the_default_strategist_is_the_sdp_and_aecms_only_when_named(tmp_path):
+    """``race`` and the launcher without a strategist run the SDP in its DP node (one car, a
+    team, ``--car name=...``); A-ECMS, with the shipped tables as parameters, when named."""
+    from fe_strategy_ros.cli.main import build_parser
+    from fe_strategy_ros.cli.race import config_from_args
+
+    assert DEFAULT_STRATEGIST == "sdp"
+    assert RaceConfig().strategist == CarConfig().strategist == DEFAULT_STRATEGIST
+
+    def plans(*argv):
+        args = build_parser().parse_args(["race", *argv, "--record", str(tmp_path / "r.mcap")])
+        return {p.car.name: (p.strategist_node[0], p.strategist_params.get("strategy"))
+                for p in validate(config_from_args(args))[2]}
+
+    sdp = ("dp_policy_strategist", "sdp")
+    assert build_parser().parse_args(["race"]).strategist == "sdp"
+    assert plans() == {"": sdp} and plans("--cars", "2") == {"car1": sdp, "car2": sdp}
+    team = plans("--car", "name=car23", "--car", "name=car24,strategist=aecms")
+    assert team == {"car23": sdp, "car24": ("aecms_strategist", None)}
+    aecms = validate(RaceConfig(strategist="aecms", record=tmp_path / "r.mcap"))[2][0]
+    assert len(aecms.strategist_params["s_soc"]) == 125  # the shipped tables
+    assert "s_soc" not in validate(RaceConfig(record=tmp_path / "r.mcap"))[2][0].strategist_params
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_root_namespace_rules():

@@ -116,8 +116,9 @@ def test_launcher_fails_fast_naming_the_bad_strategist_field(tmp_path):
     aecms_params_file(bad)
     bad.write_text(bad.read_text().replace("lap_breakpoints: [", "lap_breakpoints: [99.0, "))
     proc = subprocess.run(
-        [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", "--params", str(bad), "--record",
-         str(tmp_path / "r.mcap"), "--json", str(tmp_path / "r.json"), "--quiet"],
+        [sys.executable, "-m", "fe_strategy_ros.cli.main", "race", "--strategist", "aecms",
+         "--params", str(bad), "--record", str(tmp_path / "r.mcap"), "--json",
+         str(tmp_path / "r.json"), "--quiet"],
         env=ros_env(fresh_domain_id()), capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
     assert "aecms_strategist" in proc.stderr and "lap_breakpoints" in proc.stderr, proc.stderr

@@ -110,9 +110,9 @@ def test_failed_run_never_reports_or_overwrites_the_previous_race(tmp_path):
     before = (rec.read_bytes(), js.read_bytes())
     old_time = f"{json.loads(js.read_text())['race_time_s']:.2f}"
 
-    timeout = subprocess.run(race_cmd("--t0", "30", "--timeout", "0.3", "--record", str(rec),
-                                      "--json", str(js)), capture_output=True, text=True,
-                             timeout=60)
+    timeout = subprocess.run(race_cmd("--t0", "30", "--timeout", "0.3", "--strategist", "aecms",
+                                      "--record", str(rec), "--json", str(js)),
+                             capture_output=True, text=True, timeout=60)
     assert timeout.returncode == 1
     assert old_time not in timeout.stdout + timeout.stderr
     assert "did not finish" in timeout.stderr and "Traceback" not in timeout.stderr

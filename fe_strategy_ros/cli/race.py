@@ -1,8 +1,9 @@
 """``fe-strategy race`` (and ``fe-race``): a race through the ROS 2 graph, one or more cars.
 
-Defaults: Marrakesh, T0 = 30 C, no safety car, the A-ECMS strategist with the shipped tables
-(config/aecms_marrakesh.yaml), lockstep pacing, recording to out/race.mcap, JSON to
-out/race.json. This is what ``bash tools/dev.sh race`` runs.
+Defaults: Marrakesh, T0 = 30 C, no safety car, the SDP strategist (``DEFAULT_STRATEGIST``; its
+tables solved when its node starts), lockstep pacing, recording to out/race.mcap, JSON to
+out/race.json. This is what ``bash tools/dev.sh race`` runs. ``--strategist aecms`` runs the
+A-ECMS node with the shipped tables as ROS parameters (config/aecms_marrakesh.yaml).
 
 A team: ``--cars 2`` (cars ``car1``, ``car2`` with the common options) or one ``--car`` per
 car, e.g. ``--car name=car23,strategist=sdp,t0=26,sc=15:3 --car name=car24,t0=30``; each car
@@ -32,7 +33,7 @@ from fe_strategy_ros.core.scenarios import periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target, is_bag_dir
 from fe_strategy_ros.io.files import check_writable, staged_pair, write_json
-from fe_strategy_ros.nodes.launch_config import FALLBACKS
+from fe_strategy_ros.nodes.launch_config import DEFAULT_STRATEGIST, FALLBACKS
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
@@ -98,11 +99,15 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=None,
                    help="timed pacing: sim seconds per wall second (default: params file, "
                         f"{plant['time_scale']:g})")
-    p.add_argument("--strategist", default="aecms",
-                   help="registered strategist (" + ", ".join(registry.names()) + ")")
+    p.add_argument("--strategist", default=DEFAULT_STRATEGIST,
+                   help="registered strategist (" + ", ".join(registry.names()) + "); default "
+                        f"{DEFAULT_STRATEGIST}, the stochastic DP: fewest unfinished races and "
+                        "smallest gap to the bound on a car that is not the model "
+                        "(docs/robustness.md); aecms: the A-ECMS node, its tables as ROS "
+                        "parameters")
     p.add_argument("--params", default=None, metavar="YAML",
-                   help="strategist parameter file (default for aecms: "
-                        "config/aecms_marrakesh.yaml)")
+                   help="strategist parameter file (default for aecms: the track's shipped "
+                        "tables, config/aecms_<track>.yaml)")
     p.add_argument("--race-params", default=None, metavar="YAML",
                    help="params file of the nodes (default: the package's "
                         "config/race_params.yaml)")

@@ -23,7 +23,9 @@ TARGET_RACE_S = 5.0
 
 
 def bench_ros(races: int = 3, strategist: str = "aecms") -> dict:
-    """Run ``races`` default races (Marrakesh, T0 30 C, no SC) and report the timings."""
+    """Run ``races`` default races (Marrakesh, T0 30 C, no SC) and report the timings. The
+    strategist stays A-ECMS, not ``race``'s default: this benchmarks the design card's node
+    (its sub-millisecond decision is the target), as the published figures did."""
     decisions: list[float] = []
     to_result, wall, race_time = [], [], None
     errors: list[str] = []

@@ -43,6 +43,9 @@ PACINGS = ("lockstep", "timed")
 #: the plant's fallback policies (nodes/common.fallback_command)
 FALLBACKS = ("baseline", "safe")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+#: the strategist a race runs when none is named: the SDP, the one that keeps its finish and its
+#: gap on a car that is not the model (docs/robustness.md); "aecms" is the design card's node
+DEFAULT_STRATEGIST = "sdp"
 
 
 @dataclass
@@ -50,7 +53,7 @@ class CarConfig:
     """One car: its namespace (``name``), strategist and scenario; None = the params file's."""
 
     name: str = ""
-    strategist: str = "aecms"
+    strategist: str = DEFAULT_STRATEGIST
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
     random_sc: bool = False
@@ -68,7 +71,7 @@ class RaceConfig:
 
     track: str = resources.DEFAULT_TRACK
     regulations: str | None = None  # a preset replacing the track file's own (None: keep)
-    strategist: str = "aecms"
+    strategist: str = DEFAULT_STRATEGIST
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
     random_sc: bool = False

@@ -44,6 +44,7 @@ from fe_strategy_ros.nodes.graph_probe import check_graph
 from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names of the launcher)
     BRIDGE,
     BY_NAME_NODES,
+    DEFAULT_STRATEGIST,
     GENERIC_STRATEGIST,
     PLANT,
     RECORDER,
