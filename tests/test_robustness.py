@@ -10,7 +10,7 @@ import pytest
 from fe_strategy_ros.core import car as C
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.studies.backend import LocalBackend
-from fe_strategy_ros.studies.robustness import run_robustness
+from fe_strategy_ros.studies.robustness import markdown_table, run_robustness
 
 TRACK = load_track("marrakesh")
 GRID = "5,50,5,3"
@@ -38,6 +38,13 @@ def test_report_counts_every_finishable_race_and_nobody_beats_the_bound(cars):
     assert res["plus3"]["strategists"]["baseline"]["unfinished"] <= \
         res["exact"]["strategists"]["baseline"]["unfinished"] + 1
     assert "loss_vs_exact_pct" in rep["results"]["typical"]["strategists"]["sdp"]
+    # speed per car case (its bounds and strategists); the model's car is the Monte Carlo's work
+    t = rep["timing"]
+    for label in cars:
+        case_s = t[f"{label}_bounds_s"] + t[f"{label}_baseline_s"] + t[f"{label}_sdp_s"]
+        assert t["case_races_per_s"][label] == 6 / case_s
+    assert t["montecarlo_races_per_s"] == t["case_races_per_s"]["exact"]
+    assert f"the model's car) {t['montecarlo_races_per_s']:.1f}." in markdown_table(rep)
 
 
 def test_same_seed_same_report_on_one_or_two_workers(cars):

@@ -166,7 +166,24 @@ def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, bac
     total = time.perf_counter() - t_start
     report["timing"]["total_s"] = total
     report["timing"]["races_per_s"] = n * len(cars) / total
+    exact = next((label for label, p in cars.items() if p.is_exact), None)
+    report["timing"].update(_case_speeds(report["timing"], n, list(cars), strategists, exact))
     return report
+
+
+def _case_speeds(timing: dict, n: int, labels: list[str], strategists: list[str],
+                 exact: str | None) -> dict:
+    """Races per second of each car case (its bounds and its strategists, in this run); the
+    case of the model's car (``exact``, if any) is the Monte Carlo's work on these races (its
+    references, shared by SC mask, and every strategist): ``montecarlo_races_per_s``."""
+    case_s = {label: timing[f"{label}_bounds_s"] + sum(timing[f"{label}_{name}_s"]
+                                                       for name in strategists)
+              for label in labels}
+    out = {"case_races_per_s": {label: n / s if s > 0 else float("nan")
+                                for label, s in case_s.items()}}
+    if exact is not None:
+        out["montecarlo_races_per_s"] = out["case_races_per_s"][exact]
+    return out
 
 
 def markdown_table(report: dict) -> str:
@@ -190,4 +207,11 @@ def markdown_table(report: dict) -> str:
     t = report["timing"]
     lines += ["", f"Wall time {t['total_s']:.0f} s ({t['races_per_s']:.1f} races/s per car "
                   f"case, bound included; {t['backend']})."]
+    if "case_races_per_s" in t:
+        cases = ", ".join(f"{k} {v:.1f}" for k, v in t["case_races_per_s"].items())
+        lines[-1] += f" Per case, races/s: {cases}"
+        if "montecarlo_races_per_s" in t:
+            lines[-1] += (f"; the Monte Carlo's work on these races (the model's car) "
+                          f"{t['montecarlo_races_per_s']:.1f}")
+        lines[-1] += "."
     return "\n".join(lines) + "\n"
