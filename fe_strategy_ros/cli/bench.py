@@ -27,23 +27,27 @@ TARGETS_S = {"paper": 1.0, "fine": 10.0}
 #: Optional sections contributed by other modules: (module, function, label).
 SECTIONS = (("fe_strategy_ros.studies.bench", "bench_aecms", "A-ECMS / PSO", "aecms"),
             ("fe_strategy_ros.studies.bench", "bench_montecarlo", "Monte Carlo", "montecarlo"),
+            ("fe_strategy_ros.studies.bench", "bench_bound", "Robustness bound", "bound"),
             ("fe_strategy_ros.nodes.bench", "bench_ros", "ROS graph", "ros"))
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "bench",
-        help="measure speed vs the paper's figures (DP, A-ECMS, PSO, Monte Carlo, ROS graph)",
+        help="measure speed vs the paper's figures (DP, A-ECMS, PSO, Monte Carlo, "
+             "robustness bound, ROS graph)",
         description="Times the DP on the paper and fine grids (the paper's DP case: T0 = 30 C, "
-                    "SC laps 15-17), the A-ECMS/PSO and the ROS graph, and prints each against "
-                    "the paper's figure as a ratio.",
+                    "SC laps 15-17), the A-ECMS/PSO, the Monte Carlo, the robustness study's "
+                    "ex-post bound per race and the ROS graph, and prints each against the "
+                    "paper's figure as a ratio where the paper has one.",
         formatter_class=HelpFormatter)
     p.add_argument("--track", default=DEFAULT_TRACK, help="track YAML")
     p.add_argument("--repeats", type=int_arg(1, 100), default=3,
                    help="DP repeats (median reported)")
     p.add_argument("--quick", action="store_true",
                    help="smaller PSO run, extrapolated (labelled as such)")
-    p.add_argument("--only", choices=["dp", "aecms", "montecarlo", "ros"], default=None,
+    p.add_argument("--only", choices=["dp", "aecms", "montecarlo", "bound", "ros"],
+                   default=None,
                    help="run one section only")
     p.add_argument("--json", default=None, metavar="PATH", help="write the numbers as JSON")
     p.add_argument("--estimate", action="store_true",
@@ -54,7 +58,8 @@ def register(sub) -> None:
 
 #: Wall seconds of each section on the 2-core development machine (full, --quick): the
 #: estimate printed before the run and the weights of its progress bar.
-NOMINAL_S = {"dp": (15, 15), "aecms": (140, 10), "montecarlo": (230, 50), "ros": (15, 15)}
+NOMINAL_S = {"dp": (15, 15), "aecms": (140, 10), "montecarlo": (230, 50), "bound": (10, 4),
+             "ros": (15, 15)}
 
 
 def sections(only: str | None) -> list[str]:
@@ -147,7 +152,7 @@ def _section(key: str, args, report: dict) -> list[str]:
         return _dp_section(args, report)
     module, func, label = next((m, f, lab) for m, f, lab, k in SECTIONS if k == key)
     fn = getattr(importlib.import_module(module), func)
-    section = fn(args.quick) if key in ("aecms", "montecarlo") else fn()
+    section = fn(args.quick) if key in ("aecms", "montecarlo", "bound") else fn()
     report[key] = section
     lines = section.get("lines") or (_aecms_lines(section) if key == "aecms" else [])
     return [f"{label}:", *(f"  {line}" for line in lines)]

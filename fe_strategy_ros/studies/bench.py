@@ -210,3 +210,33 @@ def montecarlo_lines(r: dict) -> list[str]:
     lines.append("backend overhead per task: " + ", ".join(
         f"{k} {v:.2f} ms" for k, v in r["backend_overhead"].items()))
     return lines
+
+
+def bench_bound(quick: bool = False, track_file: str | None = None, seed: int = 1) -> dict:
+    """The robustness study's ex-post bound per race (a ``typical`` car each, paper grid, in
+    this process) beside the Monte Carlo's references on the same races (the model's car,
+    shared by SC mask): what one worker does per race in ``fe-strategy robustness``."""
+    from fe_strategy_ros.core import car as car_model
+    from fe_strategy_ros.solvers.dp.batch import solve_many
+    from fe_strategy_ros.solvers.dp.expost import expost_bound, race_time_track
+    from fe_strategy_ros.studies.montecarlo import draw_cars
+    from fe_strategy_ros.studies.robustness import scenarios
+
+    track = load_track(track_file or resources.DEFAULT_TRACK)
+    n = 16 if quick else 48
+    scen = scenarios(track, n, seed)
+    cars = draw_cars(car_model.load_profile("typical"), list(range(n)), track, seed)
+    out = {"n": n, "track": track.name, "seed": seed, "grid": "paper", "car": "typical"}
+    for key, work in (("bound", lambda: expost_bound(track, scen, cars)),
+                      ("references", lambda: solve_many(race_time_track(track), scen))):
+        wall, cpu = time.perf_counter(), time.process_time()
+        work()
+        out[f"{key}_ms_per_race"] = (time.perf_counter() - wall) / n * 1e3
+        out[f"{key}_cpu_ms_per_race"] = (time.process_time() - cpu) / n * 1e3
+    out["lines"] = [
+        f"N = {n} races (seed {seed}, {track.name}, paper grid), one process: ex-post bound of "
+        f"a typical car {out['bound_ms_per_race']:.0f} ms per race (CPU "
+        f"{out['bound_cpu_ms_per_race']:.0f} ms: {1e3 / out['bound_ms_per_race']:.1f} "
+        f"bounds/s per worker); the Monte Carlo's references on the same races (model's car, "
+        f"shared by SC mask) {out['references_ms_per_race']:.0f} ms per race"]
+    return out
