@@ -80,8 +80,10 @@ def test_params_document_keys_every_node_by_its_full_name_without_yaml_aliases(t
 
 
 def test_a_teams_real_cars_go_to_the_recorder_per_namespace(tmp_path):
-    """Each team car with a profile (and no overrides, as for one car) is recorded under its
-    namespace with its seed; the bag metadata keys are <namespace>/car_profile, /car_seed."""
+    """Each team car with a profile (overrides or not, as for one car) is recorded under its
+    namespace with its resolved profile and its seed; the bag metadata keys are
+    <namespace>/car_profile, /car_profile_json, /car_seed."""
+    from fe_strategy_ros.core.car import load_profile, profile_from_json
     from fe_strategy_ros.nodes.mcap_recorder import team_cars
 
     cfg = RaceConfig(cars=[CarConfig(name="car23", car_profile="typical", seed=11),
@@ -93,11 +95,60 @@ def test_a_teams_real_cars_go_to_the_recorder_per_namespace(tmp_path):
     results = {p.car.name: tmp_path / f"{p.car.name}.json" for p in plans}
     rec = params_document(cfg, plans, track_file, tmp_path / "tmp.mcap",
                           results)["/fe_abc123/mcap_recorder"]["ros__parameters"]
-    assert (rec["car_profiles"], rec["car_seeds"]) == (["typical", "", ""], [11, 0, 0])
-    assert team_cars(rec["namespaces"], rec["car_profiles"], rec["car_seeds"]) == {
-        "car23/car_profile": "typical", "car23/car_seed": "11"}
+    assert (rec["car_profiles"], rec["car_seeds"]) == (["typical", "", "typical+custom"],
+                                                        [11, 0, 0])
+    jsons = rec["car_profiles_json"]
+    assert jsons[1] == "" and profile_from_json(jsons[0], "x") == load_profile("typical")
+    assert profile_from_json(jsons[2], "x") == load_profile("typical", ["sigma_e=0.02"])
+    meta = team_cars(rec["namespaces"], rec["car_profiles"], rec["car_seeds"], jsons)
+    assert meta == {"car23/car_profile": "typical", "car23/car_profile_json": jsons[0],
+                    "car23/car_seed": "11", "car25/car_profile": "typical+custom",
+                    "car25/car_profile_json": jsons[2], "car25/car_seed": "0"}
     with pytest.raises(ConfigError, match="car_profiles"):
         team_cars(["car23", "car24"], ["typical"], [11])
+
+
+@pytest.mark.parametrize(("car", "car_set", "name"), [
+    ("typical", None, "typical"),
+    ("typical", ["sigma_e=0.02"], "typical+custom"),
+    (None, ["energy_bias=0.02"], "exact+custom"),
+    ("YAML", None, "my_car"),
+    ("YAML", ["sigma_t_s=1.5"], "my_car+custom"),
+    ("TYPICAL_COPY", None, "typical"),
+    ("TYPICAL_EDIT", None, "typical+custom"),
+])
+def test_the_recorder_records_the_resolved_car_however_it_was_given(tmp_path, car, car_set,
+                                                                    name):
+    """A shipped profile, --car-set overrides, a YAML path: the recorder gets the car as data
+    (the resolved profile, overrides applied, and the plant's seed), never a path; its name
+    is the shipped profile's only when the car is that profile as shipped."""
+    from fe_strategy_ros.core.car import load_profile, profile_from_json
+
+    if car == "YAML":
+        car = tmp_path / "cars" / "my_car.yaml"
+        car.parent.mkdir()
+        car.write_text("name: my_car\nsigma_e: 0.015\nenergy_bias: [0.01, 0.02]\n")
+        car = str(car)
+    elif car and car.startswith("TYPICAL_"):  # a YAML named typical: so named if it is it
+        from fe_strategy_ros.core.car import cars_dir
+
+        text = (cars_dir() / "typical.yaml").read_text()
+        path = tmp_path / "typical_copy.yaml"
+        path.write_text(text if car == "TYPICAL_COPY" else
+                        text.replace("sigma_e: 0.01", "sigma_e: 0.011"))
+        car = str(path)
+    cfg = RaceConfig(car_profile=car, car_set=car_set, seed=7, record=tmp_path / "r.mcap",
+                     race_id="abc123")
+    _track, track_file, plans = validate(cfg)
+    doc = params_document(cfg, plans, track_file, tmp_path / "tmp.mcap",
+                          {"": tmp_path / "r.json"})
+    rec = doc["/fe_abc123/mcap_recorder"]["ros__parameters"]
+    want = load_profile(car or "exact", car_set)
+    assert (rec["car_profile"], rec["car_seed"]) == (name, 7)
+    assert profile_from_json(rec["car_profile_json"], "x") == want
+    assert str(tmp_path) not in rec["car_profile_json"]  # the car as data, not a path
+    plant = doc["/fe_abc123/plant_simulator"]["ros__parameters"]
+    assert plant["seed"] == rec["car_seed"]  # the seed the plant draws that car with
 
 
 def test_the_default_strategist_is_the_sdp_and_aecms_only_when_named(tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from ros_launch_helpers import TRACK, assert_equals_offline, offline, race_cmd, start_race
 
+from fe_strategy_ros.core.car import load_profile, profile_json
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
 from fe_strategy_ros.io.bag_reader import read_recording
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
@@ -39,6 +40,7 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     # of car23 races its car again and reproduces the graph's race; car24 drove the model's
     meta = read_race_metadata(rec)
     assert (meta["car23/car_profile"], meta["car23/car_seed"]) == ("typical", "11")
+    assert meta["car23/car_profile_json"] == profile_json(load_profile("typical"))
     assert "car_profile" not in meta and not any(k.startswith("car24/") for k in meta)
     race23, meta23 = read_recording(rec, "car23")
     again = replay.replay_offline(TRACK, replay.conditions(TRACK, race23), "sdp",

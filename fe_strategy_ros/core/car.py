@@ -22,18 +22,21 @@ whatever batch, worker or backend runs it.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fe_strategy_ros.core.validation import ConfigError, number, read_yaml
+from fe_strategy_ros.core.validation import ConfigError, number, printable, read_yaml
 
 #: the largest per-race bias a profile may ask for (relative, +-20 %)
 BIAS_LIMIT = 0.20
 #: stream id that keeps the car's draws apart from any other draw seeded with the same seed
 _CAR_STREAM = 0x0CA7
+#: the longest profile JSON read back (a resolved profile is well under 1,000 characters)
+PROFILE_JSON_MAX_CHARS = 10_000
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,37 @@ def profile_from_dict(d: Any, where: str = "car") -> CarProfile:
             changes[key] = (_range(d[key], f, lo, hi) if kind == "range"
                             else number(_num(d[key]), f, lo, hi))
     return replace(CarProfile(), **changes)
+
+
+def profile_json(profile: CarProfile) -> str:
+    """The resolved profile as JSON text (what a bag records: the car as data, not a path);
+    floats written exactly, so :func:`profile_from_json` gives the same car back."""
+    return json.dumps(profile.as_dict(), sort_keys=True, allow_nan=False)
+
+
+def profile_from_json(text: Any, where: str) -> CarProfile:
+    """A profile from untrusted JSON text (a bag's metadata), validated as a profile file is;
+    every error names ``where``, the value (shortened) and what is allowed."""
+    def bad(why: str) -> ConfigError:
+        return ConfigError(f"{where} = {printable(text, 80)!r}: {why}")
+
+    if not isinstance(text, str) or len(text) > PROFILE_JSON_MAX_CHARS:
+        raise bad(f"expected JSON text of at most {PROFILE_JSON_MAX_CHARS} characters")
+
+    def no_constant(name: str):
+        raise ValueError(f"{name} is not a number a profile may hold")
+
+    try:
+        d = json.loads(text, parse_constant=no_constant)
+    except (ValueError, RecursionError) as exc:
+        raise bad(f"not JSON ({printable(exc, 80)}), expected a JSON mapping of car profile "
+                  f"fields") from None
+    if not isinstance(d, dict):
+        raise bad("expected a JSON mapping of car profile fields")
+    try:
+        return profile_from_dict(d, where)
+    except ConfigError as exc:
+        raise ConfigError(printable(exc, 300)) from None
 
 
 def cars_dir() -> Path:

@@ -118,6 +118,7 @@ class CarPlan:
     strategist_node: tuple[str, str, str]
     strategist_params: dict
     plant_params: dict
+    profile: object = None  # the real car's resolved CarProfile (None: no car given)
 
 
 # -- validation -----------------------------------------------------------------------------
@@ -199,16 +200,18 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         if isinstance(t0, bool) or not isinstance(t0, (int, float)):
             raise ConfigError(f"t0_c = {t0!r}: expected a number in {T0_RANGE_TEXT}")
         Scenario(float(t0), tuple(sorted(tuple(p) for p in periods))).validate(track.laps)
+        profile = None
         if car.car_profile is not None or car.car_set:  # refused here, before any node
             from fe_strategy_ros.core.car import load_profile
 
-            load_profile(car.car_profile or "exact", car.car_set, track=track.name)
+            profile = load_profile(car.car_profile or "exact", car.car_set, track=track.name)
         node = strategist_node(car.strategist)
         strat_p = _strategist_params(car, base, node, track)
     except ConfigError as exc:
         raise ConfigError(f"{where}{exc}") from None
     ns = cfg.root_ns + (f"/{car.name.strip('/')}" if car.name.strip("/") else "")
-    return CarPlan(car, ns, node, strat_p, _plant_params(cfg, car, plant_p, track_file))
+    return CarPlan(car, ns, node, strat_p, _plant_params(cfg, car, plant_p, track_file),
+                   profile)
 
 
 def _pairs(flat: list) -> list[tuple[int, int]]:
@@ -305,6 +308,26 @@ def _plant_params(cfg: RaceConfig, car: CarConfig, plant_p: dict, track_file: st
 
 
 # -- the params document --------------------------------------------------------------------
+def _shipped_seed() -> int:
+    return int(resources.node_defaults("plant_simulator")["seed"])
+
+
+def recorded_car(plan: CarPlan) -> tuple[str, str, int] | None:
+    """What the bag records of a car's real car: (name, resolved profile JSON, seed); None
+    when none was given (the model's car). The name is a shipped profile's when the car is
+    that profile as shipped, else a label that names no shipped profile (``typical+custom``),
+    so a reader that knows only names refuses it rather than racing the shipped car."""
+    from fe_strategy_ros.core.car import load_profile, profile_json, profile_names
+
+    prof = plan.profile
+    if prof is None:
+        return None
+    name = prof.name
+    if name in profile_names() and load_profile(name) != prof:
+        name = f"{name}+custom"
+    return name, profile_json(prof), int(plan.plant_params.get("seed", _shipped_seed()))
+
+
 def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
                     record_tmp: Path, results: dict[str, Path]) -> dict:
     """``{fully qualified node name: {ros__parameters: ...}}`` for every node of the run."""
@@ -314,15 +337,13 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
     rel = [plan.ns[len(cfg.root_ns):].strip("/") for plan in plans]
     rec_p.update(output=str(record_tmp), record_clock=timed, stop_on_race_result=True,
                  namespaces=rel, strip_namespace=True, track_file=track_file)
-    one = plans[0].car if len(plans) == 1 else None
-    if one is not None and one.car_profile is not None and not one.car_set:
-        rec_p.update(car_profile=plans[0].plant_params.get("car_profile", one.car_profile),
-                     car_seed=int(plans[0].plant_params.get("seed", 0)))
-    recorded = [p for p in plans if p.car.car_profile is not None and not p.car.car_set]
-    if one is None and recorded:  # a team: each car's, per namespace, as for one car
-        rec_p.update(car_profiles=[str(p.plant_params.get("car_profile", "")) if p in recorded
-                                   else "" for p in plans],
-                     car_seeds=[int(p.plant_params.get("seed", 0)) for p in plans])
+    cars = [recorded_car(p) for p in plans]
+    if len(plans) == 1 and cars[0]:
+        rec_p.update(zip(("car_profile", "car_profile_json", "car_seed"), cars[0], strict=True))
+    elif len(plans) > 1 and any(cars):  # a team: each car's, per namespace, as for one car
+        rec_p.update(car_profiles=[c[0] if c else "" for c in cars],
+                     car_profiles_json=[c[1] if c else "" for c in cars],
+                     car_seeds=[int(p.plant_params.get("seed", _shipped_seed())) for p in plans])
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
         doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)

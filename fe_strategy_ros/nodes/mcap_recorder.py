@@ -60,21 +60,26 @@ WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        durability=DurabilityPolicy.VOLATILE)
 
 
-def team_cars(namespaces, profiles, seeds) -> dict[str, str]:
-    """A team's real cars for the bag metadata: ``<namespace>/car_profile`` and
-    ``<namespace>/car_seed`` of every namespace with a profile (a replay of that car reads
-    them as a single race's ``car_profile`` / ``car_seed``)."""
+def team_cars(namespaces, profiles, seeds, profiles_json=None) -> dict[str, str]:
+    """A team's real cars for the bag metadata: ``<namespace>/car_profile``,
+    ``<namespace>/car_profile_json`` (the resolved profile) and ``<namespace>/car_seed`` of
+    every namespace with a profile (a replay of that car reads them as a single race's)."""
     profiles, seeds = list(profiles or []), list(seeds or [])
-    if not profiles and not seeds:
+    jsons = list(profiles_json or [])
+    if not profiles and not seeds and not jsons:
         return {}
     spaces = list(namespaces or [])
-    if len(profiles) != len(spaces) or len(seeds) != len(spaces):
+    if len(profiles) != len(spaces) or len(seeds) != len(spaces) or \
+            len(jsons) not in (0, len(spaces)):
         raise ConfigError(f"car_profiles = {profiles}, car_seeds = {seeds}: expected one of "
-                          f"each per namespace ({len(spaces)}: {spaces})")
+                          f"each per namespace ({len(spaces)}: {spaces}), and as many "
+                          f"car_profiles_json or none")
     out = {}
-    for ns, prof, seed in zip(spaces, profiles, seeds, strict=True):
+    for i, (ns, prof, seed) in enumerate(zip(spaces, profiles, seeds, strict=True)):
         if prof:
             out[f"{ns.strip('/')}/car_profile"] = str(prof)
+            if jsons and jsons[i]:
+                out[f"{ns.strip('/')}/car_profile_json"] = str(jsons[i])
             out[f"{ns.strip('/')}/car_seed"] = str(int(seed))
     return out
 
@@ -87,8 +92,10 @@ class McapRecorder(Node):
         p = self._declare()
         self.bag = BagWriter(p["output"], chunk_size=p["chunk_size_bytes"])
         if p["track_file"]:  # the track, and the real car a replay can race again
-            car = {k: str(p[k]) for k in ("car_profile", "car_seed") if p[k] not in ("", -1)}
-            car.update(team_cars(p["namespaces"], p["car_profiles"], p["car_seeds"]))
+            car = {k: str(p[k]) for k in ("car_profile", "car_profile_json", "car_seed")
+                   if p[k] not in ("", -1)}
+            car.update(team_cars(p["namespaces"], p["car_profiles"], p["car_seeds"],
+                                 p["car_profiles_json"]))
             self.bag.add_metadata(RACE_METADATA, {**track_metadata(p["track_file"]), **car})
         self.finished = Future()
         self.duplicates = 0
@@ -196,14 +203,20 @@ class McapRecorder(Node):
             "track_file": d(self, "track_file", "", "track YAML of the race, recorded in the "
                             "bag (metadata fe_strategy_race) for replays; empty: none",
                             read_only=True),
-            "car_profile": d(self, "car_profile", "", "the real car's profile (config/cars/ "
-                             "name or YAML path), recorded for replays; empty: the model",
-                             read_only=True),
+            "car_profile": d(self, "car_profile", "", "the real car's name (a config/cars/ "
+                             "profile as shipped, else a label), recorded for replays; empty: "
+                             "the model", read_only=True),
+            "car_profile_json": d(self, "car_profile_json", "", "the real car's resolved "
+                                  "profile (JSON, overrides applied), recorded beside its name "
+                                  "for replays; empty: none", read_only=True),
             "car_seed": d(self, "car_seed", -1, "the seed of its draws; -1: none", -1,
                           2**31 - 1, read_only=True),
             "car_profiles": d(self, "car_profiles", Parameter.Type.STRING_ARRAY, "a team: "
                               "each namespace's car_profile (one per namespace, '' = the "
                               "model), recorded as <namespace>/car_profile", read_only=True),
+            "car_profiles_json": d(self, "car_profiles_json", Parameter.Type.STRING_ARRAY,
+                                   "a team: each namespace's car_profile_json (one per "
+                                   "namespace, or none)", read_only=True),
             "car_seeds": d(self, "car_seeds", Parameter.Type.INTEGER_ARRAY, "a team: each "
                            "namespace's car_seed (one per namespace)", read_only=True),
             "chunk_size_bytes": shipped("chunk_size_bytes", "MCAP chunk size: a chunk is closed "
