@@ -161,6 +161,11 @@ def test_replay_through_the_graph_equals_offline_on_the_recorded_car(real_car_ba
     model = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
                      registry.make_strategy("dp_policy", TRACK)).race(0)
     assert abs(g["race_time_s"] - model["race_time_s"]) > 1e-3  # the car, not the model
+    from fe_strategy_ros.core.car import load_profile, profile_from_json
+
+    meta = read_race_metadata(g["mcap"])  # the graph's bag records that car as data in turn
+    assert profile_from_json(meta["car_profile_json"], "x") == load_profile("typical")
+    assert (meta["car_profile"], meta["car_seed"]) == ("typical", "3")
 
 
 def test_replay_of_a_timed_race_runs_under_its_rules(tmp_path):
@@ -242,6 +247,63 @@ def test_a_real_cars_recording_replays_on_the_same_car(real_car_bag, tmp_path):
     write_race_mcap(plain, TRACK, race, strategist="aecms", track_file="marrakesh")
     model = _report(tmp_path / "model", plain, "--strategist", "aecms", "--grid", "5,50,5,3")
     assert model["time_won_s"] != 0.0
+
+
+@pytest.fixture(scope="module")
+def custom_car_bag(tmp_path_factory):
+    """An A-ECMS race on typical + sigma_e=0.02, energy_bias 0.02..0.03 (seed 5), recorded
+    as the launcher records it: a label, the resolved profile and the seed."""
+    from fe_strategy_ros.core import car as car_model
+
+    prof = car_model.load_profile("typical", ["sigma_e=0.02", "energy_bias=0.02:0.03"])
+    real = car_model.draw(prof, [0], TRACK.laps, 5)
+    race = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                    registry.make_strategy("aecms", TRACK), car=real).race(0)
+    return prof, race
+
+
+def _custom_bag(path, custom_car_bag, name):
+    prof, race = custom_car_bag
+    from fe_strategy_ros.core.car import profile_json
+
+    write_race_mcap(path, TRACK, race, strategist="aecms", track_file="marrakesh",
+                    car={"car_profile": name, "car_profile_json": profile_json(prof),
+                         "car_seed": 5})
+    return path
+
+
+def test_an_overridden_cars_recording_replays_on_that_car(custom_car_bag, tmp_path, capsys):
+    """The bag records the car as data (the resolved profile, overrides applied, and its
+    seed): the replay races that car again, so the same strategist reproduces the race to the
+    last bit, and the bound is that car's; not the shipped typical car, not the model."""
+    prof, race = custom_car_bag
+    path = _custom_bag(tmp_path / "custom.mcap", custom_car_bag, "typical+custom")
+    rep = _report(tmp_path / "same", path, "--strategist", "aecms", "--grid", "5,50,5,3")
+    assert rep["time_won_s"] == 0.0
+    assert rep["replay"]["race_time_s"] == race["race_time_s"]
+    assert "note" not in capsys.readouterr().err
+    dp = study.bound(TRACK, SCEN, "5,50,5,3", car=study.recorded_car(
+        TRACK, read_race_metadata(path)))
+    assert rep["dp"]["race_time_s"] == dp["race_time_s"]
+    assert study.recorded_car(TRACK, read_race_metadata(path)).energy_bias[0] >= 0.02
+    from fe_strategy_ros.core import car as car_model
+
+    shipped = simulate(TRACK, ScenarioBatch.from_scenarios([SCEN], TRACK.laps),
+                       registry.make_strategy("aecms", TRACK), car=car_model.draw(
+                           car_model.load_profile("typical"), [0], TRACK.laps, 5)).race(0)
+    assert shipped["race_time_s"] != race["race_time_s"]  # another car, another race
+
+
+def test_a_resolved_profile_that_disagrees_with_its_name_wins_and_says_so(custom_car_bag,
+                                                                          tmp_path, capsys):
+    """A bag naming the shipped typical car whose resolved profile is another car: the
+    replay races the resolved car (the race is reproduced) and says so in one line."""
+    path = _custom_bag(tmp_path / "named.mcap", custom_car_bag, "typical")
+    rep = _report(tmp_path / "named", path, "--strategist", "aecms", "--grid", "5,50,5,3")
+    assert rep["time_won_s"] == 0.0
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if "note:" in ln]
+    assert len(notes) == 1 and "car_profile = 'typical'" in notes[0]
+    assert "sigma_e 0.01 -> 0.02" in notes[0] and "replaying" in notes[0]
 
 
 @pytest.mark.parametrize("car, field", [

@@ -38,13 +38,14 @@ def race():
 
 
 def write_bag(path: Path, race: dict, cars=("",), strategist="aecms", edit=None,
-              track_yaml: str | None = None) -> Path:
+              track_yaml: str | None = None, meta_extra: dict | None = None) -> Path:
     """A recording of ``race`` for each namespace in ``cars``; ``edit(list)`` may change the
-    (topic, msg, stamp) list before it is written."""
+    (topic, msg, stamp) list before it is written; ``meta_extra``: more race metadata."""
     bag = BagWriter(path)
     meta = bagio.track_metadata("marrakesh")
     if track_yaml is not None:
         meta["track_yaml"] = track_yaml
+    meta.update(meta_extra or {})
     bag.add_metadata(bagio.RACE_METADATA, meta)
     items = []
     for car in cars:
@@ -161,6 +162,17 @@ def _second_result(d, race):
     return write_bag(d / "res.mcap", race, edit=edit)
 
 
+def _car(text, name=None, cars=("",)):
+    """A bag whose race metadata records ``text`` as the resolved car profile (of car2 in a
+    team), with ``name`` as its car_profile."""
+    def make(d, race):
+        ns = "fe_1/car2/" if cars != ("",) else ""  # write_bag records cars under /fe_1
+        extra = {f"{ns}car_profile_json": text, f"{ns}car_seed": "3",
+                 **({f"{ns}car_profile": name} if name else {})}
+        return write_bag(d / "car.mcap", race, cars=cars, meta_extra=extra)
+    return make
+
+
 def _fifo(d, race):
     os.mkfifo(d / "pipe.mcap")
     return d / "pipe.mcap"
@@ -202,6 +214,26 @@ CASES = [
      [], "records 2 cars (car1, car2)", False),
     ("two cars, unknown named", lambda d, r: write_bag(d / "t.mcap", r, cars=("car1", "car2")),
      ["--car", "car3"], "expected one of car1, car2", False),
+    ("car profile not JSON", _car("{sigma_e: 0.02", "typical"), [],
+     "fe_strategy_race.car_profile_json = '{sigma_e: 0.02': not JSON", False),
+    ("car profile not a mapping", _car('"/etc/passwd"'), [],
+     "car_profile_json = '\"/etc/passwd\"': expected a JSON mapping of car profile fields",
+     False),
+    ("car profile negative sigma", _car('{"sigma_e": -0.5}'), [],
+     "fe_strategy_race.car_profile_json.sigma_e = -0.5: out of range, expected a number in "
+     "[0, 0.2]", False),
+    ("car profile bias too large", _car('{"energy_bias": [0.0, 0.5]}', "typical"), [],
+     "car_profile_json.energy_bias[1] = 0.5: out of range", False),
+    ("car profile NaN", _car('{"sigma_h": NaN}'), [], "car_profile_json = '{\"sigma_h\": "
+     "NaN}': not JSON", False),
+    ("car profile unknown key", _car('{"colour": "red"}'), [],
+     "car_profile_json.colour: unknown key, expected one of name,", False),
+    ("car profile huge", _car('{"name": "' + "x" * 50000 + '"}'), [],
+     "more characters)': expected JSON text of at most 10000 characters", False),
+    ("car profile of another track", _car('{"track": "valencia_synthetic"}'), [],
+     "car_profile_json.track = 'valencia_synthetic': the race runs on 'marrakesh'", False),
+    ("car profile of a team car", _car('{"sigma_e": "lots"}', cars=("car1", "car2")),
+     ["--car", "car2"], "car_profile_json.sigma_e = 'lots': wrong type str", False),
     ("a named pipe", _fifo, [], "named pipe", False),
     ("no such bag", lambda d, r: d / "nosuch.mcap", [], "no such file", False),
 ]

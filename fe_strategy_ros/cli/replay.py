@@ -90,7 +90,11 @@ def run(args) -> int:
         raise ConfigError(f"--graph: the recording ran under {regs.name}, the track file "
                           f"under {track.regulations.name}; the graph runs the track file's "
                           f"rules: pass a track file with the race's regulations (--track)")
-    car = study.recorded_car(track, meta, regs)  # the recorded real car, raced again
+    notes: list[str] = []
+    real = study.recorded_profile(track, meta, notes)  # the recorded real car, raced again
+    for note in notes:
+        print(f"fe-strategy replay: note: {note}", file=sys.stderr)
+    car = None if real is None else study.draw_recorded(track, *real, regs)
     replayed = study.replay_offline(track, scen, args.strategist, opts, regs, car)
     dp = study.bound(track, scen, args.grid, regs, car)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,7 +102,7 @@ def run(args) -> int:
     report["bag"] = str(args.bag)
     if args.graph:
         report["graph"] = graph_replay(args, track, track_file, scen, opts, out, replayed,
-                                       meta, car is not None)
+                                       meta, real if car is not None else None)
     write_outputs(out, report, recorded, replayed, dp, track, scen)
     if not args.quiet:
         print(lap_table(report))
@@ -110,10 +114,10 @@ def run(args) -> int:
 
 
 def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict,
-                 meta: dict, real_car: bool = False) -> dict:
+                 meta: dict, real_car=None) -> dict:
     """The replay through the ROS graph; compared with the offline replay lap by lap.
-    ``real_car``: the bag's car (its profile and seed, checked by ``recorded_car``) drives the
-    plant, as it drives the offline replay."""
+    ``real_car``: the bag's car ``(CarProfile, seed)``, checked by ``recorded_profile``,
+    written as OUT/car.yaml for the plant, drives it as it drives the offline replay."""
     from fe_strategy_ros.nodes.launcher import RaceConfig, run_race, strategist_node
 
     if track_file is None:  # the bag's own track: hand the nodes a file of it
@@ -123,8 +127,12 @@ def graph_replay(args, track, track_file, scen, opts, out: Path, offline: dict,
     typed = registry.builder(args.strategist).validate(opts)  # ROS parameters are typed
     given = {k: typed[k] for k in opts if k != "params"}
     extra = {node: given} if given else {}
-    car = ({"car_profile": str(meta["car_profile"]), "seed": int(meta.get("car_seed", 0))}
-           if real_car else {})
+    car = {}
+    if real_car is not None:  # the resolved profile as a file of this run (never the bag's)
+        import yaml
+
+        write_text(out / "car.yaml", yaml.safe_dump(real_car[0].as_dict(), sort_keys=False))
+        car = {"car_profile": str(out / "car.yaml"), "seed": int(real_car[1])}
     res = run_race(RaceConfig(track=str(track_file), strategist=args.strategist,
                               t0_c=scen.t0_c, sc_periods=list(scen.sc_periods) or None, **car,
                               strategist_params=opts.get("params"),

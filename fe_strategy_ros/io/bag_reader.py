@@ -259,14 +259,16 @@ def clean(value):
 
 def car_metadata(meta: dict, namespace: str) -> dict:
     """The race metadata as seen by the car of ``namespace`` (bag name, e.g. ``/car23``):
-    a team records each car's real car as ``car23/car_profile`` / ``car23/car_seed``."""
+    a team records each car's real car as ``car23/car_profile`` / ``car23/car_profile_json``
+    / ``car23/car_seed``."""
     ns = namespace.strip("/")
     if not ns:
         return meta
-    own = {k: meta[f"{ns}/{k}"] for k in ("car_profile", "car_seed") if f"{ns}/{k}" in meta}
+    keys = ("car_profile", "car_profile_json", "car_seed")
+    own = {k: meta[f"{ns}/{k}"] for k in keys if f"{ns}/{k}" in meta}
     if not own:
         return meta
-    return {**{k: v for k, v in meta.items() if k not in ("car_profile", "car_seed")}, **own}
+    return {**{k: v for k, v in meta.items() if k not in keys}, **own}
 
 
 def read_recording(path: str | Path, car: str | None = None, field: str = "bag"):

@@ -65,29 +65,73 @@ def with_feasibility(track: Track, race: dict) -> dict:
     return {**race, "feasible": bool(ok[0]), "infeasible_reason": why[0]}
 
 
-def recorded_car(track: Track, meta: dict, regs: Regulations | None = None):
-    """The real car the recording raced (its bag metadata: profile and seed), drawn again as
-    the plant drew it; None: the model's car (or none recorded)."""
+def recorded_profile(track: Track, meta: dict, notes: list | None = None):
+    """The real car the recording raced, as data: ``(CarProfile, seed)``; None: the model's
+    car (or none recorded). The resolved profile (``car_profile_json``) is checked as a
+    profile file is; a bag that records only a name (from before the resolved profile was
+    recorded) names a shipped profile. No file is ever opened from a bag. Where the name is a
+    shipped profile that differs from the resolved one, the resolved one wins and ``notes``
+    gets one line saying so."""
     from fe_strategy_ros.core import car as car_model
     from fe_strategy_ros.core.validation import printable
 
-    profile = (meta or {}).get("car_profile")
-    if not profile:
+    meta = meta or {}
+    name, text = meta.get("car_profile"), meta.get("car_profile_json")
+    if not name and not text:
         return None
     names = car_model.profile_names()
-    if str(profile) not in names:  # a bag names a shipped profile, never a file to open
-        raise ConfigError(f"bag fe_strategy_race.car_profile = {printable(profile, 80)!r}: not "
-                          f"a shipped car profile, expected one of {', '.join(names)}")
+    field = "bag fe_strategy_race.car_profile"
+    if text:
+        prof = car_model.profile_from_json(text, f"{field}_json")
+        if prof.track is not None and prof.track != track.name:
+            raise ConfigError(f"{field}_json.track = {printable(prof.track, 80)!r}: the race "
+                              f"runs on {track.name!r} (a car profile belongs to its track's "
+                              f"car)")
+        if name and str(name) in names:
+            shipped = car_model.load_profile(str(name))
+            if shipped != prof and notes is not None:
+                notes.append(f"{field} = {str(name)!r}, but {field}_json records another car "
+                             f"({_differences(shipped, prof)}): replaying {field}_json")
+    elif str(name) not in names:  # a bag names a shipped profile, never a file to open
+        raise ConfigError(f"{field} = {printable(name, 80)!r}: not a shipped car profile, "
+                          f"expected one of {', '.join(names)}")
     raw_seed = str(meta.get("car_seed", "0"))
     if not raw_seed.isdigit() or int(raw_seed) >= 2**31:
         raise ConfigError(f"bag fe_strategy_race.car_seed = {printable(raw_seed, 40)!r}: "
                           f"expected an integer in [0, 2147483647]")
-    prof = car_model.load_profile(str(profile), track=track.name)
-    if prof.is_exact:
+    if not text:
+        prof = car_model.load_profile(str(name), track=track.name)
+    return prof, int(raw_seed)
+
+
+def _differences(a, b, most: int = 3) -> str:
+    """``sigma_e 0.01 -> 0.02, ...``: the fields where profile ``b`` differs from ``a``."""
+    from fe_strategy_ros.core.validation import printable
+
+    da, db = a.as_dict(), b.as_dict()
+    diff = [f"{k} {printable(da[k], 40)} -> {printable(db[k], 40)}" for k in da
+            if k not in ("name", "description") and da[k] != db[k]]
+    more = f", {len(diff) - most} more" if len(diff) > most else ""
+    return ", ".join(diff[:most]) + more if diff else "its name or description"
+
+
+def draw_recorded(track: Track, profile, seed: int, regs: Regulations | None = None):
+    """The car of ``profile`` and ``seed`` drawn again as the plant drew it (race 0 of the
+    seed, over the race's horizon); None for the model itself."""
+    from fe_strategy_ros.core import car as car_model
+
+    if profile.is_exact:
         return None
-    seed = int(raw_seed)
-    return car_model.draw(prof, [0], race_rules.horizon_laps(track, regs or track.regulations),
-                          seed)
+    return car_model.draw(profile, [0], race_rules.horizon_laps(track, regs or
+                                                                track.regulations), seed)
+
+
+def recorded_car(track: Track, meta: dict, regs: Regulations | None = None,
+                 notes: list | None = None):
+    """The real car the recording raced (:func:`recorded_profile`), drawn again as the plant
+    drew it; None: the model's car (or none recorded)."""
+    rec = recorded_profile(track, meta, notes)
+    return None if rec is None else draw_recorded(track, *rec, regs)
 
 
 def replay_offline(track: Track, scenario: Scenario, strategist: str,
