@@ -129,3 +129,9 @@ def test_offline_observation_cannot_tell_races_apart_before_they_differ():
         a, b = views[lap]
         assert a == b, f"lap {lap}: the observation differs before the races do"
     assert views[20][0] != views[20][1]
+
+
+def test_a_disturbed_profile_without_a_description_is_not_described_as_the_model():
+    prof = C.profile_from_dict({"name": "mine", "sigma_e": 0.01})
+    assert "model itself" not in prof.description
+    assert "model itself" in C.profile_from_dict({"name": "mine"}).description

@@ -71,6 +71,13 @@ def parse_car(text: str) -> dict:
     return out
 
 
+def _strategist_help() -> str:
+    return ("registered strategist (" + ", ".join(registry.names()) + "); default "
+            f"{DEFAULT_STRATEGIST}, the stochastic DP: fewest unfinished races and smallest gap "
+            "to the bound on a car that is not the model (docs/robustness.md); aecms: the "
+            "A-ECMS node, its tables as ROS parameters")
+
+
 def register(sub) -> None:
     plant = resources.node_defaults("plant_simulator")  # the package's params file
     p = sub.add_parser(
@@ -99,12 +106,7 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=None,
                    help="timed pacing: sim seconds per wall second (default: params file, "
                         f"{plant['time_scale']:g})")
-    p.add_argument("--strategist", default=DEFAULT_STRATEGIST,
-                   help="registered strategist (" + ", ".join(registry.names()) + "); default "
-                        f"{DEFAULT_STRATEGIST}, the stochastic DP: fewest unfinished races and "
-                        "smallest gap to the bound on a car that is not the model "
-                        "(docs/robustness.md); aecms: the A-ECMS node, its tables as ROS "
-                        "parameters")
+    p.add_argument("--strategist", default=DEFAULT_STRATEGIST, help=_strategist_help())
     p.add_argument("--params", default=None, metavar="YAML",
                    help="strategist parameter file (default for aecms: the track's shipped "
                         "tables, config/aecms_<track>.yaml)")

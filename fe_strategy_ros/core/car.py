@@ -142,7 +142,10 @@ def profile_from_dict(d: Any, where: str = "car") -> CarProfile:
             f = f"{where}.{key}"
             changes[key] = (_range(d[key], f, lo, hi) if kind == "range"
                             else number(_num(d[key]), f, lo, hi))
-    return replace(CarProfile(), **changes)
+    prof = replace(CarProfile(), **changes)
+    if "description" not in d and not prof.is_exact:  # the default describes the model's car
+        prof = replace(prof, description="a car that differs from the model (no description)")
+    return prof
 
 
 def profile_json(profile: CarProfile) -> str:
