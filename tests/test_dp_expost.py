@@ -158,9 +158,11 @@ def test_under_a_preset_the_bound_is_the_regulated_dp_of_the_car(track):
     assert finished == 4
 
 
-def q_mode_loop(v_next, boxes, k, terms, weight, pad_value=np.inf):
+def q_mode_loop(v_next, boxes, k, terms, weight, pad_value=np.inf, corner=(0, 0)):
     """The recursion's inner step as first written: one :func:`solver._shift` per TM, then
-    one per BE point, with fresh arrays (the reference the buffered form must equal)."""
+    one per BE point, with fresh arrays, on every node (the reference the buffered form must
+    equal)."""
+    assert tuple(corner) == (0, 0)
     d_soc, d_temp, t_lap = terms
     ns, nt = v_next.shape[1], v_next.shape[2]
     s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
@@ -253,3 +255,42 @@ def test_the_batched_bound_equals_one_plain_dp_per_race(track, monkeypatch):
     assert fast["laps_run"].tolist() == [35, 35, 0, 35, 35]
     assert [int(g.laps_run[0]) for g in log] == [track.laps] * 4
     assert fast["race_time_s"][run].tolist() == [g.race_time_s[0] for g in log]
+
+
+def test_tables_from_the_start_equal_the_full_tables_where_computed(track):
+    """``from_start`` computes only the nodes a race from SOC 1 and its T0 reaches or reads
+    (the ex-post bound's tables): there every value equals the full tables' bit for bit, and
+    the nodes left out are +inf (or, after an SC lap, still the full value)."""
+    from fe_strategy_ros.studies.montecarlo import draw_cars
+
+    tr = race_time_track(track)
+    scen = Scenario(23.0, ((2, 2), (20, 4)))
+    car = draw_cars(car_model.load_profile("typical"), [3], track, 1)
+    grid = solver.DPGrid.parse("paper")
+    full = solver.backward(tr, scen, grid, car=car)
+    part = solver.backward(tr, scen, grid, car=car, from_start=True)
+    region = solver.LapProblem(tr, grid, full.boxes, car=car).start_region(
+        scen.t0_c, scen.sc_mask(tr.laps))
+    # closed under the DP's stencil: the lowest SOC / hottest T node any control of any mode
+    # reads from a lap's region lies in the next lap's, and the start lies in lap 0's
+    prob, b = solver.LapProblem(tr, grid, full.boxes, car=car), full.boxes
+    assert (1.0 - b.soc_lo[0]) / b.h_soc >= region[0, 0] + 1
+    assert (b.temp_top[0] - scen.t0_c) / b.h_temp >= region[0, 1] + 1
+    for k in np.flatnonzero(~scen.sc_mask(tr.laps)):
+        for mode in ("normal", "attack"):
+            d_soc, d_temp, _ = prob.terms(k, mode)
+            s_min = ((b.soc_lo[k] + d_soc - b.soc_lo[k + 1]) / b.h_soc).min()
+            r_min = ((b.temp_top[k + 1] - b.temp_top[k] - d_temp) / b.h_temp).min()
+            assert np.floor(region[k, 0] + s_min) >= region[k + 1, 0] + 1 or \
+                region[k + 1, 0] == 0, (k, mode)
+            assert np.floor(region[k, 1] + r_min) >= region[k + 1, 1] + 1 or \
+                region[k + 1, 1] == 0, (k, mode)
+    left_out = 0
+    for k, (i, j) in enumerate(region):
+        assert np.array_equal(part.value[k][:, i:, j:], full.value[k][:, i:, j:]), k
+        same = (part.value[k] == full.value[k]) | np.isinf(part.value[k])
+        assert same.all(), k
+        left_out += int((np.isinf(part.value[k]) & np.isfinite(full.value[k])).sum())
+    assert left_out > 0.1 * sum(v.size for v in full.value)  # it does leave nodes out
+    with pytest.raises(ValueError, match="from_start"):
+        solver.backward(tr, scen, grid, temp_floor_c=20.0, from_start=True)

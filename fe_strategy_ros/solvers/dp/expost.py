@@ -153,7 +153,7 @@ def _paper_backward(track: Track, scenario: Scenario, car: CarRealisation, grid:
     temperature, tables)``; the tables (None where V_0 is infinite) go on to the forward pass
     of the Monte Carlo references (:func:`.batch.forward_batch`, here for many races at once)
     and the re-simulation on the car."""
-    tables = backward(track, scenario, grid, car=car, like=like)
+    tables = backward(track, scenario, grid, car=car, like=like, from_start=True)
     b = tables.boxes
     energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
     temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)

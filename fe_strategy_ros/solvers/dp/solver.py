@@ -178,15 +178,44 @@ class LapProblem:
         self._lap_plans[lap] = plan
         return plan
 
-    def racing_lap(self, k: int, v_next: np.ndarray, weight: float) -> np.ndarray:
-        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor)."""
+    def racing_lap(self, k: int, v_next: np.ndarray, weight: float,
+                   corner: tuple[int, int] = (0, 0)) -> np.ndarray:
+        """V_k = min over (AM, BE, TM) of weight * lap time + V_{k+1}(successor); only SOC
+        nodes >= ``corner[0]`` and T nodes >= ``corner[1]`` (the others +inf)."""
         q = np.full((self.n_d, 3) + v_next.shape[1:], np.inf)
         for mode, uniq, pairs in self.lap_plan(k + 1):
             qm = _q_mode(v_next[uniq], self.boxes, k, self.terms(k, mode), weight,
-                         self.pad_value)
+                         self.pad_value, corner)
             for d, am, t in pairs:
                 q[d, am] = qm[t]
         return q.min(axis=1)
+
+
+    def start_region(self, t0_c: float, sc: np.ndarray) -> np.ndarray:
+        """Per lap k, ``(i, j)``: every SOC node >= i and T node >= j (colder) holds all a race
+        from SOC 1 and ``t0_c`` can reach after k laps and every node its DP step or its
+        forward pass reads, with a node to spare: the lowest node read, stepped lap by lap
+        with the most energy and heat any control draws (an SC lap: no cooling at all, as the
+        plant's cooling floor may hold it)."""
+        b, n = self.boxes, self.track.laps
+        out = np.zeros((n + 1, 2), dtype=np.int64)
+        out[0] = (min(max(int(np.floor((1.0 - b.soc_lo[0]) / b.h_soc)) - 1, 0), b.n_soc - 2),
+                  min(max(int(np.floor((b.temp_top[0] - t0_c) / b.h_temp)) - 1, 0),
+                      b.n_temp - 2))
+        for k in range(n):
+            if sc[k]:  # nodes onto nodes; the cooling floor may keep the state hotter
+                cool_nodes = int(np.ceil((b.temp_top[k] - b.temp_top[k + 1]) / b.h_temp))
+                out[k + 1] = (max(out[k, 0] - 1, 0), max(out[k, 1] - cool_nodes - 1, 0))
+                continue
+            s_min = r_min = np.inf
+            for mode in ("normal", "attack"):
+                d_soc, d_temp, _ = self.terms(k, mode)
+                s_min = min(s_min, ((b.soc_lo[k] + d_soc - b.soc_lo[k + 1]) / b.h_soc).min())
+                r_min = min(r_min, ((b.temp_top[k + 1] - b.temp_top[k] - d_temp)
+                                    / b.h_temp).min())
+            out[k + 1] = (max(int(np.floor(out[k, 0] + s_min)) - 1, 0),
+                          max(int(np.floor(out[k, 1] + r_min)) - 1, 0))
+        return out
 
 
 def car_terms(terms: tuple, car: dict[str, np.ndarray], k: int) -> tuple:
@@ -201,7 +230,8 @@ def car_terms(terms: tuple, car: dict[str, np.ndarray], k: int) -> tuple:
 def backward(track: Track, scenario: Scenario, grid: DPGrid,
              temp_floor_c: float | None = None, plan: LapPlan | None = None,
              soc_above_nodes: int = 0, progress=None,
-             car: CarRealisation | None = None, like: LapProblem | None = None) -> ValueTables:
+             car: CarRealisation | None = None, like: LapProblem | None = None,
+             from_start: bool = False) -> ValueTables:
     """Value tables for every lap, from the flag (V_N = 0 on the feasible box) back to the grid.
 
     The SC laps of ``scenario`` are known (clairvoyant); on the boxes of :mod:`.grid` an SC lap
@@ -211,7 +241,12 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
     :class:`~fe_strategy_ros.core.car.CarRealisation` of batch 1), known lap by lap
     (clairvoyant: the ex-post optimum); ``None``: the model. ``like``: a :class:`LapProblem`
     of the same track and grid (another race's) whose car-free work is reused.
+    ``from_start``: tables for the race from SOC 1 and the scenario's T0 only (the ex-post
+    bound): a lap's nodes no such race reaches or reads (:meth:`LapProblem.start_region`) are
+    +inf, not computed; every other value is the same, bit for bit.
     """
+    if from_start and (plan is not None or temp_floor_c is not None or soc_above_nodes):
+        raise ValueError("from_start: the paper's boxes only (no plan, floor or extra nodes)")
     n = track.laps
     boxes = state_boxes(track, scenario, grid, temp_floor_c, plan, soc_above_nodes, car)
     sc = scenario.sc_mask(n) if plan is None else plan.neutral
@@ -220,11 +255,12 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
     prob = LapProblem(track, grid, boxes, car=car, like=like)
     value = [None] * (n + 1)
     value[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
+    corner = prob.start_region(scenario.t0_c, sc) if from_start else np.zeros((n + 1, 2), int)
     for k in range(n - 1, -1, -1):
         if sc[k]:
             value[k] = weights[k] * sc_time[k] + value[k + 1][prob.sc_target]
         else:
-            value[k] = prob.racing_lap(k, value[k + 1], weights[k])
+            value[k] = prob.racing_lap(k, value[k + 1], weights[k], tuple(corner[k]))
         if progress is not None:  # called once per lap: the CLI's progress bar
             progress(n - k)
     return ValueTables(track, scenario, grid, boxes, value, prob.be, prob.tm, sc, weights,
@@ -232,66 +268,77 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
 
 
 def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
-            pad_value: float | None = np.inf) -> np.ndarray:
+            pad_value: float | None = np.inf, corner: tuple[int, int] = (0, 0)) -> np.ndarray:
     """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
 
-    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT]. Each BE point's candidates are
-    :func:`_shift`'s two products and sum, then the lap cost, written into two buffers reused
-    across the BE points (the same operations on every value: the same numbers, bit for bit);
-    the T-shifted values are laid [TM, SOC, targets, T], so each BE point reads one block per TM.
+    ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT], computed on SOC nodes >=
+    ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). Each BE point's candidates
+    are :func:`_shift`'s two products and sum, then the lap cost, written into two buffers
+    reused across the BE points (the same operations on every value: the same numbers, bit for
+    bit); the T-shifted values are laid [TM, SOC, targets, T], so each BE point reads one
+    block per TM.
     """
     d_soc, d_temp, t_lap = terms
-    ns = v_next.shape[1]
+    ns, nt = v_next.shape[1], v_next.shape[2]
+    i0, j0 = int(corner[0]), int(corner[1])
+    if i0 >= ns or j0 >= nt:
+        return np.full(v_next.shape, np.inf)
     # successor position on lap k+1's nodes: SOC index i + s(BE), T index j + r(TM)
     s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
     r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
     pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
-    by_tm = _by_tm(v_next, r, pad_t, pad_s, int(np.floor(pad_s + s.max() + SNAP)), pad_value)
+    by_tm = _by_tm(v_next, r, pad_t, pad_s, int(np.floor(pad_s + s.max() + SNAP)), pad_value,
+                   j0)
     cost = weight * t_lap  # [BE, TM]
-    cand = np.empty((by_tm.shape[0], ns) + by_tm.shape[2:])  # [TM, nS, tg, nT]
+    cand = np.empty((by_tm.shape[0], ns - i0) + by_tm.shape[2:])  # [TM, nS, tg, nT]
     upper = np.empty_like(cand)
     best_tm = np.empty(cand.shape[1:])
     best = np.full(cand.shape[1:], np.inf)
     for b, sb in enumerate(s):
         pos = pad_s + sb
-        f = int(np.floor(pos + SNAP))
-        w = pos - f
+        f = int(np.floor(pos + SNAP)) + i0
+        w = pos - (f - i0)
         if abs(w) < SNAP:
-            np.copyto(cand, by_tm[:, f:f + ns])
+            np.copyto(cand, by_tm[:, f:f + ns - i0])
         else:
-            np.multiply(by_tm[:, f:f + ns], 1.0 - w, out=cand)
-            np.multiply(by_tm[:, f + 1:f + 1 + ns], w, out=upper)
+            np.multiply(by_tm[:, f:f + ns - i0], 1.0 - w, out=cand)
+            np.multiply(by_tm[:, f + 1:f + 1 + ns - i0], w, out=upper)
             cand += upper
         cand += cost[b][:, None, None, None]
         np.minimum.reduce(cand, axis=0, out=best_tm)
         np.minimum(best, best_tm, out=best)
-    return np.ascontiguousarray(best.transpose(1, 0, 2))
+    if i0 == 0 and j0 == 0:
+        return np.ascontiguousarray(best.transpose(1, 0, 2))
+    out = np.full(v_next.shape, np.inf)
+    out[:, i0:, j0:] = best.transpose(1, 0, 2)
+    return out
 
 
 def _by_tm(v_next: np.ndarray, r: np.ndarray, pad_t: int, pad_s: int, f_max: int,
-           pad_value: float | None) -> np.ndarray:
+           pad_value: float | None, j0: int = 0) -> np.ndarray:
     """``_shift(v_next front-padded by pad_t, pad_t + r[m], nT, axis=2)`` for every TM point m
     (the same products and sum, on T-major copies so that each reads whole blocks), laid [TM,
     SOC, targets, T] with ``pad_s`` SOC cells in front (``pad_value``, None: the edge) and the
-    end cells :func:`_shift`'s clamp reads up to SOC position ``f_max + nS``."""
+    end cells :func:`_shift`'s clamp reads up to SOC position ``f_max + nS``; T nodes >= ``j0``
+    only."""
     tg, ns, nt = v_next.shape
     vp = _pad_front(v_next, pad_t, axis=2, value=pad_value)
     f_all = np.floor(pad_t + r + SNAP).astype(np.int64)
     vp = _pad_end(vp, int(f_all.max()) + nt + 1 - vp.shape[2], axis=2)
     v_t = np.ascontiguousarray(vp.transpose(2, 0, 1))  # [T + pads, tg, nS]
     end = max(f_max + 1 - pad_s, 0)
-    out = np.empty((len(r), pad_s + ns + end, tg, nt))
-    lo_part, hi_part = np.empty((nt, tg, ns)), np.empty((nt, tg, ns))
+    out = np.empty((len(r), pad_s + ns + end, tg, nt - j0))
+    lo_part, hi_part = np.empty((nt - j0, tg, ns)), np.empty((nt - j0, tg, ns))
     for m, rm in enumerate(r):
         pos = pad_t + rm
         f = int(np.floor(pos + SNAP))
         w = pos - f
         if abs(w) < SNAP:
-            np.copyto(lo_part, v_t[f:f + nt])
+            np.copyto(lo_part, v_t[f + j0:f + nt])
         else:
-            np.multiply(v_t[f:f + nt], 1.0 - w, out=lo_part)
-            np.multiply(v_t[f + 1:f + 1 + nt], w, out=hi_part)
+            np.multiply(v_t[f + j0:f + nt], 1.0 - w, out=lo_part)
+            np.multiply(v_t[f + 1 + j0:f + 1 + nt], w, out=hi_part)
             lo_part += hi_part
         out[m, pad_s:pad_s + ns] = lo_part.transpose(2, 1, 0)
     out[:, :pad_s] = out[:, pad_s:pad_s + 1] if pad_value is None else pad_value
