@@ -34,7 +34,7 @@ from fe_strategy_ros.solvers.dp.grid import DPGrid, state_boxes
 from fe_strategy_ros.solvers.dp.regulated import solve_regulated
 from fe_strategy_ros.solvers.dp.solver import LapProblem, backward
 
-#: races per task sent to a worker (a bound is about 0.15 s on the paper grid)
+#: races per task sent to a worker (a bound is about 0.11 s of CPU on the paper grid)
 RACES_PER_TASK = 8
 #: races whose forward passes run together (their value tables are kept until then: ~3 MB
 #: each on the paper grid)
