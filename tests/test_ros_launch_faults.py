@@ -319,11 +319,12 @@ def test_foreign_publishers_are_dropped_reported_and_compromise_a_timed_race(tmp
 def test_foreign_publishers_are_dropped_reported_and_compromise_a_lockstep_race(tmp_path):
     """The same rogues in a lockstep race (the launcher in-process). Its laps are quicker than
     a rogue's discovery, so the plant waits for the rogues' car_state reader (3 subscribers,
-    at most 3 s) and they publish from the grid state on, for 3 s."""
+    at most 3 s) and they publish from the grid state on, for 6 s (3 s left the recorder
+    without the forged command once on a loaded machine: its reader had not matched yet)."""
     from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
 
     root, logs, rec = f"/trust_{secrets.token_hex(3)}", tmp_path / "logs", tmp_path / "r.mcap"
-    rogue = Rogue(int(os.environ["ROS_DOMAIN_ID"]), root, [r[:4] for r in ROGUES], 0, 3.0)
+    rogue = Rogue(int(os.environ["ROS_DOMAIN_ID"]), root, [r[:4] for r in ROGUES], 0, 6.0)
     try:
         out = run_race(RaceConfig(
             strategist="baseline", t0_c=25.0, pacing="lockstep", command_timeout_s=0.3,
