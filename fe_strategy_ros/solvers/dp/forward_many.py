@@ -15,7 +15,14 @@ import numpy as np
 from fe_strategy_ros.core import attack
 from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.plant import Command, initial_state, lap_step
-from fe_strategy_ros.solvers.dp.lookahead import BIG, _cell, _lerp, _snap, candidate_terms
+from fe_strategy_ros.solvers.dp.lookahead import (
+    BIG,
+    _cell,
+    _lerp,
+    _snap,
+    candidate_terms,
+    keep_best,
+)
 from fe_strategy_ros.solvers.dp.solver import ValueTables
 
 
@@ -88,14 +95,7 @@ def _best_commands(first: ValueTables, k: int, state, lap: dict, be, tm, terms,
         safe = (soc1 >= lap["floor"][rows, None] - 1e-12)[:, :, None] & \
             (t1 <= lap["t_allow"][rows, None] + 1e-9)[:, None, :]
         total = np.where(safe, lap["weight"][rows, None, None] * t_lap + v, np.inf)
-        flat = total.reshape(rows.size, -1)
-        idx = np.argmin(flat, axis=1)
-        val = flat[np.arange(rows.size), idx]
-        better = val < best[rows] - 1e-12
-        sel = rows[better]
-        best[sel] = val[better]
-        ib, it = np.unravel_index(idx[better], t_lap.shape[1:])
-        choice[sel] = np.stack([be[ib], tm[it], np.full(sel.size, am)], axis=1)
+        keep_best(total, rows, am, be, tm, best, choice)
     return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
 
 

@@ -119,12 +119,20 @@ def best_command_fast(tables: ValueTables, k: int, state: PlantState, sc_now: np
         v = successor_values(tables, k, tables.d_index(ph, us), soc1, t1)
         safe = (soc1 >= floor - 1e-12)[:, :, None] & (t1 <= t_allow + 1e-9)[:, None, :]
         total = np.where(safe, tables.weights[k] * t_lap[None] + v, np.inf)
-        flat = total.reshape(rows.size, -1)
-        idx = np.argmin(flat, axis=1)
-        val = flat[np.arange(rows.size), idx]
-        better = val < best[rows] - 1e-12
-        sel = rows[better]
-        best[sel] = val[better]
-        ib, it = np.unravel_index(idx[better], t_lap.shape)
-        choice[sel] = np.stack([be[ib], tm[it], np.full(sel.size, am)], axis=1)
+        keep_best(total, rows, am, be, tm, best, choice)
     return Command(choice[:, 0], choice[:, 1], choice[:, 2].astype(np.int64))
+
+
+def keep_best(total: np.ndarray, rows: np.ndarray, am: int, be: np.ndarray, tm: np.ndarray,
+              best: np.ndarray, choice: np.ndarray) -> None:
+    """Fold one attack mode's candidates ``total`` [rows, BE, TM] into the running ``best``
+    value and ``choice`` (BE, TM, AM) of each race in ``rows`` (in place; ties keep the
+    earlier mode)."""
+    flat = total.reshape(rows.size, -1)
+    idx = np.argmin(flat, axis=1)
+    val = flat[np.arange(rows.size), idx]
+    better = val < best[rows] - 1e-12
+    sel = rows[better]
+    best[sel] = val[better]
+    ib, it = np.unravel_index(idx[better], total.shape[1:])
+    choice[sel] = np.stack([be[ib], tm[it], np.full(sel.size, am)], axis=1)
