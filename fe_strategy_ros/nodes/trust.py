@@ -115,6 +115,7 @@ class PeerGuard:
         self._topics: list[str] = []
         self._unnamed_since: dict[str, float] = {}
         self._unnamed_topic: dict[str, str] = {}
+        self._named: dict[str, str] = {}  # GID -> the node the graph last named it with
         self.peer_name: dict[str, str] = {}  # topic -> node of the peer (hand-started node)
         self.retired: set[str] = set()  # GIDs of peers replaced by a restart (dead, in graph)
         self._last_ok: dict[str, float] = {}  # topic -> when the peer's last message came
@@ -250,14 +251,19 @@ class PeerGuard:
             infos = self.node.get_publishers_info_by_topic(topic)
         except Exception:  # noqa: BLE001 (a node being destroyed)
             return {}
-        pubs = {bytes(i.endpoint_gid).hex(): node_fqn(i) for i in infos}
+        seen = {bytes(i.endpoint_gid).hex(): node_fqn(i) for i in infos}
+        # a writer the graph named once keeps that name: as a node shuts down its node info
+        # can leave the graph before its writers do (the writer is then nameless for a scan)
+        pubs = {g: self._named.get(g, n) if _UNKNOWN in n else n for g, n in seen.items()}
         now = time.monotonic()
         for gid, name in pubs.items():
             if _UNKNOWN in name:
                 self._unnamed_since.setdefault(gid, now)
                 self._unnamed_topic[gid] = topic
             else:
+                self._named[gid] = name
                 self._unnamed_since.pop(gid, None)
+                self._unnamed_topic.pop(gid, None)
         for gid in [g for g, t in self._unnamed_topic.items() if t == topic and g not in pubs]:
             del self._unnamed_topic[gid]  # left the graph before it was named
             if self._unnamed_since.pop(gid, None) is not None and gid not in self.retired \

@@ -1,0 +1,67 @@
+"""The peer guard's reading of the graph, without a graph: a fake node whose publishers the
+test sets (what rclpy's get_publishers_info_by_topic returns)."""
+
+from types import SimpleNamespace
+
+from fe_strategy_ros.nodes import trust
+
+UNKNOWN = SimpleNamespace(node_namespace="/", node_name="_NODE_NAME_UNKNOWN_")
+
+
+class _Log:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(text)
+
+    warning = info = error
+
+
+class _Node:
+    def __init__(self):
+        self.pubs, self.log = {}, _Log()
+
+    def get_fully_qualified_name(self):
+        return "/fe/mcap_recorder"
+
+    def create_timer(self, *_a, **_k):
+        return None
+
+    def get_logger(self):
+        return self.log
+
+    def get_publishers_info_by_topic(self, topic):
+        return [SimpleNamespace(endpoint_gid=bytes([g]), node_namespace=n.node_namespace,
+                                node_name=n.node_name) for g, n in self.pubs.get(topic, {}).items()]
+
+
+def _guard():
+    node = _Node()
+    guard = trust.PeerGuard(node, diag_pub=None, trusted_nodes=["/fe/plant_simulator"])
+    guard.publish_diagnostics = lambda: None
+    guard.watch("/fe/diagnostics", ["/fe/plant_simulator"])
+    return node, guard
+
+
+def test_a_race_node_whose_name_leaves_the_graph_before_its_writer_is_not_foreign():
+    """At shutdown a node's info can leave the graph a scan before its writers: the writer,
+    named before, is still that node, not an unnamed foreign publisher."""
+    node, guard = _guard()
+    plant = SimpleNamespace(node_namespace="/fe", node_name="plant_simulator")
+    node.pubs["/fe/diagnostics"] = {1: plant}
+    guard.scan()
+    node.pubs["/fe/diagnostics"] = {1: UNKNOWN}  # its node info gone first
+    guard.scan()
+    node.pubs["/fe/diagnostics"] = {}  # then the writer
+    guard.scan()
+    assert guard.report() == [] and node.log.lines == []
+
+
+def test_a_nameless_writer_that_comes_and_goes_is_still_reported():
+    node, guard = _guard()
+    node.pubs["/fe/diagnostics"] = {2: UNKNOWN}
+    guard.scan()
+    node.pubs["/fe/diagnostics"] = {}
+    guard.scan()
+    assert guard.report() == [f"{trust.UNNAMED_NODE} on /fe/diagnostics"], guard.report()
