@@ -113,9 +113,11 @@ def private_rclpy(domain_id: int):
         rclpy.try_shutdown(context=ctx)
 
 
-def settle(node, gone: tuple[str, ...], timeout: float = 10.0) -> None:
+def settle(node, gone: tuple[str, ...], timeout: float = 25.0) -> None:
     """Before an in-process node is destroyed: wait until the nodes ``gone`` (of processes that
-    have exited) have left this node's graph. Destroying a participant while Fast DDS is still
+    have exited) have left this node's graph (at once as a rule; up to Fast DDS's 20 s lease
+    where a departure announcement was lost: a CI run on a loaded machine waited past 10 s
+    after a race whose nodes had all exited). Destroying a participant while Fast DDS is still
     removing a departed peer's endpoints can deadlock in C (CI hung 8 min in
     ``rcl_node_fini`` -> ``DomainParticipant::set_listener`` while a discovery thread, in
     ``removeReaderProxyData``, waited on the participant's mutex), out of pytest-timeout's reach."""

@@ -18,11 +18,10 @@ the graph or matched (the peer itself may have left: its last messages are taken
 publication sequence number is above the last one taken (one DDS writer never repeats or goes
 back), and it was received outside the time a foreign publisher was on the topic (give or
 take ``TAINT_MARGIN_NS``: a message taken late may be the foreign one's). Everything else
-is dropped. Every other publisher on the topic is
-foreign: named (node, topic, GID) once on the console as ``foreign publisher: NODE on TOPIC
-...`` (the line the launcher looks for, see :func:`scan_log`) and every second on
-``/diagnostics`` (ERROR). (rclpy is imported only by the
-nodes: the launcher uses :func:`scan_log` without it.)
+is dropped. Every other publisher on the topic is foreign: named (node, topic, GID) once on
+the console as ``foreign publisher: NODE on TOPIC ...`` (the line the launcher looks for, see
+:func:`scan_log`) and every second on ``/diagnostics`` (ERROR). (rclpy is imported only by
+the nodes: the launcher uses :func:`scan_log` without it.)
 
 A topic that many nodes publish (``/diagnostics``: every node of the run) has no one peer: it
 is subscribed with ``allowed`` (the launcher's nodes), and a publisher of any other node is
@@ -47,8 +46,7 @@ DISCOVERY_WAIT_S = 5.0
 #: nameless after this long is no ROS node of ours (a raw DDS writer) [s]
 UNNAMED_GRACE_S = 3.0
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
-#: how a publisher is named that left the graph before its node was named
-UNNAMED_NODE = "(unnamed)"
+UNNAMED_NODE = "(unnamed)"  # a publisher that left the graph before its node was named
 #: a topic is tainted from this long before a foreign publisher was first seen on it until
 #: this long after it was last seen: a message received then may be its (taken late) [ns]
 TAINT_MARGIN_NS = 1_000_000_000
@@ -247,23 +245,10 @@ class PeerGuard:
 
     def scan_topic(self, topic: str) -> dict[str, str]:
         """Publishers of ``topic`` (GID -> node); pins the peer, reports every other one."""
-        try:
-            infos = self.node.get_publishers_info_by_topic(topic)
-        except Exception:  # noqa: BLE001 (a node being destroyed)
+        pubs = self._publishers(topic)
+        if pubs is None:
             return {}
-        seen = {bytes(i.endpoint_gid).hex(): node_fqn(i) for i in infos}
-        # a writer the graph named once keeps that name: as a node shuts down its node info
-        # can leave the graph before its writers do (the writer is then nameless for a scan)
-        pubs = {g: self._named.get(g, n) if _UNKNOWN in n else n for g, n in seen.items()}
         now = time.monotonic()
-        for gid, name in pubs.items():
-            if _UNKNOWN in name:
-                self._unnamed_since.setdefault(gid, now)
-                self._unnamed_topic[gid] = topic
-            else:
-                self._named[gid] = name
-                self._unnamed_since.pop(gid, None)
-                self._unnamed_topic.pop(gid, None)
         for gid in [g for g, t in self._unnamed_topic.items() if t == topic and g not in pubs]:
             del self._unnamed_topic[gid]  # left the graph before it was named
             if self._unnamed_since.pop(gid, None) is not None and gid not in self.retired \
@@ -307,6 +292,26 @@ class PeerGuard:
             self._report(topic, gid, pubs[gid])
         sub = self._subs.get(topic)
         self._taint(topic, bool(others) or (sub is not None and self._matched(sub, pubs) > 1))
+        return pubs
+
+    def _publishers(self, topic: str) -> dict[str, str] | None:
+        """GID -> node of ``topic``'s writers (None: this node is going). A writer named once
+        keeps its name: at shutdown a node's info can leave the graph before its writers."""
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 (a node being destroyed)
+            return None
+        pubs = {g: self._named.get(g, n) if _UNKNOWN in n else n
+                for g, n in ((bytes(i.endpoint_gid).hex(), node_fqn(i)) for i in infos)}
+        now = time.monotonic()
+        for gid, name in pubs.items():
+            if _UNKNOWN in name:
+                self._unnamed_since.setdefault(gid, now)
+                self._unnamed_topic[gid] = topic
+            else:
+                self._named[gid] = name
+                self._unnamed_since.pop(gid, None)
+                self._unnamed_topic.pop(gid, None)
         return pubs
 
     def _matched(self, sub, pubs) -> int:
