@@ -158,6 +158,10 @@ class Rogue:
         self.nodes[0].create_subscription(CarState, f"{root}/{CAR_STATE}", self._on_state, deep)
         for node in self.nodes:
             self.executor.add_node(node)
+        # from the grid state on: the writers exist before the race starts, so every node can
+        # discover them while the plant waits for its readers (a writer made at the grid state
+        # was not always in the recorder's graph before a lockstep race had ended)
+        self._pubs = self._publishers() if after_lap == 0 else None
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -172,8 +176,7 @@ class Rogue:
         while not self._stop.is_set() and self.after_lap is not None and \
                 self.lap < self.after_lap:
             self.executor.spin_once(timeout_sec=0.02)
-        pubs = [(node.create_publisher(type(make(1)), f"{self.root}/{topic}", qos), name, make)
-                for node, (name, topic, qos, make) in zip(self.nodes, self.rows, strict=True)]
+        pubs = self._pubs or self._publishers()
         end = time.monotonic() + (self.burst_s if self.after_lap is not None else 1e9)
         while not self._stop.is_set() and time.monotonic() < end:
             for pub, name, make in pubs:
@@ -185,6 +188,10 @@ class Rogue:
             node.destroy_publisher(pub)
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
+
+    def _publishers(self) -> list:
+        return [(node.create_publisher(type(make(1)), f"{self.root}/{topic}", qos), name, make)
+                for node, (name, topic, qos, make) in zip(self.nodes, self.rows, strict=True)]
 
     def close(self, gone: tuple[str, ...] = ()) -> None:
         import rclpy

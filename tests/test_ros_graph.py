@@ -39,11 +39,14 @@ def test_lockstep_race_equals_offline_simulator(tmp_path):
     rec, root, domain = tmp_path / "race.mcap", "/diag_rogue", fresh_domain_id()
     rogue = Rogue(domain, root, [("rogue_diag", "diagnostics", DIAGNOSTICS_QOS, _healthy)], 0,
                   3.0)
-    try:  # the plant waits for the rogue's car_state reader too (its laps are quicker)
+    # the plant waits out its 3 s startup timeout (4 car_state readers never come: strategist,
+    # recorder, rogue) before lap 1: its laps are quicker than the rogue's discovery, and with
+    # 3 the race could end before the recorder's graph had named the rogue's writer
+    try:
         out = run_race(RaceConfig(
             strategist="aecms", strategist_params=params, t0_c=26.0, sc_periods=[(15, 3)],
             record=rec, logs_dir=tmp_path / "logs", domain_id=domain, root=root,
-            extra={"plant_simulator": {"min_subscribers": 3, "startup_timeout_s": 3.0}}))
+            extra={"plant_simulator": {"min_subscribers": 4, "startup_timeout_s": 3.0}}))
     finally:
         rogue.close(gone=("plant_simulator", "aecms_strategist", "mcap_recorder"))
     assert rogue.sent["rogue_diag"]
