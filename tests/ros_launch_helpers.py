@@ -135,7 +135,7 @@ class Rogue:
     the end."""
 
     def __init__(self, domain_id: int, root: str, rows, after_lap: int | None = 2,
-                 burst_s: float = 1.5):
+                 burst_s: float = 1.5, early: bool = False):
         import threading
 
         import rclpy
@@ -158,10 +158,11 @@ class Rogue:
         self.nodes[0].create_subscription(CarState, f"{root}/{CAR_STATE}", self._on_state, deep)
         for node in self.nodes:
             self.executor.add_node(node)
-        # from the grid state on: the writers exist before the race starts, so every node can
-        # discover them while the plant waits for its readers (a writer made at the grid state
-        # was not always in the recorder's graph before a lockstep race had ended)
-        self._pubs = self._publishers() if after_lap == 0 else None
+        # ``early``: the writers exist before the race starts, so every node can discover them
+        # while the plant waits for its readers (a writer made at the grid state was not always
+        # in the recorder's graph before a lockstep race had ended); not for rogues on a peer
+        # topic (their mere presence compromises the race before the grid state)
+        self._pubs = self._publishers() if early else None
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()

@@ -38,7 +38,7 @@ def test_lockstep_race_equals_offline_simulator(tmp_path):
     params = aecms_params_file(tmp_path / "aecms.yaml", 0.45, 0.1)
     rec, root, domain = tmp_path / "race.mcap", "/diag_rogue", fresh_domain_id()
     rogue = Rogue(domain, root, [("rogue_diag", "diagnostics", DIAGNOSTICS_QOS, _healthy)], 0,
-                  3.0)
+                  3.0, early=True)
     # the plant waits out its 3 s startup timeout (4 car_state readers never come: strategist,
     # recorder, rogue) before lap 1: its laps are quicker than the rogue's discovery, and with
     # 3 the race could end before the recorder's graph had named the rogue's writer
