@@ -22,6 +22,7 @@ from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
 from fe_strategy_ros.core.track import load_track
+from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior
 from fe_strategy_ros.strategies.registry import make_strategy
 from fe_strategy_ros.studies.montecarlo import draw_cars
@@ -54,12 +55,16 @@ def errors(track, prof, n: int, seed: int, prior: CarPrior | None) -> dict[int, 
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 3:
+    if len(argv) != 3 or not argv[1].isdigit() or not argv[2].isdigit() or int(argv[1]) < 1:
         print(__doc__)
         return 2
     profile, n, seed = argv[0], int(argv[1]), int(argv[2])
     track = load_track("marrakesh")
-    prof = car_model.load_profile(profile, track=track.name)
+    try:
+        prof = car_model.load_profile(profile, track=track.name)
+    except ConfigError as exc:
+        print(f"bias_floor: {exc}", file=sys.stderr)
+        return 2
     for label, prior in (("shipped priors", None), ("told the profile", told_prior(prof))):
         err = errors(track, prof, n, seed, prior)
         cells = [f"lap {k}: median {np.median(e):.3f} %, p90 {np.percentile(e, 90):.3f} %, "

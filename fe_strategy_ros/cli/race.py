@@ -369,8 +369,7 @@ def with_sc_lap_deductions(race: dict, track) -> dict:
     they mean in ``simulate`` and ``dp``."""
     if race.get("regulations", "paper") != "paper" or not track.regulations.is_paper:
         return race
-    sc = track.safety_car
-    per_lap = sc.deduction_kwh_per_min * sc.lap_time_s / 60.0
+    per_lap = track.safety_car.deduction_kwh_per_lap
     bit = int(RuleEvent.SC_LAP_ENERGY)
     events = list(race.get("rule_events") or [0] * len(race["safety_car"]))
     added = []

@@ -52,9 +52,14 @@ class SafetyCar:
     max_cooling_below_t0_c: float = 15.0
 
     @property
+    def deduction_kwh_per_lap(self) -> float:
+        """The rules' 1 kWh-per-minute deduction over one SC lap (1.88 kWh at Marrakesh)."""
+        return self.deduction_kwh_per_min * self.lap_time_s / 60.0
+
+    @property
     def energy_kwh_per_lap(self) -> float:
-        """Driving energy plus the 1 kWh-per-minute deduction (2.11 kWh at Marrakesh)."""
-        return self.drive_energy_kwh_per_lap + self.deduction_kwh_per_min * self.lap_time_s / 60.0
+        """Driving energy plus the deduction (2.11 kWh at Marrakesh)."""
+        return self.drive_energy_kwh_per_lap + self.deduction_kwh_per_lap
 
 
 @dataclass(frozen=True)

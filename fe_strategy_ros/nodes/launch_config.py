@@ -308,8 +308,9 @@ def _plant_params(cfg: RaceConfig, car: CarConfig, plant_p: dict, track_file: st
 
 
 # -- the params document --------------------------------------------------------------------
-def _shipped_seed() -> int:
-    return int(resources.node_defaults("plant_simulator")["seed"])
+def _car_seed(plan: CarPlan) -> int:
+    """The seed of a car's draws: its plant's, else the shipped default."""
+    return int(plan.plant_params.get("seed", resources.node_defaults("plant_simulator")["seed"]))
 
 
 def recorded_car(plan: CarPlan) -> tuple[str, str, int] | None:
@@ -325,7 +326,7 @@ def recorded_car(plan: CarPlan) -> tuple[str, str, int] | None:
     name = prof.name
     if name in profile_names() and load_profile(name) != prof:
         name = f"{name}+custom"
-    return name, profile_json(prof), int(plan.plant_params.get("seed", _shipped_seed()))
+    return name, profile_json(prof), _car_seed(plan)
 
 
 def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
@@ -343,7 +344,7 @@ def params_document(cfg: RaceConfig, plans: list[CarPlan], track_file: str,
     elif len(plans) > 1 and any(cars):  # a team: each car's, per namespace, as for one car
         rec_p.update(car_profiles=[c[0] if c else "" for c in cars],
                      car_profiles_json=[c[1] if c else "" for c in cars],
-                     car_seeds=[int(p.plant_params.get("seed", _shipped_seed())) for p in plans])
+                     car_seeds=[_car_seed(p) for p in plans])
     doc = {f"{cfg.root_ns}/mcap_recorder": rec_p}
     if cfg.live is not None:
         doc[f"{cfg.root_ns}/foxglove_bridge"] = dict(cfg.live, race_clock=timed)

@@ -150,7 +150,7 @@ class CarLearner(Strategist):
             raise ValueError(f"finish_risk = {finish_risk!r}: expected a probability in (0, 0.5)")
         self.inner, self.finish_risk = inner, float(finish_risk)
         self.sc_reserve_quantile = max(float(sc_reserve_quantile), 0.0)
-        self._sc_table: tuple | None = None  # (track name, laps, [N + 1] kWh)
+        self._sc_table: tuple | None = None  # (track name, laps, [N + 1] kWh, [N + 1] SC laps)
         self.spend_at_flag = bool(spend_at_flag)  # only where the race distance is fixed
         #: a neutralised lap draws the rules' deduction + its driving energy x the car's bias
         #: (the paper's rules); else the rules' price is not the model's
@@ -310,9 +310,8 @@ class CarLearner(Strategist):
         if self.sc_reserve_quantile > 0.0:
             out = out + kwh_table[i]
         if self.neutral_energy_known:
-            scm = track.safety_car
-            deduction = scm.energy_kwh_per_lap - scm.drive_energy_kwh_per_lap
-            out = out + np.maximum(-m, 0.0) * deduction * (laps_table[i] + np.asarray(sc_now))
+            out = out + np.maximum(-m, 0.0) * track.safety_car.deduction_kwh_per_lap * (
+                laps_table[i] + np.asarray(sc_now))
         return out
 
     def learnt_history(self) -> list:
