@@ -47,6 +47,15 @@ def test_overrides_and_shipped_profiles():
     assert C.load_profile("typical", ["sigma_e=0.02"]).sigma_e == 0.02
     with pytest.raises(ConfigError, match="car-set.nope: unknown key"):
         C.load_profile("typical", ["nope=1"])
+    # a car that runs every race the same (its bound is shared by SC mask): fixed biases, no
+    # per-lap spread; its sensors may differ, they change what it reports, not what it does
+    assert C.load_profile("exact").same_every_race and fixed.same_every_race
+    assert C.load_profile("exact", ["heat_bias=-0.1", "soc_sensor_sigma=0.003",
+                                    "soc_sensor_bias=-0.01:0.01"]).same_every_race
+    for moving in ("sigma_e=0.005", "sc_sigma_h=0.1", "sigma_t_s=0.3",
+                   "energy_bias=0:0.01"):
+        assert not C.load_profile("exact", [moving]).same_every_race, moving
+    assert not typ.same_every_race
 
 
 def test_a_race_gets_the_same_car_in_any_batch():

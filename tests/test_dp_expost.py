@@ -54,6 +54,23 @@ def test_exact_car_is_the_clairvoyant_dp_bit_for_bit(track):
                                atol=1e-6)
 
 
+def test_a_car_the_same_in_every_race_is_bounded_per_sc_mask(track):
+    """A car with fixed biases and no per-lap spread (CarProfile.same_every_race) gets the
+    Monte Carlo references' batching: one scenario alone in its family gets exactly its
+    ex-post bound; a shared family (two T0s of one mask, and a T0 so hot for this car that it
+    cannot finish: it must not coarsen the others' grid) stays within 0.01 % of it."""
+    car = uniform_car(1, track.laps, energy=1.02, heat=1.05)
+    scen = [Scenario(24.0, ((2, 2), (20, 4))),  # alone in its family
+            Scenario(29.2), Scenario(25.0), Scenario(29.99),  # no SC: 29.99 C is too hot
+            Scenario(26.0, ((30, 3),)), Scenario(22.0, ((30, 3),))]
+    ok, rt = solve_many(race_time_track(track), scen, car=car)
+    b = expost_bound(track, scen, car.take([0] * len(scen)))
+    assert ok.tolist() == b["feasible"].tolist() == [True, True, True, False, True, True]
+    assert rt[0] == b["race_time_s"][0]
+    np.testing.assert_allclose(rt[ok], b["race_time_s"][ok], rtol=1e-4, atol=0)
+    assert not np.array_equal(rt[ok], solve_many(race_time_track(track), scen)[1][ok])
+
+
 def test_energy_bias_is_a_smaller_battery(track):
     """A car needing x energy on every lap (the SC lap's driving part too) races the model
     on a battery of battery_kwh / x whose SC deduction is / x: same SOC steps, same DP."""

@@ -38,6 +38,10 @@ def test_report_counts_every_finishable_race_and_nobody_beats_the_bound(cars):
     assert res["plus3"]["strategists"]["baseline"]["unfinished"] <= \
         res["exact"]["strategists"]["baseline"]["unfinished"] + 1
     assert "loss_vs_exact_pct" in rep["results"]["typical"]["strategists"]["sdp"]
+    # a car the same in every race is bounded per SC mask, a drawn one per race
+    assert res["plus3"]["bound_passes"].startswith("one backward pass per SC mask")
+    assert res["typical"]["bound_passes"] == "one backward pass per race"
+    assert "Bounds shared by SC mask" in markdown_table(rep)
     # speed per car case (its bounds and strategists); the model's car is the Monte Carlo's work
     t = rep["timing"]
     for label in cars:

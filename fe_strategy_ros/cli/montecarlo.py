@@ -86,8 +86,8 @@ def _plan(args, track_name: str, several: bool) -> dict:
     out = Path(args.out) / track.name if several else Path(args.out)
     out = check_writable(out, "--out", folder=True, members=OUTPUTS)
     # references are batched by SC mask: one backward pass per distinct mask; on a drawn car
-    # one per race (no two races share a car)
-    passes = (args.n + len(paper_scenarios()) if not car.is_exact
+    # one per race (no two races share a car) unless it runs every race the same
+    passes = (args.n + len(paper_scenarios()) if not car.same_every_race
               else reference_backward_passes(track, args.n, args.seed))
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=passes,
                   parallel=max(args.workers or 1, 1), value=args.grid)

@@ -64,6 +64,15 @@ class CarProfile:
         """No draw can differ from the model (the plant is then the model, bit for bit)."""
         return all(_width0(getattr(self, f.name)) for f in fields(self) if f.name in _NUMERIC)
 
+    @property
+    def same_every_race(self) -> bool:
+        """Every race's car *runs* the same: its per-race draws are fixed values and its laps
+        have no spread, so its ex-post bound depends on the race's SC laps and T0 alone (only
+        its sensors, which change what it reports and not what it does, may differ)."""
+        return all(getattr(self, name)[0] == getattr(self, name)[1] if kind == "range"
+                   else getattr(self, name) == 0.0
+                   for name, (kind, _, _) in _NUMERIC.items() if name not in _SENSORS)
+
     def as_dict(self) -> dict[str, Any]:
         out = {}
         for f in fields(self):
@@ -92,6 +101,8 @@ _NUMERIC: dict[str, tuple[str, float, float]] = {
     "temp_sensor_sigma_c": ("sigma", 0.0, 5.0),
 }
 _TEXT = ("name", "description", "track")
+#: what the car reports, not what it does
+_SENSORS = ("soc_sensor_bias", "soc_sensor_sigma", "temp_sensor_bias_c", "temp_sensor_sigma_c")
 
 
 def _range(value: Any, field: str, lo: float, hi: float) -> tuple[float, float]:

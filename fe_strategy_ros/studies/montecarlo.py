@@ -69,23 +69,36 @@ def dp_references_per_scenario(track: Track, scenarios: list[Scenario], grid: DP
 
 
 def _ref_task(args) -> dict:
-    track, task, grid = args
-    return solve_task(track, task, grid)
+    track, task, grid, car = args
+    return solve_task(track, task, grid, car=car)
+
+
+def shared_bounds(track: Track, scenarios: list[Scenario], grid: DPGrid, backend=None,
+                  progress: Callable | None = None, car=None, desc: str = "DP refs") -> dict:
+    """Clairvoyant DP (mu_SC = 1) of every scenario, batched by SC mask: ``feasible``,
+    ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that). ``car``: ``None``
+    (the model) or one car (batch 1) that runs every race the same
+    (:attr:`~fe_strategy_ros.core.car.CarProfile.same_every_race`)."""
+    backend = backend or LocalBackend(1)
+    ref_track = race_time_track(track)
+    tasks = plan_tasks(scenarios, track.laps, REF_CHUNK)
+    out = backend.map(_ref_task, [(ref_track, t, grid, car) for t in tasks],
+                      [t.size for t in tasks], progress, desc)
+    b = len(scenarios)
+    res = {"feasible": np.zeros(b, bool), "race_time_s": np.full(b, np.nan),
+           "energy": np.zeros(b, bool), "temperature": np.zeros(b, bool)}
+    for r in out:
+        idx = list(r["index"])
+        for k in res:
+            res[k][idx] = r[k]
+    return res
 
 
 def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, backend=None,
                   progress: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Clairvoyant DP (mu_SC = 1) feasibility and race time per scenario, batched by SC mask."""
-    backend = backend or LocalBackend(1)
-    ref_track = race_time_track(track)
-    tasks = plan_tasks(scenarios, track.laps, REF_CHUNK)
-    out = backend.map(_ref_task, [(ref_track, t, grid) for t in tasks],
-                      [t.size for t in tasks], progress, "DP refs")
-    ok, rt = np.zeros(len(scenarios), bool), np.full(len(scenarios), np.nan)
-    for r in out:
-        idx = list(r["index"])
-        ok[idx], rt[idx] = r["feasible"], r["race_time_s"]
-    return ok, rt
+    b = shared_bounds(track, scenarios, grid, backend, progress)
+    return b["feasible"], b["race_time_s"]
 
 
 def reference_backward_passes(track: Track, n: int, seed: int) -> int:
@@ -161,7 +174,15 @@ def car_bounds(track: Track, scenarios: list[Scenario], ids: list[int], profile,
                grid: DPGrid, backend, progress: Callable | None = None,
                desc: str = "bounds") -> dict:
     """The ex-post bound of every race on its own drawn car (the robustness study's tasks):
-    ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that)."""
+    ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that). A
+    profile whose car runs every race the same (:attr:`~fe_strategy_ros.core.car.CarProfile.
+    same_every_race`: fixed biases, no per-lap spread, any sensors) is bounded like the
+    model's car under the paper's rules, one backward pass per SC mask
+    (:func:`shared_bounds`); otherwise one per race."""
+    if (profile.same_every_race and track.regulations.is_paper
+            and not any(s.fcy_periods for s in scenarios)):
+        car = None if profile.is_exact else draw_cars(profile, [0], track, seed)
+        return shared_bounds(track, scenarios, grid, backend, progress, car, desc)
     tasks = [(track, scenarios[i:i + BOUND_CHUNK], list(ids[i:i + BOUND_CHUNK]), profile, seed,
               grid) for i in range(0, len(scenarios), BOUND_CHUNK)]
     return by_race_id(backend.map(bound_task, tasks, [len(t[1]) for t in tasks], progress,

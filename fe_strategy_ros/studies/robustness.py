@@ -27,9 +27,8 @@ from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import (
     MC_DISTRIBUTION,
     build_cached,
-    dp_references,
+    car_bounds,
 )
-from fe_strategy_ros.studies.montecarlo import bound_task as _bound_task  # shared with montecarlo
 from fe_strategy_ros.studies.montecarlo import by_race_id as _cat
 from fe_strategy_ros.studies.montecarlo import draw_cars as _car
 
@@ -137,13 +136,10 @@ def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, bac
     for label, prof in cars.items():
         t0 = time.perf_counter()
         tasks = list(_tasks(scen))
-        if prof.is_exact:  # the model itself: the Monte Carlo's references (shared by SC mask)
-            ok, rt = dp_references(track, scen, grid, backend, progress)
-            bound = {"feasible": ok, "race_time_s": rt}
-        else:
-            bound = _cat(backend.map(_bound_task, [(track, s, i, prof, seed, grid)
-                                                   for s, i in tasks],
-                                     [len(s) for s, _ in tasks], progress, f"{label}: bounds"))
+        # one backward pass per race, or per SC mask where the car runs every race the same
+        # (the model's car: the Monte Carlo's references)
+        bound = car_bounds(track, scen, list(range(n)), prof, seed, grid, backend, progress,
+                           f"{label}: bounds")
         report["timing"][f"{label}_bounds_s"] = time.perf_counter() - t0
         res = report["results"][label] = {
             "finishable": int(bound["feasible"].sum()),
@@ -151,6 +147,8 @@ def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, bac
                 "energy", np.zeros(n, bool))).sum()),
             "unfinishable_temperature": int((~bound["feasible"] & bound.get(
                 "temperature", np.zeros(n, bool))).sum()),
+            "bound_passes": ("one backward pass per SC mask (the car runs every race the same)"
+                             if prof.same_every_race else "one backward pass per race"),
             "strategists": {}}
         sims[label] = {}
         for name in strategists:
@@ -204,6 +202,12 @@ def markdown_table(report: dict) -> str:
                 f"{r['unfinished_pct']:.2f} | {r['mean_gap_pct']:.3f} | {r['p95_gap_pct']:.3f} | "
                 f"{r.get('loss_vs_exact_pct', float('nan')):.3f} | "
                 f"{r['margin_at_flag_kwh_mean']:.3f} | {be:.2f} |")
+    shared = [label for label, res in report["results"].items()
+              if res.get("bound_passes", "").endswith("the same)")]
+    if shared:
+        lines += ["", f"Bounds shared by SC mask (one backward pass per mask: the car runs "
+                      f"every race the same, only its sensors differ): {', '.join(shared)}; "
+                      f"the other cases one per race."]
     t = report["timing"]
     lines += ["", f"Wall time {t['total_s']:.0f} s ({t['races_per_s']:.1f} races/s per car "
                   f"case, bound included; {t['backend']})."]

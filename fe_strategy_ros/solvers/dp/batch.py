@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.plant import initial_state, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
@@ -41,6 +42,7 @@ class RefTask:
     family_t0_min_c: float  # coldest and hottest T0 of the family: fix its grid
     family_t0_max_c: float
     family_size: int  # scenarios in the family
+    family_t0s_c: tuple[float, ...] = ()  # every T0 of the family (sorted, distinct)
 
     @property
     def size(self) -> int:
@@ -48,12 +50,20 @@ class RefTask:
 
 
 def family_grid(track: Track, scenario: Scenario, grid: DPGrid, family_size: int,
-                t0_max_c: float, h_temp_max_c: float = H_TEMP_MAX_C) -> DPGrid:
+                t0_max_c: float, h_temp_max_c: float = H_TEMP_MAX_C,
+                car: CarRealisation | None = None, family_t0s_c: tuple[float, ...] = ()
+                ) -> DPGrid:
     """The grid of a family whose coldest T0 is ``scenario.t0_c``: more T nodes when shared
-    (one scenario alone gets exactly the grid of :func:`.forward.solve`)."""
+    (one scenario alone gets exactly the grid of :func:`.forward.solve`). The spacing is set
+    by the hottest T0 that leaves a slack (of ``family_t0s_c``, if given): a hotter one
+    cannot finish, or only just, and would otherwise coarsen the band for all the others
+    (a car heating 5 % more than the model at T0 30 C: 0.125 % on a race at 29.2 C)."""
     if family_size <= 1:
         return grid
-    top = state_boxes(track, scenario, grid).temp_top[0]
+    top = state_boxes(track, scenario, grid, car=car).temp_top[0]
+    with_slack = [t for t in family_t0s_c if top - t > 0.05]
+    if with_slack:
+        t0_max_c = max(with_slack)
     slack = top - t0_max_c
     h = min(h_temp_max_c, slack / 2) if slack > 0.05 else h_temp_max_c
     n_temp = int(np.ceil(max(top - scenario.t0_c, 0.0) / h - 1e-9)) + 1
@@ -79,7 +89,7 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
     for keys in families.values():
         keys.sort(key=lambda m: m[::-1])  # equal tails next to each other
         t0s = [scenarios[i].t0_c for m in keys for i in by_mask[m]]
-        size = len(t0s)
+        size, distinct = len(t0s), tuple(sorted(set(t0s)))
         units = [by_mask[m][c:c + chunk] for m in keys for c in range(0, len(by_mask[m]), chunk)]
         cur: list[list[int]] = []
         for unit in units + [None]:
@@ -89,7 +99,8 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
                 tasks.append(RefTask(
                     tuple(scenarios[u[0]].sc_periods for u in cur),
                     tuple(tuple(scenarios[i].t0_c for i in u) for u in cur),
-                    tuple(tuple(u) for u in cur), float(min(t0s)), float(max(t0s)), size))
+                    tuple(tuple(u) for u in cur), float(min(t0s)), float(max(t0s)), size,
+                    distinct))
                 cur = []
             if unit is not None:
                 cur.append(unit)
@@ -97,22 +108,28 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
     return tasks
 
 
-def shared_backward(track: Track, task: RefTask, grid: DPGrid):
+def shared_backward(track: Track, task: RefTask, grid: DPGrid,
+                    car: CarRealisation | None = None):
     """Value tables of every mask of a task; laps whose SC tail equals the previous mask's
-    reuse its tables (with mu_SC = 1 and the family grid, V_k depends on the tail only)."""
+    reuse its tables (with mu_SC = 1 and the family grid, V_k depends on the tail only).
+    ``car``: one car (batch 1) that runs every race of the task, the same on every lap
+    (:attr:`~fe_strategy_ros.core.car.CarProfile.same_every_race`), or ``None``: the model.
+    Its laps then differ from the model's by the same factors everywhere, so the tail
+    argument holds as it does for the model."""
     n = track.laps
     rep = Scenario(task.family_t0_min_c, task.sc_periods[0])
-    g = family_grid(track, rep, grid, task.family_size, task.family_t0_max_c)
+    g = family_grid(track, rep, grid, task.family_size, task.family_t0_max_c, car=car,
+                    family_t0s_c=task.family_t0s_c)
     prev_sc, prev_values, prob = None, None, None
     for periods in task.sc_periods:
         scen = Scenario(task.family_t0_min_c, periods)
         if track.safety_car.weight_before != 1.0:  # mu_SC < 1 weights the prefix: no sharing
-            yield backward(track, scen, g)
+            yield backward(track, scen, g, car=car)
             continue
         sc = scen.sc_mask(n)
-        boxes = state_boxes(track, scen, g)
+        boxes = state_boxes(track, scen, g, car=car)
         if prob is None:
-            prob = LapProblem(track, g, boxes)
+            prob = LapProblem(track, g, boxes, car=car)
         prob.boxes = boxes
         values = [None] * (n + 1)
         values[n] = np.zeros((prob.n_d, boxes.n_soc, boxes.n_temp))
@@ -127,7 +144,7 @@ def shared_backward(track: Track, task: RefTask, grid: DPGrid):
                 values[k] = prob.racing_lap(k, values[k + 1], 1.0)
         prev_sc, prev_values = sc, values
         yield ValueTables(track, scen, g, boxes, values, prob.be, prob.tm, sc, np.ones(n),
-                          prob.n_ph, track.attack.max_activations)
+                          prob.n_ph, track.attack.max_activations, car=car)
 
 
 def forward_batch(tables: ValueTables, t0_c: np.ndarray, refine: int = 4
@@ -148,29 +165,43 @@ def forward_batch(tables: ValueTables, t0_c: np.ndarray, refine: int = 4
     return be, tm, am
 
 
-def solve_task(track: Track, task: RefTask, grid: DPGrid, refine: int = 4) -> dict:
-    """Race time (re-simulated) and feasibility of the clairvoyant optimum for a task's T0s."""
-    v0s, cmds, scens = [], [], []
-    for tables, periods, t0s in zip(shared_backward(track, task, grid), task.sc_periods,
+def solve_task(track: Track, task: RefTask, grid: DPGrid, refine: int = 4,
+               car: CarRealisation | None = None) -> dict:
+    """Race time (re-simulated) and feasibility of the clairvoyant optimum for a task's T0s,
+    and why a race is unfinishable (``energy`` / ``temperature``: the least energy of its laps
+    exceeds the battery / its least heating from T0 ends above T_max, as
+    :mod:`.expost` classes them). ``car``: as in :func:`shared_backward`."""
+    v0s, cmds, scens, energy, temperature = [], [], [], [], []
+    for tables, periods, t0s in zip(shared_backward(track, task, grid, car), task.sc_periods,
                                     task.t0_c, strict=True):
         t0 = np.array(t0s, dtype=float)
         v0s.append(tables.lookup(0, np.zeros(t0.size, int), np.ones(t0.size), t0))
         cmds.append(forward_batch(tables, t0, refine))
         scens += [Scenario(t, periods) for t in t0s]
+        energy.append(np.full(t0.size, tables.boxes.energy_min_kwh[0] > track.battery_kwh
+                              + 1e-9))
+        temperature.append(t0 > tables.boxes.temp_top[0] + 1e-9)
     be, tm, am = (np.concatenate([c[i] for c in cmds]) for i in range(3))
     v0 = np.concatenate(v0s)
+    on_car = None if car is None else car.take(np.zeros(len(scens), dtype=np.int64))
     log = simulate(track, ScenarioBatch.from_scenarios(scens, track.laps),
-                   OpenLoopStrategy(be, tm, am, name="dp"))
+                   OpenLoopStrategy(be, tm, am, name="dp"), car=on_car)
+    energy, temperature = np.concatenate(energy), np.concatenate(temperature)
+    for j in np.flatnonzero(np.isfinite(v0) & ~log.feasible):  # the plant's own check
+        energy[j], temperature[j] = "SOC" in log.reasons[j], "T(N)" in log.reasons[j]
     return {"index": sum(task.index, ()), "feasible": np.isfinite(v0) & log.feasible,
-            "race_time_s": np.where(np.isfinite(v0), log.race_time_s, np.nan), "value_s": v0}
+            "race_time_s": np.where(np.isfinite(v0), log.race_time_s, np.nan), "value_s": v0,
+            "energy": energy, "temperature": temperature}
 
 
 def solve_many(track: Track, scenarios: list[Scenario], grid: str | DPGrid = "paper",
-               refine: int = 4, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """In-process: (feasible [B], race_time_s [B]) of every scenario's clairvoyant optimum."""
+               refine: int = 4, chunk: int = 256, car: CarRealisation | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """In-process: (feasible [B], race_time_s [B]) of every scenario's clairvoyant optimum
+    (``car``: one car that runs every race the same, as in :func:`shared_backward`)."""
     grid = DPGrid.parse(grid)
     ok, rt = np.zeros(len(scenarios), bool), np.full(len(scenarios), np.nan)
     for task in plan_tasks(scenarios, track.laps, chunk):
-        r = solve_task(track, task, grid, refine)
+        r = solve_task(track, task, grid, refine, car)
         ok[list(r["index"])], rt[list(r["index"])] = r["feasible"], r["race_time_s"]
     return ok, rt
