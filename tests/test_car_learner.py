@@ -49,7 +49,29 @@ def test_margin_falls_when_the_car_is_the_model():
     log = simulate(TRACK, _batch(), s)
     assert margins[0] > 0.3 and margins[-1] < 0.5 * margins[0]
     assert log.feasible.all()
-    assert float(s._e.alpha[0]) < 0.2  # the reports never surprised it: spreads scaled down
+    # the reports never surprised it: the hypotheses of the least spread carry the race
+    assert float(s._e.process_scale[0]) < 0.2
+
+
+def test_the_laps_spread_and_the_sensor_noise_are_learnt_apart():
+    """A car whose laps spread 2 % (twice the prior) read by a perfect sensor: the filter learns
+    the per-lap spread, not a better sensor, so its estimate of the energy used follows the
+    readings (one shared scale took the spread for 0.5 % and lagged 0.16 kWh at the flag);
+    the model's car read by a 0.4 % sensor: the spread is not taken for the car's."""
+    scen = [Scenario(24.0 + 0.05 * i) for i in range(64)]
+    spread = C.draw(C.load_profile("exact", ["sigma_e=0.02"]), range(64), TRACK.laps, 5)
+    s = make_strategy("baseline", TRACK)
+    log = simulate(TRACK, _batch(scen), s, car=spread)
+    assert np.median(s._e.process_scale) > 2.0
+    used = TRACK.battery_kwh * (1.0 - log.soc[:, TRACK.laps - 1])  # learnt before lap 35
+    err = s._e.level - used
+    assert np.sqrt(np.mean(err ** 2)) < 0.03  # kWh: a 2 % lap is 0.03-0.04 kWh
+    noisy = C.draw(C.load_profile("exact", ["soc_sensor_sigma=0.004"]), range(64), TRACK.laps,
+                   5)
+    s = make_strategy("baseline", TRACK)
+    simulate(TRACK, _batch(scen), s, car=noisy)
+    assert np.median(s._e.rows.r_scale.reshape(64, -1)[np.arange(64),
+                                                       s._e.weights.argmax(1)]) >= 4.0
 
 
 def test_a_reused_strategist_starts_every_race_from_nothing():

@@ -42,6 +42,7 @@ import numpy as np
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.strategies.car_filter import CarFilter
 from fe_strategy_ros.strategies.interface import Strategist
 
 
@@ -69,75 +70,6 @@ class CarPrior:
     #: under the SDP, 14 leaves 1)
     adapt_laps_energy: int = 3
     adapt_laps_heat: int = 14
-
-
-class _Filter:
-    """Batched linear Kalman filter over (level, bias, sensor bias) per race.
-
-    The spreads it was given are scaled per race by ``alpha``, the running mean of the
-    normalised innovation squared with ``prior_weight`` pseudo-laps at 1 (covariance matching):
-    a car whose reports agree with the predictions better than assumed (the model itself) gets
-    smaller spreads lap by lap, one that surprises the filter larger ones."""
-
-    def __init__(self, level, level_var, bias_sd, sensor_sd, noise_sd, prior_weight=3.0,
-                 alpha_range=(0.01, 25.0)):
-        b = level.shape[0]
-        self.alpha = np.ones(b)
-        self.w0, self.alpha_range = float(prior_weight), alpha_range
-        self.nis_sum, self.n_upd = np.zeros(b), 0
-        self.x = np.zeros((b, 3))
-        self.x[:, 0] = level
-        self.p = np.zeros((b, 3, 3))
-        self.p[:, 0, 0] = level_var
-        self.p[:, 1, 1] = bias_sd ** 2
-        self.p[:, 2, 2] = sensor_sd ** 2
-        self.r = noise_sd ** 2
-
-    def predict(self, u, coupled, spread_sd, drift_sd=0.0):
-        """level += u + coupled x bias, spread ``spread_sd``: ``coupled`` is the part of ``u``
-        that the bias scales (all of a racing lap, the driving part of a neutralised one)."""
-        g = np.asarray(coupled, dtype=float)
-        f = np.zeros_like(self.p)
-        f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
-        f[:, 0, 1] = g
-        self.x = np.einsum("bij,bj->bi", f, self.x)
-        self.x[:, 0] += u
-        q = np.zeros_like(self.p)
-        q[:, 0, 0] = self.alpha * np.asarray(spread_sd) ** 2
-        q[:, 1, 1] = drift_sd ** 2
-        self.p = np.einsum("bij,bjk,blk->bil", f, self.p, f) + q
-
-    def update(self, y, learn_noise: bool = True):
-        """Reading ``y = level + sensor bias + noise``; ``learn_noise``: fold its surprise into
-        ``alpha`` (not for the grid reading, which only anchors the sensor)."""
-        h = np.array([1.0, 0.0, 1.0])
-        s = np.einsum("i,bij,j->b", h, self.p, h) + self.alpha * self.r
-        k = np.einsum("bij,j->bi", self.p, h) / s[:, None]
-        innov = y - self.x @ h
-        if learn_noise:
-            self.nis_sum = self.nis_sum + innov ** 2 / s * self.alpha
-            self.n_upd += 1
-            self.alpha = np.clip((self.w0 + self.nis_sum) / (self.w0 + self.n_upd),
-                                 *self.alpha_range)
-        self.x = self.x + k * innov[:, None]
-        self.p = self.p - np.einsum("bi,j,bjk->bik", k, h, self.p)
-        self.p = 0.5 * (self.p + np.transpose(self.p, (0, 2, 1)))
-
-    @property
-    def level(self):
-        return self.x[:, 0]
-
-    @property
-    def bias(self):
-        return self.x[:, 1]
-
-    def spread_to_go(self, to_spend, lap_var):
-        """Sd of the level after spending ``to_spend`` more (model units) with a spread of
-        variance ``lap_var``: the estimate, the bias over it, the spread."""
-        p = self.p
-        var = p[:, 0, 0] + to_spend ** 2 * p[:, 1, 1] + 2 * to_spend * p[:, 0, 1] \
-            + self.alpha * lap_var
-        return np.sqrt(np.maximum(var, 0.0))
 
 
 class CarLearner(Strategist):
@@ -175,13 +107,13 @@ class CarLearner(Strategist):
         y = kwh * (1.0 - st.soc)
         # on the grid the battery is full (E = 0): the reading anchors the sensor; taken over
         # mid-race (a restarted node) the energy used is unknown: the reading decides it
-        self._e = _Filter(np.zeros(b), 0.0 if obs.lap == 1 else kwh ** 2, pr.energy_bias_sd,
-                          pr.soc_sensor_bias_sd * kwh, pr.soc_sensor_noise_sd * kwh)
-        self._e.x[:, 1] = pr.energy_bias_mean
+        self._e = CarFilter(np.zeros(b), 0.0 if obs.lap == 1 else kwh ** 2,
+                            pr.energy_bias_mean, pr.energy_bias_sd, pr.soc_sensor_bias_sd * kwh,
+                            pr.soc_sensor_noise_sd * kwh)
         self._e.update(y, learn_noise=False)
-        self._t = _Filter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
-                          pr.heat_bias_sd, pr.temp_sensor_bias_sd_c, pr.temp_sensor_noise_sd_c)
-        self._t.x[:, 1] = pr.heat_bias_mean
+        self._t = CarFilter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
+                            pr.heat_bias_mean, pr.heat_bias_sd, pr.temp_sensor_bias_sd_c,
+                            pr.temp_sensor_noise_sd_c)
         self._t.update(st.battery_temp_c, learn_noise=False)
         self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
 
@@ -213,7 +145,7 @@ class CarLearner(Strategist):
     # -- deciding ---------------------------------------------------------------------------
     def model_view(self, track: Track, obs: Observation) -> Observation:
         """Learn from ``obs`` and return what the inner strategist plans on."""
-        if obs.lap == 1 or self._e is None or self._e.x.shape[0] != obs.state.batch:
+        if obs.lap == 1 or self._e is None or self._e.batch != obs.state.batch:
             self._start(track, obs)  # a new race (or batch): nothing learnt carries over
         elif self._last is not None and self._last[0] == obs.lap - 1:
             self._learn(track, obs)
@@ -324,8 +256,8 @@ class CarLearner(Strategist):
         if e is None or self.margins is None:
             return None
         e_margin, t_margin = self.margins
-        return {"energy_bias_est": e.bias.copy(), "energy_bias_sd": np.sqrt(e.p[:, 1, 1]),
-                "heat_bias_est": t.bias.copy(), "heat_bias_sd": np.sqrt(t.p[:, 1, 1]),
+        return {"energy_bias_est": e.bias.copy(), "energy_bias_sd": e.bias_sd,
+                "heat_bias_est": t.bias.copy(), "heat_bias_sd": t.bias_sd,
                 "car_energy_margin_kwh": e_margin.copy(), "car_thermal_margin_c": t_margin.copy()}
 
     def explain(self, track: Track, obs: Observation, cmd: Command | None = None) -> dict | None:
