@@ -12,7 +12,7 @@ from fe_strategy_ros.core.regulations import preset
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
-from fe_strategy_ros.strategies.car_learner import CarLearner
+from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior
 from fe_strategy_ros.strategies.registry import make_strategy
 
 TRACK = load_track("marrakesh")
@@ -72,6 +72,11 @@ def test_the_laps_spread_and_the_sensor_noise_are_learnt_apart():
     simulate(TRACK, _batch(scen), s, car=noisy)
     assert np.median(s._e.rows.r_scale.reshape(64, -1)[np.arange(64),
                                                        s._e.weights.argmax(1)]) >= 4.0
+    # told the spreads (tools/bias_floor.py): one filter, the spreads as given
+    told = CarLearner(make_strategy("baseline", TRACK, learn_car=False),
+                      prior=CarPrior(learn_noise_scales=False))
+    simulate(TRACK, _batch(scen[:4]), told, car=noisy.take([0, 1, 2, 3]))
+    assert told._e.n_models == 1 and told._t.n_models == 1
 
 
 def test_a_reused_strategist_starts_every_race_from_nothing():

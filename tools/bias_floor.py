@@ -40,7 +40,8 @@ def told_prior(p: car_model.CarProfile) -> CarPrior:
     return CarPrior(energy_bias_mean=float(np.mean(p.energy_bias)),
                     energy_bias_sd=sd(p.energy_bias), energy_lap_sd=max(p.sigma_e, 1e-6),
                     soc_sensor_bias_sd=sd(p.soc_sensor_bias),
-                    soc_sensor_noise_sd=max(p.soc_sensor_sigma, 1e-6))
+                    soc_sensor_noise_sd=max(p.soc_sensor_sigma, 1e-6),
+                    learn_noise_scales=False)
 
 
 def errors(track, prof, n: int, seed: int, prior: CarPrior | None) -> dict[int, np.ndarray]:

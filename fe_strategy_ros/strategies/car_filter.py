@@ -76,9 +76,13 @@ class CarFilter:
     """Per race, the mixture of :class:`KalmanRows` over the noise hypotheses: ``level``,
     ``bias`` and ``p`` (covariance) are the weighted estimates, the filters' spread included."""
 
-    def __init__(self, level, level_var, bias_mean, bias_sd, sensor_sd, noise_sd):
+    def __init__(self, level, level_var, bias_mean, bias_sd, sensor_sd, noise_sd,
+                 pairs: list[tuple[float, float]] | None = None):
+        """``pairs``: the (process, sensor) scales to choose among (default: every pair of
+        :data:`PROCESS_SCALES` x :data:`SENSOR_SCALES`; ``[(1, 1)]``: the spreads as given)."""
         b = np.asarray(level).shape[0]
-        pairs = [(q, r) for q in PROCESS_SCALES for r in SENSOR_SCALES]
+        if pairs is None:
+            pairs = [(q, r) for q in PROCESS_SCALES for r in SENSOR_SCALES]
         self.batch, self.n_models = b, len(pairs)
         qs, rs = (np.tile([p[i] for p in pairs], b) for i in (0, 1))
         self.rows = KalmanRows(np.repeat(level, self.n_models), level_var, bias_mean, bias_sd,

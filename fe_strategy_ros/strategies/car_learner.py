@@ -4,8 +4,10 @@ Any strategist plans with the model of eq. 1-2. :class:`CarLearner` wraps one an
 estimates from what the car reports how the car differs from that model, then hands the inner
 strategist the state *in the model's units*, less a margin:
 
-* energy: a Kalman filter per race over (E, m, c): the energy really used E [kWh], the energy
-  bias m (the car draws (1 + m) x the model's energy) and the SOC sensor's bias c [kWh]; the
+* energy: a Kalman filter per race over (E, m, c) (a mixture of them over how much the car's
+  laps spread and how noisy its sensor is, :mod:`.car_filter`): the energy really used E
+  [kWh], the energy bias m (the car draws (1 + m) x the model's energy) and the SOC sensor's
+  bias c [kWh]; the
   reading is ``battery_kwh * (1 - SOC_reported) = E + c + noise``, the grid is E = 0. A lap of
   model energy u (a_SOC x BE) moves E by u (1 + m) with a spread u sigma_e; a neutralised lap
   under the paper's rules by the rules' deduction plus its driving energy x (1 + m), so an SC
@@ -70,6 +72,9 @@ class CarPrior:
     #: under the SDP, 14 leaves 1)
     adapt_laps_energy: int = 3
     adapt_laps_heat: int = 14
+    #: learn how much the laps spread and how noisy the sensors are (:mod:`.car_filter`);
+    #: False: take the spreads above as they are (a filter told the car)
+    learn_noise_scales: bool = True
 
 
 class CarLearner(Strategist):
@@ -107,13 +112,14 @@ class CarLearner(Strategist):
         y = kwh * (1.0 - st.soc)
         # on the grid the battery is full (E = 0): the reading anchors the sensor; taken over
         # mid-race (a restarted node) the energy used is unknown: the reading decides it
+        pairs = None if pr.learn_noise_scales else [(1.0, 1.0)]
         self._e = CarFilter(np.zeros(b), 0.0 if obs.lap == 1 else kwh ** 2,
                             pr.energy_bias_mean, pr.energy_bias_sd, pr.soc_sensor_bias_sd * kwh,
-                            pr.soc_sensor_noise_sd * kwh)
+                            pr.soc_sensor_noise_sd * kwh, pairs)
         self._e.update(y, learn_noise=False)
         self._t = CarFilter(st.battery_temp_c, pr.temp_sensor_bias_sd_c ** 2 + 5.0 ** 2,
                             pr.heat_bias_mean, pr.heat_bias_sd, pr.temp_sensor_bias_sd_c,
-                            pr.temp_sensor_noise_sd_c)
+                            pr.temp_sensor_noise_sd_c, pairs)
         self._t.update(st.battery_temp_c, learn_noise=False)
         self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
 
