@@ -65,3 +65,22 @@ def test_a_nameless_writer_that_comes_and_goes_is_still_reported():
     node.pubs["/fe/diagnostics"] = {}
     guard.scan()
     assert guard.report() == [f"{trust.UNNAMED_NODE} on /fe/diagnostics"], guard.report()
+
+
+def test_a_writer_reported_nameless_is_named_once_the_graph_names_it(monkeypatch):
+    """A foreign writer still nameless after the grace is reported so; when its node info
+    arrives later (discovery under load), the report names it (a pit wall wants to know who),
+    once."""
+    node, guard = _guard()
+    clock = [100.0]
+    monkeypatch.setattr(trust.time, "monotonic", lambda: clock[0])
+    node.pubs["/fe/diagnostics"] = {3: UNKNOWN}
+    guard.scan()
+    clock[0] += trust.UNNAMED_GRACE_S + 0.1
+    guard.scan()
+    assert guard.report() == ["/_NODE_NAME_UNKNOWN_ on /fe/diagnostics"], guard.report()
+    node.pubs["/fe/diagnostics"] = {3: SimpleNamespace(node_namespace="/fe", node_name="rogue")}
+    guard.scan()
+    guard.scan()
+    assert guard.report() == ["/fe/rogue on /fe/diagnostics"], guard.report()
+    assert sum("/fe/rogue on /fe/diagnostics" in line for line in node.log.lines) == 1

@@ -42,8 +42,7 @@ FOREIGN_MARK = "foreign publisher:"
 _LINE = re.compile(re.escape(FOREIGN_MARK) + r" (\S+) on (\S+)")
 #: how long a message may wait for its publisher to show up in the graph (discovery) [s]
 DISCOVERY_WAIT_S = 5.0
-#: the graph names a publisher's node only once that node's info arrives; a publisher still
-#: nameless after this long is no ROS node of ours (a raw DDS writer) [s]
+#: a writer still nameless after this long (node info not in the graph) is reported so [s]
 UNNAMED_GRACE_S = 3.0
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
 UNNAMED_NODE = "(unnamed)"  # a publisher that left the graph before its node was named
@@ -355,7 +354,8 @@ class PeerGuard:
                 now - self._unnamed_since.get(g, now) < UNNAMED_GRACE_S}
 
     def _report(self, topic: str, gid: str, name: str) -> None:
-        if gid in self.foreign:
+        was = self.foreign.get(gid)  # reported again only to name one reported nameless
+        if was is not None and (_UNKNOWN not in was["node"] or _UNKNOWN in name):
             return
         self.foreign[gid] = {"node": name, "topic": topic, "gid": gid}
         what = "not the peer this node races with: its messages are dropped" if \
