@@ -73,7 +73,7 @@ def run(args) -> int:
 
 def _plan(args, track_name: str, several: bool) -> dict:
     """Everything one track's run needs, checked before any work."""
-    from fe_strategy_ros.studies.montecarlo import reference_backward_passes
+    from fe_strategy_ros.studies.montecarlo import bounds_shared, reference_backward_passes
 
     track = load_track(track_name)
     car, car_seed = study_car(args, track)  # a bad profile: exit 2 naming the field
@@ -87,7 +87,7 @@ def _plan(args, track_name: str, several: bool) -> dict:
     out = check_writable(out, "--out", folder=True, members=OUTPUTS)
     # references are batched by SC mask: one backward pass per distinct mask; on a drawn car
     # one per race (no two races share a car) unless it runs every race the same
-    passes = (args.n + len(paper_scenarios()) if not car.same_every_race
+    passes = (args.n + len(paper_scenarios()) if not bounds_shared(car, track)
               else reference_backward_passes(track, args.n, args.seed))
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=passes,
                   parallel=max(args.workers or 1, 1), value=args.grid)

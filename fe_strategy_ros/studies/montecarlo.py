@@ -170,17 +170,22 @@ def by_race_id(out: list[dict]) -> dict:
     return {k: np.concatenate([np.atleast_1d(o[k]) for o in out])[order] for k in out[0]}
 
 
+def bounds_shared(profile, track: Track, scenarios=()) -> bool:
+    """Whether :func:`car_bounds` bounds these races per SC mask: a car that runs every race the
+    same (:attr:`~fe_strategy_ros.core.car.CarProfile.same_every_race`: fixed biases, no
+    per-lap spread, any sensors), under the paper's rules, no FCY."""
+    return (profile.same_every_race and track.regulations.is_paper
+            and not any(s.fcy_periods for s in scenarios))
+
+
 def car_bounds(track: Track, scenarios: list[Scenario], ids: list[int], profile, seed: int,
                grid: DPGrid, backend, progress: Callable | None = None,
                desc: str = "bounds") -> dict:
     """The ex-post bound of every race on its own drawn car (the robustness study's tasks):
-    ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that). A
-    profile whose car runs every race the same (:attr:`~fe_strategy_ros.core.car.CarProfile.
-    same_every_race`: fixed biases, no per-lap spread, any sensors) is bounded like the
-    model's car under the paper's rules, one backward pass per SC mask
+    ``feasible``, ``race_time_s``, ``energy`` / ``temperature`` (unfinishable for that). Where
+    :func:`bounds_shared`, like the model's car, one backward pass per SC mask
     (:func:`shared_bounds`); otherwise one per race."""
-    if (profile.same_every_race and track.regulations.is_paper
-            and not any(s.fcy_periods for s in scenarios)):
+    if bounds_shared(profile, track, scenarios):
         car = None if profile.is_exact else draw_cars(profile, [0], track, seed)
         return shared_bounds(track, scenarios, grid, backend, progress, car, desc)
     tasks = [(track, scenarios[i:i + BOUND_CHUNK], list(ids[i:i + BOUND_CHUNK]), profile, seed,

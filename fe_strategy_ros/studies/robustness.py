@@ -26,6 +26,7 @@ from fe_strategy_ros.solvers.dp import DPGrid
 from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import (
     MC_DISTRIBUTION,
+    bounds_shared,
     build_cached,
     car_bounds,
 )
@@ -42,6 +43,7 @@ SC_LAWS: dict[str, ScenarioDistribution] = {
         duration_p=(0.0, 0.0, 0.15, 0.15, 0.15, 0.15, 0.1, 0.1, 0.1, 0.1)),
 }
 CHUNK = 100  # races per task
+SHARED_PASSES = "one backward pass per SC mask (the car runs every race the same)"
 
 
 def scenarios(track: Track, n: int, seed: int, sc_law: str = "mc") -> list[Scenario]:
@@ -147,8 +149,8 @@ def _run(track, n, seed, cars, strategists, sc_law, grid, options, progress, bac
                 "energy", np.zeros(n, bool))).sum()),
             "unfinishable_temperature": int((~bound["feasible"] & bound.get(
                 "temperature", np.zeros(n, bool))).sum()),
-            "bound_passes": ("one backward pass per SC mask (the car runs every race the same)"
-                             if prof.same_every_race else "one backward pass per race"),
+            "bound_passes": (SHARED_PASSES if bounds_shared(prof, track, scen)
+                             else "one backward pass per race"),
             "strategists": {}}
         sims[label] = {}
         for name in strategists:
@@ -203,7 +205,7 @@ def markdown_table(report: dict) -> str:
                 f"{r.get('loss_vs_exact_pct', float('nan')):.3f} | "
                 f"{r['margin_at_flag_kwh_mean']:.3f} | {be:.2f} |")
     shared = [label for label, res in report["results"].items()
-              if res.get("bound_passes", "").endswith("the same)")]
+              if res.get("bound_passes") == SHARED_PASSES]
     if shared:
         lines += ["", f"Bounds shared by SC mask (one backward pass per mask: the car runs "
                       f"every race the same, only its sensors differ): {', '.join(shared)}; "

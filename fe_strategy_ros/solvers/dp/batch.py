@@ -22,6 +22,7 @@ from fe_strategy_ros.core.plant import initial_state, lap_step
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp.expost import reason_class
 from fe_strategy_ros.solvers.dp.grid import DPGrid, state_boxes
 from fe_strategy_ros.solvers.dp.lookahead import best_command_fast
 from fe_strategy_ros.solvers.dp.solver import LapProblem, ValueTables, backward
@@ -178,9 +179,9 @@ def solve_task(track: Track, task: RefTask, grid: DPGrid, refine: int = 4,
         v0s.append(tables.lookup(0, np.zeros(t0.size, int), np.ones(t0.size), t0))
         cmds.append(forward_batch(tables, t0, refine))
         scens += [Scenario(t, periods) for t in t0s]
-        energy.append(np.full(t0.size, tables.boxes.energy_min_kwh[0] > track.battery_kwh
-                              + 1e-9))
-        temperature.append(t0 > tables.boxes.temp_top[0] + 1e-9)
+        out_of_energy, too_hot = tables.boxes.cannot_finish(track.battery_kwh, t0)
+        energy.append(np.full(t0.size, out_of_energy))
+        temperature.append(too_hot)
     be, tm, am = (np.concatenate([c[i] for c in cmds]) for i in range(3))
     v0 = np.concatenate(v0s)
     on_car = None if car is None else car.take(np.zeros(len(scens), dtype=np.int64))
@@ -188,7 +189,7 @@ def solve_task(track: Track, task: RefTask, grid: DPGrid, refine: int = 4,
                    OpenLoopStrategy(be, tm, am, name="dp"), car=on_car)
     energy, temperature = np.concatenate(energy), np.concatenate(temperature)
     for j in np.flatnonzero(np.isfinite(v0) & ~log.feasible):  # the plant's own check
-        energy[j], temperature[j] = "SOC" in log.reasons[j], "T(N)" in log.reasons[j]
+        energy[j], temperature[j] = reason_class(log.reasons[j])
     return {"index": sum(task.index, ()), "feasible": np.isfinite(v0) & log.feasible,
             "race_time_s": np.where(np.isfinite(v0), log.race_time_s, np.nan), "value_s": v0,
             "energy": energy, "temperature": temperature}

@@ -54,7 +54,7 @@ def _why(energy: bool, temperature: bool) -> str:
     return "energy" if energy else "temperature" if temperature else "grid"
 
 
-def _reason_class(reason: str) -> tuple[bool, bool]:
+def reason_class(reason: str) -> tuple[bool, bool]:
     """(energy, temperature) from an end-of-race or infeasibility message."""
     return "SOC" in reason, "T(N)" in reason
 
@@ -92,9 +92,9 @@ def bound_races(track: Track, scenarios: list[Scenario], car: CarRealisation,
                 pending.append((i, tables))
         else:
             res = solve_regulated(track, scenario, regs, grid, refine, car=car.take([i]))
-            energy, temperature = _reason_class(res.reason)
+            energy, temperature = reason_class(res.reason)
             if not res.feasible and not (energy or temperature) and res.log is not None:
-                energy, temperature = _reason_class(res.log.reasons[0])
+                energy, temperature = reason_class(res.log.reasons[0])
             laps = int(res.log.laps_run[0]) if res.log is not None else 0
             rows[i] = _row(res.feasible, res.race_time_s, res.value_s, laps, energy, temperature)
         rows[i]["solve_time_s"] = time.perf_counter() - t_start
@@ -132,7 +132,7 @@ def _replay(track: Track, scenarios, car: CarRealisation, replay: list[tuple],
     for j, i in enumerate(idx):
         energy, temperature = rows[i]["_energy"], rows[i]["_temperature"]
         if not log.feasible[j]:  # the plant's own end-of-race check
-            energy, temperature = _reason_class(log.reasons[j])
+            energy, temperature = reason_class(log.reasons[j])
         solve_s = rows[i]["solve_time_s"] + share_s
         rows[i] = _row(log.feasible[j], log.race_time_s[j], rows[i]["value_s"],
                        int(log.laps_run[j]), energy, temperature)
@@ -154,9 +154,8 @@ def _paper_backward(track: Track, scenario: Scenario, car: CarRealisation, grid:
     of the Monte Carlo references (:func:`.batch.forward_batch`, here for many races at once)
     and the re-simulation on the car."""
     tables = backward(track, scenario, grid, car=car, like=like, from_start=True)
-    b = tables.boxes
-    energy = bool(b.energy_min_kwh[0] > track.battery_kwh + 1e-9)
-    temperature = bool(scenario.t0_c > b.temp_top[0] + 1e-9)
+    energy, temperature = map(bool, tables.boxes.cannot_finish(track.battery_kwh,
+                                                                 scenario.t0_c))
     v0 = float(tables.lookup(0, 0, 1.0, scenario.t0_c))
     if not np.isfinite(v0):
         return False, v0, energy, temperature, None

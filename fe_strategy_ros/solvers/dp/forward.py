@@ -163,12 +163,13 @@ def infeasibility(track: Track, scenario: Scenario, tables: ValueTables) -> str:
     """Which end constraint no strategy can meet, with the numbers."""
     b = tables.boxes
     why = []
-    if b.energy_min_kwh[0] > track.battery_kwh + 1e-9:
+    energy, hot = b.cannot_finish(track.battery_kwh, scenario.t0_c)
+    if energy:
         why.append(f"SOC(N) > 0 is impossible: the race needs at least "
                    f"{b.energy_min_kwh[0]:.2f} kWh at minimum BE ({int(tables.sc.sum())} SC laps "
                    f"at {track.safety_car.energy_kwh_per_lap:.2f} kWh) but the battery holds "
                    f"{track.battery_kwh:g} kWh")
-    if scenario.t0_c > b.temp_top[0] + 1e-9:
+    if hot:
         why.append(f"T(N) <= {track.battery_temp_max_c:g} C is impossible: from T0 = "
                    f"{scenario.t0_c:g} C even TM = {track.thermal_mode_max:g} on every lap ends "
                    f"at {scenario.t0_c - b.temp_top[0] + track.battery_temp_max_c:.2f} C")

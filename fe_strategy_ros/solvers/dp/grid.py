@@ -97,6 +97,12 @@ class StateBoxes:
         if self.temp_allow is None:
             object.__setattr__(self, "temp_allow", self.temp_top)
 
+    def cannot_finish(self, battery_kwh: float, t0_c):
+        """(energy, temperature): the race's least energy exceeds the battery / its least
+        heating from ``t0_c`` (a number or an array) ends above T_max, so no control finishes."""
+        return (self.energy_min_kwh[0] > battery_kwh + 1e-9,
+                np.asarray(t0_c) > self.temp_top[0] + 1e-9)
+
     def extended(self, n_soc_below: int, n_temp_above: int) -> StateBoxes:
         """The same nodes plus ``n_soc_below`` SOC nodes under the feasibility floor and
         ``n_temp_above`` T nodes over the limit (states only a penalty can value)."""
