@@ -68,3 +68,25 @@ def test_cli_refuses_a_bad_car_before_any_work(tmp_path):
             timeout=60)
         assert proc.returncode == 2 and field in proc.stderr, proc.stderr
         assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_sdp_frontier_races_every_point_under_every_sc_law():
+    from fe_strategy_ros.studies.sdp_frontier import by_point, frontier
+
+    cautious = {"max_sc_laps": 10, "penalty_s": 30000.0}
+    pts = [("--point", {}), ("--point", cautious)]
+    with LocalBackend(1) as backend:
+        rep = frontier(TRACK, 8, 3, pts, grid=GRID, backend=backend, sc_laws=("mc", "long_late"))
+    assert [(r["sc_law"], r["label"]) for r in rep["rows"]] == [
+        ("mc", "defaults"), ("mc", "max_sc_laps=10, penalty_s=30000"),
+        ("long_late", "defaults"), ("long_late", "max_sc_laps=10, penalty_s=30000")]
+    for r in rep["rows"]:  # each law on its own draw; a row says every lever's value
+        assert r["finishable"] + rep["impossible_by_law"][r["sc_law"]] == 8
+        assert r["penalty_s"] == (30000.0 if r["label"] != "defaults" else 3000.0)
+        assert r["max_sc_laps"] == (10 if r["label"] != "defaults" else 6)
+    default, careful = by_point(rep)
+    # the cautious SDP pays under the law it plans with and leaves no more unfinished elsewhere
+    assert careful["mc"]["mean_gap_pct"] > default["mc"]["mean_gap_pct"]
+    assert careful["long_late"]["unfinished"] <= default["long_late"]["unfinished"]
+    with pytest.raises(ValueError, match="sc_laws"):
+        frontier(TRACK, 2, 3, pts, grid=GRID, backend=backend, sc_laws=("nosuch",))

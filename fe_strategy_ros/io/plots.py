@@ -269,3 +269,28 @@ def plot_robustness(report: dict, path) -> None:
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)
+
+
+def plot_sc_law_tradeoff(points: list[dict], laws: list[str], path, title: str) -> None:
+    """One marker per SDP setting: its mean gap under the first SC law (what the setting
+    costs there) against its unfinished rate under each other law (what it survives there)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for j, law in enumerate(laws[1:]):
+        x = [p[laws[0]]["mean_gap_pct"] for p in points]
+        y = [p[law]["unfinished_pct"] for p in points]
+        ax.plot(x, y, "os^D"[j % 4], color=f"C{j}", label=f"unfinished under {law}")
+        for p, xi, yi in zip(points, x, y, strict=True):
+            ax.annotate(p["label"], (xi, yi), fontsize=6, textcoords="offset points",
+                        xytext=(4, 3))
+    ax.axhline(0.1, color="grey", ls="--", lw=0.8)
+    ax.set_xlabel(f"mean gap to clairvoyant DP under {laws[0]}, finished races [%]",
+                  fontsize=9)
+    ax.set_ylabel("finishable races not finished [%]")
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)
