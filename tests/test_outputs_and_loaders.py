@@ -296,3 +296,14 @@ def test_regulations_says_on_the_console_when_tables_are_of_another_format(tmp_p
                             "regulations = 'paper'") for line in err.splitlines()
             if "warning" in line] == [True]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["random.json", "random.md"]
+
+
+def test_csv_has_a_column_for_every_key_of_any_row(tmp_path):
+    import csv
+
+    from fe_strategy_ros.io.files import write_csv
+
+    write_csv(tmp_path / "r.csv", [{"a": 1, "b": 2}, {"a": 3, "learn_car": False}])
+    rows = list(csv.DictReader((tmp_path / "r.csv").open()))
+    assert rows == [{"a": "1", "b": "2", "learn_car": ""},
+                    {"a": "3", "b": "", "learn_car": "False"}]

@@ -233,8 +233,11 @@ def write_json(path: str | Path, data) -> Path:
 
 
 def write_csv(path: str | Path, rows: list[dict]) -> Path:
+    """``rows`` as CSV: every key of any row is a column (in order of first appearance), blank
+    where a row lacks it."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else [])
+    w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)),
+                       restval="")
     w.writeheader()
     w.writerows(rows)
     return write_text(path, buf.getvalue())

@@ -44,9 +44,12 @@ def lever_defaults() -> dict:
 
 
 def label(opts: dict) -> str:
-    """``key=value, ...`` of a point's numeric options ("defaults" for none)."""
-    return ", ".join(f"{k}={v:g}" for k, v in opts.items()
-                     if isinstance(v, int | float)) or "defaults"
+    """``key=value, ...`` of a point's options ("defaults" for none)."""
+    def text(v) -> str:
+        return str(v).lower() if isinstance(v, bool) else f"{v:g}" if isinstance(
+            v, int | float) else str(v)
+
+    return ", ".join(f"{k}={text(v)}" for k, v in opts.items()) or "defaults"
 
 
 def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
@@ -66,7 +69,7 @@ def frontier(track: Track, n: int, seed: int, points=DEFAULT_POINTS,
         impossible[law] = int((~ref_ok).sum())
         for lever, opts in points:
             sim = run_strategist(track, "sdp", dict(opts), scen, backend, progress,
-                                 f"{law}: {lever}")
+                                 f"{law}: {label(opts)}")
             st = strategist_stats(sim, ref_ok, ref_t)
             unfinished = ref_ok & ~sim["feasible"]
             rows.append({
