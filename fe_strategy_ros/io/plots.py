@@ -272,25 +272,30 @@ def plot_robustness(report: dict, path) -> None:
 
 
 def plot_sc_law_tradeoff(points: list[dict], laws: list[str], path, title: str) -> None:
-    """One marker per SDP setting: its mean gap under the first SC law (what the setting
-    costs there) against its unfinished rate under each other law (what it survives there)."""
+    """One numbered marker per SDP setting (the key beside the plot): its mean gap under the
+    first SC law (what the setting costs there) against its unfinished rate under each other
+    law (what it survives there)."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    fig, (ax, key) = plt.subplots(1, 2, figsize=(10.5, 4.8), width_ratios=(2.2, 1))
     for j, law in enumerate(laws[1:]):
         x = [p[laws[0]]["mean_gap_pct"] for p in points]
         y = [p[law]["unfinished_pct"] for p in points]
         ax.plot(x, y, "os^D"[j % 4], color=f"C{j}", label=f"unfinished under {law}")
-        for p, xi, yi in zip(points, x, y, strict=True):
-            ax.annotate(p["label"], (xi, yi), fontsize=6, textcoords="offset points",
-                        xytext=(4, 3))
+        for i, (xi, yi) in enumerate(zip(x, y, strict=True)):
+            ax.annotate(str(i + 1), (xi, yi), fontsize=7, textcoords="offset points",
+                        xytext=(3, 3))
     ax.axhline(0.1, color="grey", ls="--", lw=0.8)
     ax.set_xlabel(f"mean gap to clairvoyant DP under {laws[0]}, finished races [%]",
                   fontsize=9)
     ax.set_ylabel("finishable races not finished [%]")
     ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_ylim(bottom=0)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    key.axis("off")
+    key.text(0, 1, "\n".join(f"{i + 1}: {p['label']}" for i, p in enumerate(points)),
+             va="top", fontsize=7, family="monospace", transform=key.transAxes)
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)
