@@ -285,3 +285,50 @@ def test_a_car_needing_less_than_the_model_still_pays_the_rules_sc_deduction():
     s = make_strategy("sdp", TRACK)
     log = simulate(TRACK, _batch([Scenario(26.0, ((21, 6), (32, 4)))]), s, car=car)
     assert log.feasible[0], log.reasons[0]
+
+
+def test_a_parameter_set_mid_race_keeps_what_was_learnt():
+    """The strategist node rebuilds its strategist when a parameter is set. The new one learns
+    the race so far again (``continue_race``): with a new prior it knows the car exactly as if
+    the prior had been given before lap 1; rebuilt without that (the node before this), it
+    knew nothing of the 10 laps driven."""
+    from fe_strategy_ros.core.race import OpenLoopStrategy
+
+    n = TRACK.laps
+    car = C.draw(C.load_profile("typical"), [0, 1], n, 3)
+    scen = _batch(SCEN[:2])
+    plan = OpenLoopStrategy(np.full((2, n), 1.45), np.zeros((2, n)), np.zeros((2, n), int))
+
+    def learner(**prior):  # commands that do not depend on what it learnt: the same laps
+        return CarLearner(plan, spend_at_flag=False, prior=CarPrior(**prior))
+
+    class Rebuilt:  # the node: its parameter set before lap 11
+        name = "rebuilt"
+
+        def __init__(self, new, carry):
+            self.now, self.new, self.carry = learner(), new, carry
+
+        def decide(self, track, obs):
+            if obs.lap == 11:
+                if self.carry:
+                    self.new.continue_race(track, self.now)
+                self.now = self.new
+            return self.now.decide(track, obs)
+
+    told = learner(energy_bias_mean=0.02)
+    simulate(TRACK, scen, told, car=car)
+    kept = Rebuilt(learner(energy_bias_mean=0.02), carry=True)
+    simulate(TRACK, scen, kept, car=car)
+    for a, b in zip(kept.now.learnt_history(), told.learnt_history(), strict=True):
+        assert np.array_equal(a, b)
+    assert np.array_equal(kept.now._e.level, told._e.level)
+    assert np.array_equal(kept.now._t.bias, told._t.bias)
+    lost = Rebuilt(learner(energy_bias_mean=0.02), carry=False)
+    simulate(TRACK, scen, lost, car=car)
+    assert len(lost.now.learnt_history()) == len(told.learnt_history()) - 10
+    assert not np.allclose(lost.now._e.bias, told._e.bias, atol=1e-4)
+    # not a learner in a race (the first decision yet to come, or no learner): nothing to take
+    fresh = learner()
+    fresh.continue_race(TRACK, plan)
+    fresh.continue_race(TRACK, learner())
+    assert fresh._e is None

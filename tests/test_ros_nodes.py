@@ -103,6 +103,12 @@ def test_generic_strategist_answers_once_per_state_and_ignores_finished_races():
         assert cmd.be_lap_kwh == float(expect.be_lap_kwh[0])
         assert cmd.thermal_mode == float(expect.thermal_mode[0])
         assert cmd.decision_time_s > 0  # measured (how fast is for the bench, not a test)
+        # a parameter set mid-race: the rebuilt strategist keeps what the old one learnt
+        old = node.strategy
+        assert node.set_parameters([Parameter("finish_risk", value=0.01)])[0].successful
+        assert node.strategy is not old and node.strategy.finish_risk == 0.01
+        assert node.strategy._e is not None and node.strategy._last == old._last
+        assert np.array_equal(node.strategy._e.level, old._e.level)
         ex.shutdown()
         node.destroy_node()
         probe.destroy_node()

@@ -145,6 +145,9 @@ class StrategistNode(Node):
 
     def _post_set(self, params: list[Parameter]) -> None:
         if self._next_strategy is not None:
+            carry = getattr(self._next_strategy, "continue_race", None)
+            if carry is not None:  # mid-race: what was learnt of the car is kept
+                carry(self.track, self.strategy)
             self.strategy, self._next_strategy = self._next_strategy, None
             self.get_logger().info("new strategy parameters: used from the next decision")
 

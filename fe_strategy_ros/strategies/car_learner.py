@@ -122,6 +122,8 @@ class CarLearner(Strategist):
                             pr.temp_sensor_noise_sd_c, pairs)
         self._t.update(st.battery_temp_c, learn_noise=False)
         self.bias_history: list[np.ndarray] = []  # energy bias estimate after each lap
+        #: what it learnt from, lap by lap: (the report, the last command before it)
+        self._trace: list[tuple] = [(obs, None)]
 
     def _learn(self, track: Track, obs: Observation) -> None:
         """Fold in the lap just driven: predict it from the last command, update on the report."""
@@ -154,6 +156,7 @@ class CarLearner(Strategist):
         if obs.lap == 1 or self._e is None or self._e.batch != obs.state.batch:
             self._start(track, obs)  # a new race (or batch): nothing learnt carries over
         elif self._last is not None and self._last[0] == obs.lap - 1:
+            self._trace.append((obs, self._last))
             self._learn(track, obs)
             self.bias_history.append(self._e.bias.copy())
         pr, kwh, st = self.prior, track.battery_kwh, obs.state
@@ -206,6 +209,19 @@ class CarLearner(Strategist):
         self._last = (obs.lap, be, tm, sc)
         self._view = view
         return cmd
+
+    def continue_race(self, track: Track, old) -> None:
+        """Take over the race ``old`` (a learner with other options: a parameter set on the
+        node mid-race) is driving: the reports and commands it learnt from are learnt again
+        with this learner's priors, so nothing learnt is lost and a new prior counts as if
+        it had been given before lap 1. Anything else than a learner in a race: nothing."""
+        trace = getattr(old, "_trace", None) if isinstance(old, CarLearner) else None
+        if not trace:
+            return
+        for obs, last in trace:
+            self._last = last
+            self.model_view(track, obs)
+        self._last, self._view = old._last, None
 
     @staticmethod
     def _spend_at_flag(track: Track, obs: Observation, view: Observation, cmd: Command, be):
