@@ -89,3 +89,26 @@ def test_bad_track_file_names_the_field(tmp_path, capsys):
 def test_bad_sc_argument(capsys):
     assert main(["simulate", "--sc", "15"]) == 2
     assert "START:LAPS" in capsys.readouterr().err
+
+
+def test_race_prints_the_cars_truth_beside_what_was_learnt():
+    """``race``'s summary: what the strategist learnt, beside the car's true biases where the
+    race's JSON has them (a drawn car; its record, ``car``, comes from the plant)."""
+    from fe_strategy_ros.cli.race import learnt_lines
+    from fe_strategy_ros.core.track import load_track
+    from fe_strategy_ros.nodes.common import race_car
+
+    track = load_track("marrakesh")
+    car, record = race_car(track, "typical", ["sigma_e=0.02"], 7)
+    assert record["profile"].startswith("typical") and record["fields"]["sigma_e"] == 0.02
+    assert (record["seed"], record["overrides"]) == (7, ["sigma_e=0.02"])
+    assert record["energy_bias"] == float(car.energy_bias[0])
+    none, exact = race_car(track, None, None, 7)
+    assert none is None and exact["profile"] == "exact" and "energy_bias" not in exact
+    reason = {"energy_bias_est": 0.01, "energy_bias_sd": 0.004, "heat_bias_est": 0.05,
+              "heat_bias_sd": 0.02, "car_energy_margin_kwh": 0.3, "car_thermal_margin_c": 0.6}
+    race = {"reasons": [reason], "soc": [1.0, 0.9], "soc_reported": [1.0, 0.9], "car": record}
+    line, = learnt_lines(race)
+    assert f"m = +1.00 +- 0.40 % (true {100 * record['energy_bias']:+.2f} %)" in line
+    assert f"h = +5.00 +- 2.00 % (true {100 * record['heat_bias']:+.2f} %)" in line
+    assert "true" not in learnt_lines({**race, "car": exact})[0]

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from ros_launch_helpers import TRACK, assert_equals_offline, offline, race_cmd, start_race
 
-from fe_strategy_ros.core.car import load_profile, profile_json
+from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.car import draw, load_profile, profile_json
 from fe_strategy_ros.io.bag import read_mcap_messages, read_race_metadata
 from fe_strategy_ros.io.bag_reader import read_recording
 from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
@@ -35,6 +36,14 @@ def test_two_namespaced_cars_on_one_domain_each_equal_their_offline_race(tmp_pat
     assert real["reasons"][-1]["energy_bias_est"] is not None
     assert_equals_offline(out.races["car24"], offline("baseline", 31.0, ((5, 2),)))
     assert out.races["car23"]["strategy"] != out.races["car24"]["strategy"]
+    # each race's JSON says which car it raced: car23's true biases as the plant drew them
+    truth = draw(load_profile("typical"), [0], race_rules.horizon_laps(TRACK, TRACK.regulations),
+                 11)
+    assert (real["car"]["profile"], real["car"]["seed"]) == ("typical", 11)
+    assert real["car"]["energy_bias"] == float(truth.energy_bias[0])
+    assert real["car"]["heat_bias"] == float(truth.heat_bias[0])
+    assert out.races["car24"]["car"]["profile"] == "exact"
+    assert "energy_bias" not in out.races["car24"]["car"]
 
     # The bag records each car's real car as a single race does (per namespace), so a replay
     # of car23 races its car again and reproduces the graph's race; car24 drove the model's

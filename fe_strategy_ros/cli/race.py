@@ -327,18 +327,23 @@ def _print_car(args, name: str, race: dict) -> None:
 
 
 def learnt_lines(race: dict) -> list[str]:
-    """What the strategist learnt of the car, from its last recorded reason."""
+    """What the strategist learnt of the car, from its last recorded reason (beside the truth
+    where the race dict has the car's)."""
     last = next((r for r in reversed(race.get("reasons") or []) if r), None)
     if not last or last.get("energy_bias_est") is None:
         return []
+    car = race.get("car") or {}
+    true_m, true_h = ((f" (true {100 * car['energy_bias']:+.2f} %)",
+                       f" (true {100 * car['heat_bias']:+.2f} %)") if "energy_bias" in car
+                      else ("", ""))
     soc_gap = max(abs(a - b) for a, b in zip(race["soc"], race.get("soc_reported", race["soc"]),
                                                 strict=True))
     truth = " (the car's true SOC is in the recording's car_truth)" if soc_gap > 0 else ""
     return [f"learnt of the car: energy bias m = {100 * last['energy_bias_est']:+.2f} +- "
-            f"{100 * last['energy_bias_sd']:.2f} %, heating bias h = "
-            f"{100 * last['heat_bias_est']:+.2f} +- {100 * last['heat_bias_sd']:.2f} %, margin "
-            f"kept {last['car_energy_margin_kwh']:.3f} kWh / {last['car_thermal_margin_c']:.2f} "
-            f"C{truth}"]
+            f"{100 * last['energy_bias_sd']:.2f} %{true_m}, heating bias h = "
+            f"{100 * last['heat_bias_est']:+.2f} +- {100 * last['heat_bias_sd']:.2f} %{true_h}, "
+            f"margin kept {last['car_energy_margin_kwh']:.3f} kWh / "
+            f"{last['car_thermal_margin_c']:.2f} C{truth}"]
 
 
 #: What the plant did to a command, per CarState.FLAG_* bit (msg_defs/msg/CarState.msg).

@@ -111,7 +111,7 @@ def run(args) -> int:
 
 
 def _car_meta(args, profile, car_seed: int, command: str) -> dict:
-    from fe_strategy_ros.studies.montecarlo import car_record
+    from fe_strategy_ros.core.car import car_record
 
     return {"car": car_record(profile, car_seed, args.car_set),
             "reference": "ex-post clairvoyant DP of each race's real car (SC laps, biases and "

@@ -332,3 +332,16 @@ def _draw_one(p: CarProfile, laps: int, rng: np.random.Generator) -> dict[str, n
         "soc_sensor": b_soc + p.soc_sensor_sigma * s_soc,
         "temp_sensor_c": b_temp + p.temp_sensor_sigma_c * s_temp,
     }
+
+
+def car_record(profile: CarProfile, seed: int, overrides: list[str] | None = None,
+               drawn: CarRealisation | None = None) -> dict:
+    """A report's or race's ``car``: which car every figure is on; with ``drawn`` (one race's
+    car, batch 1) its true per-race biases too (a simulation's truth: no strategist sees it)."""
+    out = {"profile": profile.name, "overrides": list(overrides or []), "seed": int(seed),
+           "fields": profile.as_dict(),
+           "rule": "race i's car drawn from (car seed, i) alone (core.car.draw)"}
+    if drawn is not None:
+        out.update(energy_bias=float(drawn.energy_bias[0]), heat_bias=float(drawn.heat_bias[0]),
+                   lap_time_offset_s=float(drawn.lap_time_offset_s[0]))
+    return out

@@ -61,17 +61,19 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
 #: what the recorder can record: the graph's topics and /diagnostics
-def race_car(track: Track, profile: str, overrides, seed: int):
+def race_car(track: Track, profile: str, overrides, seed: int) -> tuple:
     """The real car a plant node races (``None``: the model itself), drawn as offline: race 0
-    of ``seed`` (``fe-strategy simulate --car PROFILE --car-seed SEED`` is the same car)."""
+    of ``seed`` (``fe-strategy simulate --car PROFILE --car-seed SEED`` is the same car), and
+    its record for the race's JSON (:func:`~fe_strategy_ros.core.car.car_record`, with the
+    car's true biases)."""
     from fe_strategy_ros.core import car as car_model
     from fe_strategy_ros.core import race_rules
 
     prof = car_model.load_profile(profile or "exact", list(overrides or []), track=track.name,
                                   field="car_profile", set_field="car_set")
-    if prof.is_exact:
-        return None
-    return car_model.draw(prof, [0], race_rules.horizon_laps(track, track.regulations), seed)
+    car = None if prof.is_exact else car_model.draw(
+        prof, [0], race_rules.horizon_laps(track, track.regulations), seed)
+    return car, car_model.car_record(prof, seed, overrides, car)
 
 
 def declare_car(node) -> dict:

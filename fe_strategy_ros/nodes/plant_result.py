@@ -33,12 +33,14 @@ def result_msg(track, state, stamp, fallback_laps, lap_times) -> RaceResult:
     return msg
 
 
-def race_dict(published: dict, applied: dict, result, guard, truths: dict | None = None) -> dict:
+def race_dict(published: dict, applied: dict, result, guard, truths: dict | None = None,
+              car: dict | None = None) -> dict:
     """The race as published (the recording's form: io.race_messages.race_from_messages;
     ``truths``: the real car's truth, lap by lap), plus ``foreign_publishers``: ``NODE on
-    TOPIC`` of every foreign publisher the plant saw."""
+    TOPIC`` of every foreign publisher the plant saw, and ``car``: the car it raced
+    (:func:`~fe_strategy_ros.core.car.car_record`)."""
     msgs = [(CAR_STATE, m, 0) for m in published.values()]
     msgs += [(GROUND_TRUTH, m, 0) for m in (truths or {}).values()]
     msgs += [(STRATEGY_COMMAND, m, 0) for m in applied.values() if m]
     race = race_from_messages([*msgs, (RACE_RESULT, result, 0)])
-    return {**race, "foreign_publishers": guard.report()}
+    return {**race, "foreign_publishers": guard.report(), **({"car": car} if car else {})}

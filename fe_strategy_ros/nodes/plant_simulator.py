@@ -55,7 +55,8 @@ class PlantSimulator(Node):
         p = self._declare_parameters()
         self.track = load_track(p["track_file"])
         self.scenario = self._scenario(p)
-        self.car = c.race_car(self.track, p["car_profile"], p["car_set"], p["seed"])
+        self.car, self.car_info = c.race_car(self.track, p["car_profile"], p["car_set"],
+                                             p["seed"])
         self.session = RaceSession(self.track, self.scenario, self.car)  # rules, real car
         self.pacing = p["pacing"]
         self.state = plant.initial_state(self.track, self.scenario.t0_c)
@@ -363,7 +364,7 @@ class PlantSimulator(Node):
     def race_dict(self) -> dict:
         """The race as published (:func:`plant_result.race_dict`)."""
         return race_dict(self.published, self.applied_commands, self.result, self.guard,
-                         self.truths)
+                         self.truths, self.car_info)
 
     def publish_diagnostics(self) -> None:
         """/diagnostics: WARN once a lap was driven on fallback or a command was refused."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core import race_rules
+from fe_strategy_ros.core.car import car_record
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import (
@@ -192,13 +193,6 @@ def car_bounds(track: Track, scenarios: list[Scenario], ids: list[int], profile,
               grid) for i in range(0, len(scenarios), BOUND_CHUNK)]
     return by_race_id(backend.map(bound_task, tasks, [len(t[1]) for t in tasks], progress,
                                   desc))
-
-
-def car_record(profile, seed: int, overrides: list[str] | None = None) -> dict:
-    """A report's ``car``: which car every figure is on."""
-    return {"profile": profile.name, "overrides": list(overrides or []), "seed": int(seed),
-            "fields": profile.as_dict(),
-            "rule": "race i's car drawn from (car seed, i) alone (core.car.draw)"}
 
 
 def car_note(car: dict | None) -> str:
