@@ -202,6 +202,7 @@ CLI_CASES = [
     ("montecarlo --set nosuch --out {out}", "--set"),
     ("montecarlo --set aecms.safety_layer=maybe --out {out}", "aecms.safety_layer"),
     ("montecarlo --set sdp.penalty_s=-5 --out {out}", "sdp.penalty_s"),
+    ("montecarlo --set sdp.energy_bias_prior_sd=0 --out {out}", "sdp.energy_bias_prior_sd"),
     ("montecarlo --set dp_policy.reserve_sc_laps=abc --out {out}", "dp_policy.reserve_sc_laps"),
     ("montecarlo --set baseline.x=1 --out {out}", "--set"),
     ("montecarlo --set sdp.penalty_s=[ --out {out}", "--set"),

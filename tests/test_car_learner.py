@@ -165,6 +165,17 @@ def test_the_team_can_tell_it_what_it_already_knows():
     assert told.learnt_history()[0][0] == pytest.approx(0.02, abs=2e-3)
     assert a.be_lap_kwh[0, 0] < b.be_lap_kwh[0, 0]  # it plans for the 2 % from lap 1
     assert a.feasible[0] and b.feasible[0]
+    # '... to half a percent': the bias is as uncertain as that before lap 1, so the first
+    # laps keep a smaller margin for it (the option's defaults are the learner's own)
+    sure = make_strategy("baseline", TRACK, energy_bias_prior=0.02, energy_bias_prior_sd=0.005)
+    c = simulate(TRACK, _batch(SCEN[:1]), sure, car=car)
+    assert c.feasible[0] and c.be_lap_kwh[0, 1] > a.be_lap_kwh[0, 1]
+    assert sure.learnt_history()[0][0] == pytest.approx(0.02, abs=2e-3)
+    from fe_strategy_ros.strategies.options import CAR_OPTIONS
+
+    defaults = {o.name: o.default for o in CAR_OPTIONS}
+    assert (defaults["energy_bias_prior_sd"], defaults["heat_bias_prior_sd"]) == (
+        CarPrior.energy_bias_sd, CarPrior.heat_bias_sd)
 
 
 LATE_SC = [Scenario(26.0, ((s, n),)) for s, n in ((28, 4), (30, 4), (31, 3), (29, 5))]

@@ -99,6 +99,12 @@ CAR_OPTIONS: tuple[Option, ...] = (
     Option("heat_bias_prior", "float", 0.0,
            "the same for the heating: the battery heats (1 + this) x eq. 2's rise",
            lo=-0.2, hi=0.2),
+    Option("energy_bias_prior_sd", "float", 0.03,
+           "how sure the team is of energy_bias_prior: the standard deviation of the energy "
+           "bias before lap 1 (0.005: 'to half a percent'); a smaller one keeps a smaller "
+           "margin on the first laps", lo=1e-4, hi=0.2),
+    Option("heat_bias_prior_sd", "float", 0.10,
+           "the same for heat_bias_prior", lo=1e-4, hi=0.5),
     Option("sc_reserve_quantile", "float", None,
            "energy held back from the strategist's view for the SC laps still to come: the "
            "extra energy (an SC lap's less a BE_min lap's) of the SC laps that the rest of the "

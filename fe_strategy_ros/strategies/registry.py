@@ -77,20 +77,22 @@ def make_strategy(name: str, track: Track, regulations: Regulations | None = Non
 
 def with_car_learning(strategy, learn_car: bool = True, finish_risk: float = 1e-3,
                       energy_bias_prior: float = 0.0, heat_bias_prior: float = 0.0,
+                      energy_bias_prior_sd: float = 0.03, heat_bias_prior_sd: float = 0.10,
                       sc_reserve_quantile: float = 0.0, fixed_distance: bool = True,
                       paper_rules: bool = False):
     """``strategy`` as it copes with a real car and a safety car it cannot foresee: learning
     the car, with a margin and the SC energy of ``sc_reserve_quantile`` held back (the
-    default), or trusting the model (``learn_car=False``, no reserve either); the priors:
-    what the team already knows; ``fixed_distance``: the race's laps are known, so energy the
-    flag would waste is spent; ``paper_rules``: a neutralised lap's energy is the paper's rule
-    (:class:`~.car_learner.CarLearner`)."""
+    default), or trusting the model (``learn_car=False``, no reserve either); the priors
+    (mean and standard deviation): what the team already knows; ``fixed_distance``: the
+    race's laps are known, so energy the flag would waste is spent; ``paper_rules``: a
+    neutralised lap's energy is the paper's rule (:class:`~.car_learner.CarLearner`)."""
     if not learn_car:
         return strategy
     from fe_strategy_ros.strategies.car_learner import CarLearner, CarPrior
 
-    return CarLearner(strategy, finish_risk, CarPrior(energy_bias_mean=energy_bias_prior,
-                                                      heat_bias_mean=heat_bias_prior),
+    prior = CarPrior(energy_bias_mean=energy_bias_prior, heat_bias_mean=heat_bias_prior,
+                     energy_bias_sd=energy_bias_prior_sd, heat_bias_sd=heat_bias_prior_sd)
+    return CarLearner(strategy, finish_risk, prior,
                       sc_reserve_quantile=sc_reserve_quantile,
                       spend_at_flag=fixed_distance, neutral_energy_known=paper_rules)
 
