@@ -334,6 +334,12 @@ def test_a_parameter_set_mid_race_keeps_what_was_learnt():
         assert np.array_equal(a, b)
     assert np.array_equal(kept.now._e.level, told._e.level)
     assert np.array_equal(kept.now._t.bias, told._t.bias)
+    # the same with a learner that raced another car before (nothing of it carries over)
+    used = learner(energy_bias_mean=0.02)
+    simulate(TRACK, scen, used, car=C.draw(C.load_profile("typical"), [5, 6], n, 3))
+    again = Rebuilt(used, carry=True)
+    simulate(TRACK, scen, again, car=car)
+    assert np.array_equal(again.now._e.bias, told._e.bias)
     lost = Rebuilt(learner(energy_bias_mean=0.02), carry=False)
     simulate(TRACK, scen, lost, car=car)
     assert len(lost.now.learnt_history()) == len(told.learnt_history()) - 10

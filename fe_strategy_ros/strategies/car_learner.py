@@ -218,6 +218,7 @@ class CarLearner(Strategist):
         trace = getattr(old, "_trace", None) if isinstance(old, CarLearner) else None
         if not trace:
             return
+        self._e = self._t = None  # learnt from the race's first report on, whatever came before
         for obs, last in trace:
             self._last = last
             self.model_view(track, obs)
