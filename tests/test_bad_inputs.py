@@ -209,6 +209,7 @@ CLI_CASES = [
     ("montecarlo --set dp_policy.grid=100000,100000,1000,100 --out {out}", "dp_policy.grid"),
     ("montecarlo --set sdp.grid=3,3 --out {out}", "sdp.grid"),
     ("montecarlo --grid bad --out {out}", "--grid"),
+    ("montecarlo --sc-law nosuch --out {out}", "--sc-law = 'nosuch': expected one of mc"),
     ("montecarlo --out {file}", "--out"),
     ("montecarlo --n 100000 --grid fine --out {out}", "--force"),
     ("montecarlo --params {badparams} --out {out}", "s_t"),

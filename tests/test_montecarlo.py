@@ -24,6 +24,16 @@ def test_same_seed_same_report():
     assert r["scenarios"] == 12 and len(r["gaps_pct"]) == 12
     assert "| dp_policy | paper (12) |" in markdown_table(a)
     assert r["finished"] + r["violations"] == 12
+    # another SC law: its own draw of the random races (the paper's 12 as published)
+    from fe_strategy_ros.studies.robustness import scenarios
+
+    d = run_montecarlo(track, seed=3, sc_law="long_late", **kw)
+    assert d["sc_law"] == "long_late" and a["sc_law"] == "mc"
+    assert d["scenarios"]["random"] == [
+        {"t0_c": x.t0_c, "sc_periods": [list(p) for p in x.sc_periods]}
+        for x in scenarios(track, 5, 3, "long_late")] != a["scenarios"]["random"]
+    assert d["scenarios"]["paper"] == a["scenarios"]["paper"]
+    assert "SC law long_late" in markdown_table(d) and "SC law" not in markdown_table(a)
 
 
 def test_cli_writes_json_markdown_and_png(tmp_path):

@@ -18,7 +18,7 @@ from fe_strategy_ros.cli.args import (
     track_list,
 )
 from fe_strategy_ros.cli.car_args import add_car_args, study_car
-from fe_strategy_ros.core.scenarios import paper_scenarios
+from fe_strategy_ros.core.scenarios import SC_LAWS, paper_scenarios, sc_law
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import check_writable, output_set, write_json, write_text
@@ -49,6 +49,9 @@ def register(sub) -> None:
                    help="A-ECMS parameter file (default: shipped); with --tracks, '{track}' in "
                         "it is replaced by each track's name, e.g. cal/aecms_{track}.yaml (what "
                         "calibrate --tracks writes)")
+    p.add_argument("--sc-law", default="mc", help="SC law of the random "
+                   f"races: {' or '.join(SC_LAWS)} (mc: the F1 statistics above, the SDP's model "
+                   f"of the SC; long_late: 0-3 periods of 3-10 laps, mostly late, not tuned on)")
     p.add_argument("--grid", default="paper", help="grid of the clairvoyant DP references")
     add_car_args(p, study=True)
     add_backend_args(p)
@@ -76,6 +79,7 @@ def _plan(args, track_name: str, several: bool) -> dict:
     from fe_strategy_ros.studies.montecarlo import bounds_shared, reference_backward_passes
 
     track = load_track(track_name)
+    sc_law(args.sc_law)  # an unknown law: exit 2 naming --sc-law
     car, car_seed = study_car(args, track)  # a bad profile: exit 2 naming the field
     params = args.params.replace("{track}", track.name) if args.params else None
     names, opts = strategist_options(args.strategists, args.set, params, track)
@@ -88,7 +92,7 @@ def _plan(args, track_name: str, several: bool) -> dict:
     # references are batched by SC mask: one backward pass per distinct mask; on a drawn car
     # one per race (no two races share a car) unless it runs every race the same
     passes = (args.n + len(paper_scenarios()) if not bounds_shared(car, track)
-              else reference_backward_passes(track, args.n, args.seed))
+              else reference_backward_passes(track, args.n, args.seed, args.sc_law))
     dp_cost_guard(track, paper_scenarios(), grid, args.force, runs=passes,
                   parallel=max(args.workers or 1, 1), value=args.grid)
     return {"track": track, "names": names, "opts": opts, "grid": grid, "out": out,
@@ -101,7 +105,7 @@ def _run_track(args, plan: dict, backend) -> None:
 
     report = run_montecarlo(plan["track"], args.n, args.seed, plan["names"], plan["grid"],
                             strategy_options=plan["opts"], progress=tqdm_bar, backend=backend,
-                            car=plan["car"], car_seed=plan["car_seed"])
+                            car=plan["car"], car_seed=plan["car_seed"], sc_law=args.sc_law)
     if "car" in report:
         report["car"]["overrides"] = list(args.car_set)
     md = markdown_table(report)

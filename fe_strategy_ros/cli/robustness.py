@@ -57,14 +57,14 @@ def register(sub) -> None:
 def run(args) -> int:
     from fe_strategy_ros.cli.montecarlo import strategist_options
     from fe_strategy_ros.core.car import load_profile
+    from fe_strategy_ros.core.scenarios import sc_law
     from fe_strategy_ros.core.track import load_track
     from fe_strategy_ros.io.plots import plot_robustness
     from fe_strategy_ros.studies.backend import make_backend
-    from fe_strategy_ros.studies.robustness import SC_LAWS, markdown_table, run_robustness
+    from fe_strategy_ros.studies.robustness import markdown_table, run_robustness
 
     track = load_track(args.track)
-    if args.sc_law not in SC_LAWS:
-        raise ConfigError(f"--sc-law = {args.sc_law!r}: expected one of {', '.join(SC_LAWS)}")
+    sc_law(args.sc_law)  # an unknown law: exit 2 naming --sc-law
     labels = [c.strip() for c in args.cars.split(",") if c.strip()]
     if not labels or len(set(labels)) != len(labels):
         raise ConfigError(f"--cars = {args.cars!r}: expected distinct comma-separated profiles")

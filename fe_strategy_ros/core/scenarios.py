@@ -211,6 +211,25 @@ class ScenarioDistribution:
 #: Valencia-2021-LIKE stress patterns: several neutralisations, one ending late
 #: (after the 40th minute on config/tracks/valencia_synthetic.yaml, ~96 s laps). Not the real
 #: race's timeline, which we do not have lap by lap: (name, SC periods, FCY periods).
+#: SC laws of the random races: the Monte Carlo's own (F1 2014-2019 periods of 1-6 laps: the
+#: SDP's model of the SC) and one no strategist was tuned on: more and longer periods (3-10
+#: laps), an SC on lap 1 less often, most periods late.
+SC_LAWS: dict[str, ScenarioDistribution] = {
+    "mc": ScenarioDistribution(max_duration_laps=6),
+    "long_late": ScenarioDistribution(
+        n_periods_p=(0.2, 0.4, 0.25, 0.15), p_start_lap1=0.1,
+        start_bins_p=(0.05, 0.1, 0.15, 0.3, 0.4),
+        duration_p=(0.0, 0.0, 0.15, 0.15, 0.15, 0.15, 0.1, 0.1, 0.1, 0.1)),
+}
+
+
+def sc_law(name: str, field_name: str = "--sc-law") -> ScenarioDistribution:
+    """The SC law of that name (:data:`SC_LAWS`); ConfigError naming the field otherwise."""
+    if name not in SC_LAWS:
+        raise ConfigError(f"{field_name} = {name!r}: expected one of {', '.join(SC_LAWS)}")
+    return SC_LAWS[name]
+
+
 VALENCIA_PATTERNS = (
     ("five periods, late SC", ((1, 1), (8, 2), (19, 2), (24, 2)), ((14, 1),)),
     ("late SC only", ((24, 2),), ()),

@@ -25,12 +25,7 @@ from fe_strategy_ros.core import race_rules
 from fe_strategy_ros.core.car import car_record
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import simulate
-from fe_strategy_ros.core.scenarios import (
-    Scenario,
-    ScenarioBatch,
-    ScenarioDistribution,
-    paper_scenarios,
-)
+from fe_strategy_ros.core.scenarios import SC_LAWS, Scenario, ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid, solve
 from fe_strategy_ros.solvers.dp.batch import plan_tasks, solve_task
@@ -38,7 +33,7 @@ from fe_strategy_ros.solvers.dp.expost import expost_bound
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.backend import LocalBackend
 
-MC_DISTRIBUTION = ScenarioDistribution(max_duration_laps=6)  # SC periods of 1-6 laps
+MC_DISTRIBUTION = SC_LAWS["mc"]  # SC periods of 1-6 laps
 #: Gap charged for a DNF in the penalised mean (a DNF scores nothing: 10 % is ~280 s, 20x the
 #: worst gap of any finishing strategist measured here).
 DNF_GAP_PCT = 10.0
@@ -102,10 +97,11 @@ def dp_references(track: Track, scenarios: list[Scenario], grid: DPGrid, backend
     return b["feasible"], b["race_time_s"]
 
 
-def reference_backward_passes(track: Track, n: int, seed: int) -> int:
+def reference_backward_passes(track: Track, n: int, seed: int, sc_law: str = "mc") -> int:
     """About how many backward passes the references of a run need: one per distinct SC mask
     (the same draw as :func:`run_montecarlo`), for the CLI's cost guard."""
-    scen = MC_DISTRIBUTION.sample(np.random.default_rng(seed), n, track.laps) + paper_scenarios()
+    scen = SC_LAWS[sc_law].sample(np.random.default_rng(seed), n, track.laps) + \
+        paper_scenarios()
     return len({s.sc_mask(track.laps).tobytes() for s in scen})
 
 
@@ -262,28 +258,30 @@ def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
                    grid: str | DPGrid = "paper", workers: int = 2,
                    strategy_options: dict[str, dict] | None = None,
                    progress: Callable | None = None, backend=None, car=None,
-                   car_seed: int = 0) -> dict:
+                   car_seed: int = 0, sc_law: str = "mc") -> dict:
     """The whole report (JSON-ready). Same seed, same report (timings under ``timing``),
     whatever the backend. ``progress(total=, desc=)`` makes a bar (tqdm's signature).
     ``car``: a :class:`~fe_strategy_ros.core.car.CarProfile`; a non-exact one races random
     race i on the car of ``(car_seed, i)`` (paper scenario j: ``PAPER_RACE_ID0 + j``), against
-    the ex-post bound of that car; None or exact: the model's car, today's report."""
+    the ex-post bound of that car; None or exact: the model's car, today's report.
+    ``sc_law``: the random races' SC law (:data:`~fe_strategy_ros.core.scenarios.SC_LAWS`;
+    ``mc``, the default, is the SDP's model of the SC); the paper's 12 are as published."""
     own = backend is None
     backend = backend or LocalBackend(workers)
     car = None if car is None or car.is_exact else car
     try:
         return _run(track, n, seed, strategists, DPGrid.parse(grid), strategy_options or {},
-                    progress, backend, car, car_seed)
+                    progress, backend, car, car_seed, sc_law)
     finally:
         if own:
             backend.close()
 
 
 def _run(track, n, seed, strategists, grid, options, progress, backend, car=None,
-         car_seed=0) -> dict:
+         car_seed=0, sc_law="mc") -> dict:
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    sets = {"random": MC_DISTRIBUTION.sample(rng, n, track.laps), "paper": paper_scenarios()}
+    sets = {"random": SC_LAWS[sc_law].sample(rng, n, track.laps), "paper": paper_scenarios()}
     ids = {"random": list(range(n)), "paper": [PAPER_RACE_ID0 + j for j in range(12)]}
     if isinstance(backend, LocalBackend):  # build here: forked workers inherit the tables
         for name in strategists:
@@ -299,6 +297,7 @@ def _run(track, n, seed, strategists, grid, options, progress, backend, car=None
     timing = {"backend": backend.describe(), "strategist_builds_s": t_builds,
               "dp_references_s": time.perf_counter() - t_start - t_builds}
     report = {"track": track.name, "n": n, "seed": seed, "grid": grid.as_dict(),
+              "sc_law": sc_law,
               "reference": "clairvoyant DP, mu_SC = 1 (least race time knowing the SC laps)",
               "dnf_gap_pct": DNF_GAP_PCT,
               "scenarios": {k: [{"t0_c": s.t0_c, "sc_periods": [list(p) for p in s.sc_periods]}
@@ -356,8 +355,11 @@ def markdown_table(report: dict) -> str:
                                 f"{cause['random']['temperature']} random, "
                                 f"{cause['paper']['energy']} / {cause['paper']['temperature']} "
                                 f"paper)")
+    law = report.get("sc_law", "mc")
     lines = [f"# Monte Carlo benchmark: {report['track']}, N = {report['n']}, "
-             f"seed {report['seed']}", "", *([car_note(car), ""] if car else []),
+             f"seed {report['seed']}" + ("" if law == "mc" else f", SC law {law} (the random "
+                                         f"races; not the SDP's model)"), "",
+             *([car_note(car), ""] if car else []),
              f"Reference: {report['reference']}. Scenarios impossible for anyone: "
              f"{imp['random']} of {report['n']} random, {imp['paper']} of {n_paper} paper"
              f"{why}; every other race counts for every strategist.", "",

@@ -20,28 +20,14 @@ import numpy as np
 
 from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core.race import simulate
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch, ScenarioDistribution
+from fe_strategy_ros.core.scenarios import SC_LAWS, Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid
 from fe_strategy_ros.studies.backend import LocalBackend
-from fe_strategy_ros.studies.montecarlo import (
-    MC_DISTRIBUTION,
-    bounds_shared,
-    build_cached,
-    car_bounds,
-)
+from fe_strategy_ros.studies.montecarlo import bounds_shared, build_cached, car_bounds
 from fe_strategy_ros.studies.montecarlo import by_race_id as _cat
 from fe_strategy_ros.studies.montecarlo import draw_cars as _car
 
-#: SC laws: the Monte Carlo's own (the SDP's model of the SC) and one the strategists were not
-#: tuned on: more and longer periods (3-10 laps), an SC on lap 1 less often, most periods late.
-SC_LAWS: dict[str, ScenarioDistribution] = {
-    "mc": MC_DISTRIBUTION,
-    "long_late": ScenarioDistribution(
-        n_periods_p=(0.2, 0.4, 0.25, 0.15), p_start_lap1=0.1,
-        start_bins_p=(0.05, 0.1, 0.15, 0.3, 0.4),
-        duration_p=(0.0, 0.0, 0.15, 0.15, 0.15, 0.15, 0.1, 0.1, 0.1, 0.1)),
-}
 CHUNK = 100  # races per task
 SHARED_PASSES = "one backward pass per SC mask (the car runs every race the same)"
 
