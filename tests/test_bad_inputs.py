@@ -362,6 +362,8 @@ NODE_PARAM_CASES = [
     ("sdp", {"penalty_s": float("nan")}, "sdp.penalty_s"),
     ("sdp", {"reserve_kwh": "lots"}, "sdp.reserve_kwh"),
     ("baseline", {"anything": 1}, "baseline.anything"),
+    ("baseline", {"heat_bias_prior_sd": -0.1}, "baseline.heat_bias_prior_sd"),
+    ("aecms", {"energy_bias_prior_sd": "sure"}, "aecms.energy_bias_prior_sd"),
     ("nosuch", {}, "strategy"),
 ]
 
