@@ -40,31 +40,32 @@ class RefTask:
     sc_periods: tuple[tuple[tuple[int, int], ...], ...]  # one entry per mask
     t0_c: tuple[tuple[float, ...], ...]  # T0s per mask
     index: tuple[tuple[int, ...], ...]  # positions in the caller's scenario list, per mask
-    family_t0_min_c: float  # coldest and hottest T0 of the family: fix its grid
-    family_t0_max_c: float
     family_size: int  # scenarios in the family
-    family_t0s_c: tuple[float, ...] = ()  # every T0 of the family (sorted, distinct)
+    family_t0s_c: tuple[float, ...]  # every T0 of the family (sorted, distinct): its grid
 
     @property
     def size(self) -> int:
         return sum(len(i) for i in self.index)
 
+    @property
+    def family_t0_min_c(self) -> float:
+        return self.family_t0s_c[0]
+
 
 def family_grid(track: Track, scenario: Scenario, grid: DPGrid, family_size: int,
-                t0_max_c: float, h_temp_max_c: float = H_TEMP_MAX_C,
-                car: CarRealisation | None = None, family_t0s_c: tuple[float, ...] = ()
-                ) -> DPGrid:
+                family_t0s_c: tuple[float, ...], h_temp_max_c: float = H_TEMP_MAX_C,
+                car: CarRealisation | None = None) -> DPGrid:
     """The grid of a family whose coldest T0 is ``scenario.t0_c``: more T nodes when shared
     (one scenario alone gets exactly the grid of :func:`.forward.solve`). The spacing is set
-    by the hottest T0 that leaves a slack (of ``family_t0s_c``, if given): a hotter one
-    cannot finish, or only just, and would otherwise coarsen the band for all the others
-    (a car heating 5 % more than the model at T0 30 C: 0.125 % on a race at 29.2 C)."""
+    by the hottest T0 of ``family_t0s_c`` that leaves a slack (the hottest of all if none
+    does): a hotter one cannot finish, or only just, and would otherwise coarsen the band for
+    all the others (a car heating 5 % more than the model at T0 30 C: 0.125 % on a race at
+    29.2 C)."""
     if family_size <= 1:
         return grid
     top = state_boxes(track, scenario, grid, car=car).temp_top[0]
     with_slack = [t for t in family_t0s_c if top - t > 0.05]
-    if with_slack:
-        t0_max_c = max(with_slack)
+    t0_max_c = max(with_slack or family_t0s_c)
     slack = top - t0_max_c
     h = min(h_temp_max_c, slack / 2) if slack > 0.05 else h_temp_max_c
     n_temp = int(np.ceil(max(top - scenario.t0_c, 0.0) / h - 1e-9)) + 1
@@ -90,7 +91,7 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
     for keys in families.values():
         keys.sort(key=lambda m: m[::-1])  # equal tails next to each other
         t0s = [scenarios[i].t0_c for m in keys for i in by_mask[m]]
-        size, distinct = len(t0s), tuple(sorted(set(t0s)))
+        size, distinct = len(t0s), tuple(sorted({float(t) for t in t0s}))
         units = [by_mask[m][c:c + chunk] for m in keys for c in range(0, len(by_mask[m]), chunk)]
         cur: list[list[int]] = []
         for unit in units + [None]:
@@ -100,8 +101,7 @@ def plan_tasks(scenarios: list[Scenario], laps: int, chunk: int = 256,
                 tasks.append(RefTask(
                     tuple(scenarios[u[0]].sc_periods for u in cur),
                     tuple(tuple(scenarios[i].t0_c for i in u) for u in cur),
-                    tuple(tuple(u) for u in cur), float(min(t0s)), float(max(t0s)), size,
-                    distinct))
+                    tuple(tuple(u) for u in cur), size, distinct))
                 cur = []
             if unit is not None:
                 cur.append(unit)
@@ -119,8 +119,7 @@ def shared_backward(track: Track, task: RefTask, grid: DPGrid,
     argument holds as it does for the model."""
     n = track.laps
     rep = Scenario(task.family_t0_min_c, task.sc_periods[0])
-    g = family_grid(track, rep, grid, task.family_size, task.family_t0_max_c, car=car,
-                    family_t0s_c=task.family_t0s_c)
+    g = family_grid(track, rep, grid, task.family_size, task.family_t0s_c, car=car)
     prev_sc, prev_values, prob = None, None, None
     for periods in task.sc_periods:
         scen = Scenario(task.family_t0_min_c, periods)
