@@ -12,6 +12,7 @@
     t0_c: 30.0                     # battery temperature at the start [C]
     sc_periods: []                 # flat [start_lap, laps, ...]; empty = no safety car
     random_sc: false               # draw the SC periods from the random model (seed)
+    sc_law: mc                     # random_sc's SC law: mc (the Monte Carlo's) | long_late
     seed: 0
     pacing: lockstep               # lockstep | timed
     time_scale: 50.0               # timed: sim seconds per wall second

@@ -5,7 +5,7 @@ import argparse
 import pytest
 import yaml
 
-from fe_strategy_ros.cli.race import parse_car
+from fe_strategy_ros.cli.race_cars import parse_car
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes.launch_config import (
     DEFAULT_STRATEGIST,
@@ -29,6 +29,8 @@ from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
     ({"sc_periods": [(40, 3)]}, "sc_periods[0].start_lap"),
     ({"sc_periods": [(5, 3), (6, 2)]}, "overlaps"),
     ({"sc_periods": [(5, 3)], "random_sc": True}, "random_sc"),
+    ({"sc_periods": [(5, 3)], "sc_law": "long_late"}, "random_sc / sc_law"),
+    ({"sc_law": "chaos"}, "sc_law = 'chaos': expected one of mc, long_late"),
     ({"seed": -3}, "seed"),
     ({"fallback_policy": "yolo"}, "fallback_policy"),
     ({"command_timeout_s": 0.0}, "command_timeout_s"),
@@ -45,6 +47,27 @@ def test_bad_config_is_refused_naming_the_field(tmp_path, over, field):
     with pytest.raises((ConfigError, ValueError), match=field.replace("[", r"\[")):
         validate(cfg)
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_sc_law_draws_the_random_sc_and_the_params_file_random_sc_is_kept(tmp_path):
+    """--sc-law implies --random-sc; without either, the params file's random_sc stands
+    (given SC periods turn it off)."""
+    def plant(tmp, **over):
+        return validate(RaceConfig(record=tmp_path / "r.mcap", race_params=tmp, **over))[2][
+            0].plant_params
+
+    shipped = plant(None, sc_law="long_late")
+    assert shipped["random_sc"] is True and shipped["sc_law"] == "long_late"
+    assert plant(None)["random_sc"] is False and plant(None)["sc_law"] == "mc"
+    own = tmp_path / "race_params.yaml"
+    own.write_text("/**/plant_simulator:\n  ros__parameters:\n    random_sc: true\n"
+                   "    sc_law: long_late\n")
+    assert (plant(own)["random_sc"], plant(own)["sc_law"]) == (True, "long_late")
+    assert plant(own, sc_periods=[(5, 3)])["random_sc"] is False
+    own.write_text("/**/plant_simulator:\n  ros__parameters:\n    sc_law: nope\n")
+    with pytest.raises(ConfigError, match="sc_law = 'nope'"):
+        plant(own)
+    assert parse_car("name=c1,sc_law=long_late") == {"name": "c1", "sc_law": "long_late"}
 
 
 def test_unwritable_outputs_are_refused(tmp_path):

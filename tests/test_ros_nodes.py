@@ -13,7 +13,7 @@ from fe_strategy_ros.core import plant
 from fe_strategy_ros.core.lap import STATE_FIELDS
 from fe_strategy_ros.core.race import OpenLoopStrategy, simulate
 from fe_strategy_ros.core.resources import default_aecms_params
-from fe_strategy_ros.core.scenarios import Scenario, ScenarioBatch
+from fe_strategy_ros.core.scenarios import SC_LAWS, Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.nodes import common as c
@@ -167,6 +167,18 @@ def test_plant_publishes_grid_state_and_rejects_bad_scenarios():
         with pytest.raises(ConfigError, match="sc_periods"):
             PlantSimulator(context=ctx, parameter_overrides=[
                 Parameter("sc_periods", value=[40, 2])])
+        with pytest.raises(ConfigError, match="sc_law = 'chaos': expected one of mc, long"):
+            PlantSimulator(context=ctx, parameter_overrides=[Parameter("sc_law", value="chaos")])
+        for law in ("mc", "long_late"):  # random_sc draws from the law named, with the seed
+            drawn = PlantSimulator(context=ctx, parameter_overrides=[
+                Parameter("random_sc", value=True), Parameter("sc_law", value=law),
+                Parameter("seed", value=11)])
+            expect = SC_LAWS[law].sample(np.random.default_rng(11), 1, 35)[0].sc_periods
+            assert drawn.scenario.sc_periods == expect and drawn.sc_draw == {
+                "sc_law": law, "seed": 11}
+            drawn.destroy_node()
+        assert SC_LAWS["mc"].sample(np.random.default_rng(11), 1, 35)[0].sc_periods != \
+            SC_LAWS["long_late"].sample(np.random.default_rng(11), 1, 35)[0].sc_periods
         node = PlantSimulator(context=ctx, parameter_overrides=[
             Parameter("t0_c", value=24.5), Parameter("sc_periods", value=[1, 2])])
         probe = Probe(ctx)

@@ -12,7 +12,6 @@ runs its own plant and strategist under its own namespace, one recorder writes t
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -26,49 +25,19 @@ from fe_strategy_ros.cli.args import (
     summary_line,
     track_with_regulations,
 )
+from fe_strategy_ros.cli.race_cars import add_team_args, car_profile, cars_from_args
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.regulations import RuleEvent
-from fe_strategy_ros.core.scenarios import periods_of
+from fe_strategy_ros.core.scenarios import SC_LAWS, periods_of
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.bag import check_bag_target, is_bag_dir
 from fe_strategy_ros.io.files import check_writable, staged_pair, write_json
 from fe_strategy_ros.nodes.launch_config import DEFAULT_STRATEGIST, FALLBACKS
-from fe_strategy_ros.nodes.launcher import CarConfig, RaceConfig, run_race
+from fe_strategy_ros.nodes.launcher import RaceConfig, run_race
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.race_layout import layout_for, layout_path
 from fe_strategy_ros.strategies import registry
-
-#: --car keys -> (CarConfig field, parser)
-CAR_KEYS = {
-    "name": ("name", str), "strategist": ("strategist", str), "t0": ("t0_c", float),
-    "sc": ("sc_periods", lambda v: sorted(parse_sc(x) for x in v.split("+") if x)),
-    "random_sc": ("random_sc", lambda v: v.lower() in ("1", "true", "yes")),
-    "seed": ("seed", int), "params": ("strategist_params", str),
-    "fallback": ("fallback_policy", str), "command_timeout": ("command_timeout_s", float),
-    "profile": ("car_profile", str),
-}
-
-
-def parse_car(text: str) -> dict:
-    """``name=car23,strategist=sdp,t0=26,sc=15:3+20:2`` -> CarConfig fields; a bare name
-    (``--car typical``) is the real car's profile (every car's, see ``--car-set``)."""
-    if text and "=" not in text and "," not in text:
-        return {"car_profile": text, "_profile_only": True}
-    out = {}
-    for item in (x.strip() for x in text.split(",") if x.strip()):
-        key, sep, value = item.partition("=")
-        if not sep or key not in CAR_KEYS:
-            raise argparse.ArgumentTypeError(
-                f"--car {text!r}: {item!r} is not KEY=VALUE with KEY one of "
-                f"{', '.join(CAR_KEYS)}")
-        field, conv = CAR_KEYS[key]
-        try:
-            out[field] = conv(value)
-        except (ValueError, argparse.ArgumentTypeError) as exc:
-            raise argparse.ArgumentTypeError(f"--car {text!r}: {key} = {value!r}: {exc}") \
-                from None
-    return out
 
 
 def _strategist_help() -> str:
@@ -91,15 +60,7 @@ def register(sub) -> None:
     p.add_argument("--track", default=DEFAULT_TRACK,
                    help="track YAML, or a name in config/tracks/")
     add_regulations_arg(p)
-    p.add_argument("--t0", type=float, default=None, metavar="C",
-                   help="initial battery temperature T0 [C] (default: params file, "
-                        f"{plant['t0_c']:g})")
-    p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
-                   help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
-    p.add_argument("--random-sc", action="store_true",
-                   help="draw the SC periods from the random scenario model (--seed)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="seed of --random-sc and of the real car's draws (--car PROFILE)")
+    add_scenario_args(p, plant)
     p.add_argument("--pacing", choices=("lockstep", "timed"), default="lockstep",
                    help="lockstep: next lap as soon as the command arrives; timed: laps take "
                         "lap_time / time_scale wall seconds and /clock is published")
@@ -138,24 +99,23 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def add_team_args(p) -> None:
-    p.add_argument("--car-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one field of the car profile (--car PROFILE), repeatable, "
-                        "e.g. energy_bias=0.02")
-    """--namespace, --cars, --car, --root."""
-    p.add_argument("--namespace", default="", metavar="NS",
-                   help="the car's namespace (its topics: <root>/NS/car_state, ...)")
-    p.add_argument("--cars", type=int, default=None, metavar="N",
-                   help="race N cars (car1..carN unless named with --car)")
-    p.add_argument("--car", type=parse_car, action="append", default=[], metavar="SPEC",
-                   help="one car, repeatable: comma-separated KEY=VALUE with KEY in "
-                        f"{', '.join(CAR_KEYS)}; sc periods joined by '+' (sc=15:3+25:2); "
-                        "unset keys take the common options above. A bare PROFILE (--car "
-                        "typical) is the real car every car drives: a profile of config/cars/ "
-                        "or a YAML path (default exact: the model itself), drawn from --seed")
-    p.add_argument("--root", default=None, metavar="NS",
-                   help="root namespace of the run (default /fe_<race id>, unique per run so "
-                        "runs sharing a domain never cross-talk; '/' = none)")
+def add_scenario_args(p, plant: dict) -> None:
+    """--t0, --sc, --random-sc, --sc-law, --seed (``plant``: the params file's defaults)."""
+    p.add_argument("--t0", type=float, default=None, metavar="C",
+                   help="initial battery temperature T0 [C] (default: params file, "
+                        f"{plant['t0_c']:g})")
+    p.add_argument("--sc", type=parse_sc, action="append", default=[], metavar="START:LAPS",
+                   help="safety-car period, repeatable: e.g. --sc 15:3 = SC on laps 15-17")
+    p.add_argument("--random-sc", action="store_true",
+                   help="draw the SC periods from the random scenario model (--seed, "
+                        "--sc-law)")
+    p.add_argument("--sc-law", default=None, metavar="LAW",
+                   help="the SC law --random-sc draws from (and implies): "
+                        + ", ".join(SC_LAWS) + f" (default: params file, {plant['sc_law']}; "
+                        "mc: the Monte Carlo's, the SDP's model of the SC; long_late: "
+                        "longer periods, mostly late, docs/robustness.md)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of --random-sc and of the real car's draws (--car PROFILE)")
 
 
 def add_live_args(p) -> None:
@@ -176,40 +136,13 @@ def add_live_args(p) -> None:
                    help="hold the race until a Foxglove client subscribes (at most S seconds)")
 
 
-def car_profile(args) -> str | None:
-    """The profile of ``--car PROFILE`` (the last one given), None if none."""
-    named = [c["car_profile"] for c in args.car if c.get("_profile_only")]
-    return named[-1] if named else None
-
-
-def cars_from_args(args) -> list[CarConfig] | None:
-    common = dict(strategist=args.strategist, t0_c=args.t0, sc_periods=sorted(args.sc) or None,
-                  random_sc=args.random_sc, seed=args.seed, strategist_params=args.params,
-                  fallback_policy=args.fallback, command_timeout_s=args.command_timeout,
-                  car_profile=car_profile(args), car_set=list(args.car_set) or None)
-    args.car = [c for c in args.car if not c.get("_profile_only")]
-    n = args.cars if args.cars is not None else len(args.car)
-    if args.cars is not None and not 1 <= args.cars <= 16:
-        raise ConfigError(f"--cars = {args.cars}: expected an integer in [1, 16]")
-    if n < len(args.car):
-        raise ConfigError(f"--cars = {n}: fewer than the {len(args.car)} --car given")
-    if n == 0:
-        return None
-    if args.namespace:
-        raise ConfigError(f"--namespace = {args.namespace!r}: with --cars/--car name each car "
-                          f"(--car name=...)")
-    specs = list(args.car) + [{}] * (n - len(args.car))
-    return [CarConfig(**{**common, "name": f"car{i + 1}", **spec}) for i, spec in
-            enumerate(specs)]
-
-
 def config_from_args(args) -> RaceConfig:
     profile = car_profile(args)
     return RaceConfig(
         car_profile=profile, car_set=list(args.car_set) or None,
         track=args.track, regulations=args.regulations, strategist=args.strategist, t0_c=args.t0,
-        sc_periods=sorted(args.sc) or None, random_sc=args.random_sc, seed=args.seed,
-        pacing=args.pacing, time_scale=args.time_scale,
+        sc_periods=sorted(args.sc) or None, random_sc=args.random_sc, sc_law=args.sc_law,
+        seed=args.seed, pacing=args.pacing, time_scale=args.time_scale,
         command_timeout_s=args.command_timeout, fallback_policy=args.fallback,
         race_params=args.race_params, strategist_params=args.params, record=args.record,
         timeout_s=args.timeout, logs_dir=args.logs, namespace=args.namespace,
@@ -314,8 +247,11 @@ def _print_car(args, name: str, race: dict) -> None:
     if not args.quiet:
         dec = [("-" if d is None else f"{d * 1e3:.3f}") for d in race["decision_time_s"]]
         flags = [f"{f:d}" if f else "" for f in race["command_flags"]]
+        drawn = race.get("random_sc")
+        how = f" (drawn from the {drawn['sc_law']} SC law, seed {drawn['seed']})" if drawn \
+            else ""
         print(f"{who}{race['strategy'] or args.strategist} through the ROS graph "
-              f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}")
+              f"({args.pacing}), T0={race['t0_c']:g}C SC={race['sc_periods'] or 'none'}{how}")
         print(per_lap_table(race, {"flags": flags, "dec ms": dec}, reasons=args.explain))
         for line in flag_legend(race["command_flags"]):
             print(line)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -23,6 +24,7 @@ from rclpy.signals import SignalHandlerOptions
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.plant import Command
 from fe_strategy_ros.core.race import Observation
+from fe_strategy_ros.core.scenarios import Scenario, sc_law
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.messages import (  # noqa: F401  (the nodes' names for them)
@@ -61,6 +63,23 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
 #: what the recorder can record: the graph's topics and /diagnostics
+def plant_scenario(p: dict, laps: int) -> tuple[Scenario, dict | None]:
+    """The plant's race from its parameters ``p``: T0 and the SC periods (``sc_periods``
+    pairs, or drawn from the ``sc_law`` with ``seed`` when ``random_sc``), and how they were
+    drawn (the race JSON's ``random_sc``: law and seed; None: given)."""
+    law = sc_law(p["sc_law"], "sc_law")
+    if p["random_sc"]:
+        periods = law.sample(np.random.default_rng(p["seed"]), 1, laps)[0].sc_periods
+    else:
+        flat = list(p["sc_periods"] or [])
+        if len(flat) % 2:
+            raise ConfigError(f"sc_periods = {flat}: expected pairs [start_lap, laps, ...], "
+                              f"got an odd number of values")
+        periods = tuple(sorted(zip(flat[0::2], flat[1::2], strict=True)))
+    drawn = {"sc_law": p["sc_law"], "seed": int(p["seed"])} if p["random_sc"] else None
+    return Scenario(float(p["t0_c"]), tuple(periods)).validate(laps), drawn
+
+
 def race_car(track: Track, profile: str, overrides, seed: int) -> tuple:
     """The real car a plant node races (``None``: the model itself), drawn as offline: race 0
     of ``seed`` (``fe-strategy simulate --car PROFILE --car-seed SEED`` is the same car), and

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from fe_strategy_ros.core import resources
 from fe_strategy_ros.core.regulations import for_track
-from fe_strategy_ros.core.scenarios import T0_RANGE_TEXT, Scenario
+from fe_strategy_ros.core.scenarios import T0_RANGE_TEXT, Scenario, sc_law
 from fe_strategy_ros.core.track import load_track, resolve_track_path
 from fe_strategy_ros.core.validation import ConfigError, read_yaml
 from fe_strategy_ros.io.bag import check_bag_target
@@ -57,6 +57,7 @@ class CarConfig:
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
     random_sc: bool = False
+    sc_law: str | None = None  # the law random_sc draws from (SC_LAWS; given: random_sc)
     seed: int | None = None
     strategist_params: str | Path | None = None
     fallback_policy: str | None = None
@@ -75,6 +76,7 @@ class RaceConfig:
     t0_c: float | None = None
     sc_periods: list[tuple[int, int]] | None = None
     random_sc: bool = False
+    sc_law: str | None = None
     seed: int | None = None
     pacing: str = "lockstep"
     time_scale: float | None = None
@@ -190,10 +192,11 @@ def _plan_car(cfg: RaceConfig, car: CarConfig, base: dict, track, track_file) ->
         if car.seed is not None and not 0 <= int(car.seed) < 2**31:
             raise ConfigError(f"seed = {car.seed}: expected an integer in [0, 2147483647]")
         plant_p = _section(base, "plant_simulator")
-        if car.random_sc and car.sc_periods:
-            raise ConfigError(f"sc_periods = {car.sc_periods}: give SC periods or random_sc, "
-                              f"not both")
+        if (car.random_sc or car.sc_law is not None) and car.sc_periods:
+            raise ConfigError(f"sc_periods = {car.sc_periods}: give SC periods or "
+                              f"random_sc / sc_law, not both")
         shipped = resources.node_defaults("plant_simulator")
+        sc_law(car.sc_law or plant_p.get("sc_law", shipped["sc_law"]), "sc_law")
         t0 = plant_p.get("t0_c", shipped["t0_c"]) if car.t0_c is None else car.t0_c
         periods = car.sc_periods if car.sc_periods is not None else \
             _pairs(plant_p.get("sc_periods") or [])
@@ -289,8 +292,14 @@ def _check_aecms(params: dict, path) -> None:
 
 def _plant_params(cfg: RaceConfig, car: CarConfig, plant_p: dict, track_file: str) -> dict:
     p = dict(plant_p)
-    p.update(track_file=track_file, pacing=cfg.pacing, random_sc=bool(car.random_sc),
-             min_subscribers=2, min_safety_car_subscribers=1)
+    p.update(track_file=track_file, pacing=cfg.pacing, min_subscribers=2,
+             min_safety_car_subscribers=1)
+    if car.random_sc or car.sc_law is not None:  # else the params file's (given periods: off)
+        p["random_sc"] = True
+    elif car.sc_periods is not None:
+        p["random_sc"] = False
+    if car.sc_law is not None:
+        p["sc_law"] = car.sc_law
     for key, value in (("t0_c", car.t0_c), ("seed", car.seed), ("time_scale", cfg.time_scale),
                        ("command_timeout_s", car.command_timeout_s),
                        ("fallback_policy", car.fallback_policy)):

@@ -33,7 +33,7 @@ from fe_strategy_ros.core import plant, resources
 from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import Observation
 from fe_strategy_ros.core.race_session import RaceSession
-from fe_strategy_ros.core.scenarios import T0_RANGE_C, Scenario, ScenarioDistribution
+from fe_strategy_ros.core.scenarios import SC_LAWS, T0_RANGE_C
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.io.files import write_json
@@ -54,7 +54,7 @@ class PlantSimulator(Node):
         super().__init__("plant_simulator", **kwargs)
         p = self._declare_parameters()
         self.track = load_track(p["track_file"])
-        self.scenario = self._scenario(p)
+        self.scenario, self.sc_draw = c.plant_scenario(p, self.track.laps)
         self.car, self.car_info = c.race_car(self.track, p["car_profile"], p["car_set"],
                                              p["seed"])
         self.session = RaceSession(self.track, self.scenario, self.car)  # rules, real car
@@ -120,6 +120,9 @@ class PlantSimulator(Node):
             "random_sc": shipped("random_sc", "draw the SC periods from the random scenario "
                                  "model (seeded by 'seed') instead of sc_periods",
                                  read_only=True),
+            "sc_law": shipped("sc_law", "the SC law random_sc draws from: "
+                              + " | ".join(SC_LAWS) + " (mc: the Monte Carlo's)",
+                              read_only=True),
             "seed": shipped("seed", "seed of the random SC draw and of the car's draws", 0,
                             2**31 - 1, read_only=True),
             **c.declare_car(self),
@@ -176,19 +179,6 @@ class PlantSimulator(Node):
                 except ConfigError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
-
-    def _scenario(self, p: dict) -> Scenario:
-        laps = self.track.laps
-        if p["random_sc"]:
-            drawn = ScenarioDistribution().sample(np.random.default_rng(p["seed"]), 1, laps)[0]
-            periods = drawn.sc_periods
-        else:
-            flat = list(p["sc_periods"] or [])
-            if len(flat) % 2:
-                raise ConfigError(f"sc_periods = {flat}: expected pairs [start_lap, laps, ...], "
-                                  f"got an odd number of values")
-            periods = tuple(sorted(zip(flat[0::2], flat[1::2], strict=True)))
-        return Scenario(float(p["t0_c"]), tuple(periods)).validate(laps)
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -363,8 +353,9 @@ class PlantSimulator(Node):
 
     def race_dict(self) -> dict:
         """The race as published (:func:`plant_result.race_dict`)."""
-        return race_dict(self.published, self.applied_commands, self.result, self.guard,
+        race = race_dict(self.published, self.applied_commands, self.result, self.guard,
                          self.truths, self.car_info)
+        return {**race, "random_sc": self.sc_draw} if self.sc_draw else race
 
     def publish_diagnostics(self) -> None:
         """/diagnostics: WARN once a lap was driven on fallback or a command was refused."""
