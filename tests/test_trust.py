@@ -4,6 +4,7 @@ test sets (what rclpy's get_publishers_info_by_topic returns)."""
 from types import SimpleNamespace
 
 from fe_strategy_ros.nodes import trust
+from fe_strategy_ros.nodes.trust_log import compromises, scan_log
 
 UNKNOWN = SimpleNamespace(node_namespace="/", node_name="_NODE_NAME_UNKNOWN_")
 
@@ -84,3 +85,31 @@ def test_a_writer_reported_nameless_is_named_once_the_graph_names_it(monkeypatch
     guard.scan()
     assert guard.report() == ["/fe/rogue on /fe/diagnostics"], guard.report()
     assert sum("/fe/rogue on /fe/diagnostics" in line for line in node.log.lines) == 1
+
+
+def test_a_foreign_writer_still_nameless_when_the_race_ends_is_reported_then(tmp_path):
+    """A lockstep race can end within a writer's naming grace: at the end (the plant's race
+    JSON, the recorder's close) it is reported nameless, so the launcher calls the race
+    compromised; the peer, unnamed writers of /diagnostics (the run's own nodes, late in the
+    graph), a topic with no peer yet and a race with no other writer are not."""
+    node, guard = _guard()
+    plant = SimpleNamespace(node_namespace="/fe", node_name="plant_simulator")
+    guard._topics.append("/fe/car_state")  # noqa: SLF001 (a subscribed race topic)
+    node.pubs["/fe/car_state"] = {1: UNKNOWN}  # no peer yet (a run stopped at the start)
+    guard.scan()
+    guard.flush_unnamed()
+    assert guard.report() == []
+    node.pubs["/fe/car_state"] = {1: plant}
+    node.pubs["/fe/diagnostics"] = {4: UNKNOWN}
+    guard.scan()
+    guard.flush_unnamed()
+    assert guard.report() == [] and node.log.lines == []
+    node.pubs["/fe/car_state"] = {1: plant, 5: UNKNOWN}
+    guard.scan()
+    assert guard.report() == []  # within the grace: not yet
+    guard.flush_unnamed()
+    assert guard.report() == ["/_NODE_NAME_UNKNOWN_ on /fe/car_state"], guard.report()
+    log = tmp_path / "plant.log"  # what the launcher reads: a compromised race
+    log.write_text("\n".join(node.log.lines))
+    assert [(n, t) for n, t in scan_log(log) if compromises(t)] == [
+        ("/_NODE_NAME_UNKNOWN_", "/fe/car_state")]

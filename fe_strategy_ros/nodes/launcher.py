@@ -58,7 +58,7 @@ from fe_strategy_ros.nodes.launch_config import (  # noqa: F401  (public names o
 from fe_strategy_ros.nodes.lifecycle import child_preexec
 from fe_strategy_ros.nodes.live_server import check_live
 from fe_strategy_ros.nodes.rosenv import claim_root, race_env, released
-from fe_strategy_ros.nodes.trust import compromises, scan_log
+from fe_strategy_ros.nodes.trust_log import compromises, scan_log
 
 
 @dataclass
@@ -164,7 +164,7 @@ def trust_everyone_started(doc: dict) -> dict:
 def compromised(logs: dict, reported_only: bool = False) -> list[str]:
     """``NODE on TOPIC (seen by WHO)`` for every foreign publisher a node of the run named on
     a topic that compromises the race (``reported_only``: on one that does not, /diagnostics;
-    :func:`trust.compromises`)."""
+    :func:`trust_log.compromises`)."""
     return [f"{node} published on {topic} (seen by {', '.join(who)})"
             for (node, topic), who in _foreign(logs, reported_only).items()]
 

@@ -315,6 +315,7 @@ class McapRecorder(Node):
 
     def close(self) -> None:
         if not self.bag.closed:
+            self.guard.flush_unnamed()
             self.bag.close()
             self.get_logger().info(f"closed {self.bag.path}: {self.bag.count} messages "
                                    f"({self.duplicates} repeats skipped)")

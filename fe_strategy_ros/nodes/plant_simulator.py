@@ -343,6 +343,7 @@ class PlantSimulator(Node):
             f"{'feasible' if msg.feasible else 'INFEASIBLE: ' + msg.infeasible_reason}, "
             f"fallback laps {list(msg.fallback_laps)}")
         self.result = msg
+        self.guard.flush_unnamed()  # a writer the graph had no name for yet: foreign, said so
         self.publish_diagnostics()
         if self.param("result_file"):
             write_json(self.param("result_file"), self.race_dict())

@@ -20,8 +20,8 @@ back), and it was received outside the time a foreign publisher was on the topic
 take ``TAINT_MARGIN_NS``: a message taken late may be the foreign one's). Everything else
 is dropped. Every other publisher on the topic is foreign: named (node, topic, GID) once on
 the console as ``foreign publisher: NODE on TOPIC ...`` (the line the launcher looks for, see
-:func:`scan_log`) and every second on ``/diagnostics`` (ERROR). (rclpy is imported only by
-the nodes: the launcher uses :func:`scan_log` without it.)
+:func:`.trust_log.scan_log`) and every second on ``/diagnostics`` (ERROR). (rclpy is imported
+only by the nodes: the launcher reads the logs with :mod:`.trust_log`, without it.)
 
 A topic that many nodes publish (``/diagnostics``: every node of the run) has no one peer: it
 is subscribed with ``allowed`` (the launcher's nodes), and a publisher of any other node is
@@ -33,13 +33,10 @@ a node owns (the plant's ``/clock``) is watched with ``allowed`` = the node itse
 
 from __future__ import annotations
 
-import re
 import time
-from pathlib import Path
 
-#: what a node prints for each foreign publisher (the launcher looks for it in the node logs)
-FOREIGN_MARK = "foreign publisher:"
-_LINE = re.compile(re.escape(FOREIGN_MARK) + r" (\S+) on (\S+)")
+from fe_strategy_ros.nodes.trust_log import FOREIGN_MARK, compromises
+
 #: how long a message may wait for its publisher to show up in the graph (discovery) [s]
 DISCOVERY_WAIT_S = 5.0
 #: a writer still nameless after this long (node info not in the graph) is reported so [s]
@@ -52,13 +49,6 @@ TAINT_MARGIN_NS = 1_000_000_000
 #: hand-started node: a publisher of its peer's node name replaces a peer silent this long
 #: (a restarted strategist; the SIGKILLed one stays in the graph for its ~20 s lease) [s]
 RESTART_SILENCE_S = 1.0
-
-
-def compromises(topic: str) -> bool:
-    """Does a foreign publisher on ``topic`` compromise the race? Every race topic and the
-    clock: yes; ``/diagnostics`` (nothing of the race reads it; its fakes are kept out of the
-    recording and the live view): it is reported only."""
-    return topic.rsplit("/", 1)[-1] != "diagnostics"
 
 
 def make_guard(node, diag_pub, on_foreign=None) -> PeerGuard:
@@ -353,7 +343,9 @@ class PeerGuard:
         return {g for g, n in pubs.items() if _UNKNOWN in n and
                 now - self._unnamed_since.get(g, now) < UNNAMED_GRACE_S}
 
-    def _report(self, topic: str, gid: str, name: str) -> None:
+    def _report(self, topic: str, gid: str, name: str, at_end: bool = False) -> None:
+        """Note a foreign publisher and name it on the console (``at_end``: the node is
+        finishing, so nothing on /diagnostics and no new subscription)."""
         was = self.foreign.get(gid)  # reported again only to name one reported nameless
         if was is not None and (_UNKNOWN not in was["node"] or _UNKNOWN in name):
             return
@@ -363,9 +355,23 @@ class PeerGuard:
             "topic while it is there is dropped"
         what += " and the race is compromised" if compromises(topic) else ""
         self.node.get_logger().error(f"{FOREIGN_MARK} {name} on {topic} (gid {gid}) is {what}")
+        if at_end:
+            return
         self.publish_diagnostics()
         if self.on_foreign is not None:
             self.on_foreign(topic)
+
+    def flush_unnamed(self) -> None:
+        """At the end (race over, bag closing): a writer on a race topic still within its
+        naming grace that is not the peer is foreign, reported nameless now rather than left
+        out because the race ended first (the graph may name it later: then it is named).
+        Only beside a peer: a topic whose peer was never pinned cannot tell who is foreign."""
+        self.scan()
+        for gid, topic in list(self._unnamed_topic.items()):
+            if topic in self.allowed or not compromises(topic) or gid in self.retired or \
+                    topic not in self._last_peer or gid in self._last_peer.values():
+                continue
+            self._report(topic, gid, f"/{_UNKNOWN}", at_end=True)
 
     # -- reports ----------------------------------------------------------------------------
     def report(self) -> list[str]:
@@ -389,12 +395,3 @@ class PeerGuard:
                           *(["untrusted publisher: " + "; ".join(other)] if other else [])])
         msg = diagnostics_msg(self.node, "trust", "error", text, values)
         self.diag_pub.publish(msg)
-
-
-def scan_log(path) -> list[tuple[str, str]]:
-    """``(node, topic)`` of every foreign publisher a node's log names (in order, once)."""
-    try:
-        text = Path(path).read_text(errors="replace")
-    except OSError:
-        return []
-    return list(dict.fromkeys(_LINE.findall(text)))
