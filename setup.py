@@ -30,6 +30,7 @@ setup(
     install_requires=[
         "setuptools",
         "numpy>=1.24",
+        "numba>=0.59",  # the DP step compiled (solvers/dp/kernel.py)
         "scipy>=1.11",
         "pyyaml>=6",
         "mcap>=1.1",

@@ -20,6 +20,7 @@ from fe_strategy_ros.core.car import CarRealisation
 from fe_strategy_ros.core.plant import lap_dynamics
 from fe_strategy_ros.core.scenarios import Scenario, sc_weights
 from fe_strategy_ros.core.track import Track
+from fe_strategy_ros.solvers.dp import kernel
 from fe_strategy_ros.solvers.dp.grid import DPGrid, LapPlan, StateBoxes, car_laps, state_boxes
 
 SNAP = 1e-9  # shifts within this of an integer are treated as integers
@@ -269,7 +270,38 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
 
 def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
             pad_value: float | None = np.inf, corner: tuple[int, int] = (0, 0)) -> np.ndarray:
-    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
+    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets:
+    [targets, nS, nT], on SOC nodes >= ``corner[0]`` and T nodes >= ``corner[1]`` (+inf
+    elsewhere). Compiled (:mod:`.kernel`), the same numbers bit for bit as
+    :func:`_q_mode_numpy`, the reference it falls back to without numba."""
+    if not kernel.AVAILABLE:
+        return _q_mode_numpy(v_next, boxes, k, terms, weight, pad_value, corner)
+    d_soc, d_temp, t_lap = terms
+    tg, ns, nt = v_next.shape
+    i0, j0 = int(corner[0]), int(corner[1])
+    if i0 >= ns or j0 >= nt:
+        return np.full(v_next.shape, np.inf)
+    s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
+    r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
+    pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
+    pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
+    end = max(int(np.floor(pad_s + s.max() + SNAP)) + 1 - pad_s, 0)
+    by_tm = kernel.t_shift(np.ascontiguousarray(v_next, dtype=float), np.asarray(r, float),
+                           pad_t, pad_s, end, 0.0 if pad_value is None else float(pad_value),
+                           pad_value is None, j0, SNAP)
+    best = kernel.be_min(by_tm, np.asarray(s, float), np.ascontiguousarray(weight * t_lap,
+                         dtype=float), pad_s, i0, ns, SNAP).reshape(ns - i0, tg, nt - j0)
+    if i0 == 0 and j0 == 0:
+        return np.ascontiguousarray(best.transpose(1, 0, 2))
+    out = np.full(v_next.shape, np.inf)
+    out[:, i0:, j0:] = best.transpose(1, 0, 2)
+    return out
+
+
+def _q_mode_numpy(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
+                  pad_value: float | None = np.inf,
+                  corner: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """:func:`_q_mode` in numpy (the reference of :mod:`.kernel`, and its fallback).
 
     ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT], computed on SOC nodes >=
     ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). Each BE point's candidates
