@@ -28,7 +28,11 @@ def _compiled(fn):
     if out is None:
         import numba
 
-        out = _COMPILED[fn] = numba.njit(cache=True, nogil=True, boundscheck=False)(fn)
+        try:
+            out = numba.njit(cache=True, nogil=True, boundscheck=False)(fn)
+        except RuntimeError:  # no writable cache location: compiled anew by each process
+            out = numba.njit(nogil=True, boundscheck=False)(fn)
+        _COMPILED[fn] = out
     return out
 
 
