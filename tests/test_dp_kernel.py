@@ -62,7 +62,6 @@ def test_integer_shifts_and_every_padding_match_the_reference():
     t_lap = rng.uniform(80.0, 90.0, (4, 3))
     for pad in (np.inf, None):
         for corner in ((0, 0), (2, 3)):
-            got = solver._q_mode(v_next, boxes, 0, (d_soc, d_temp, t_lap), 1.0, pad, corner)
-            ref = solver._q_mode_numpy(v_next, boxes, 0, (d_soc, d_temp, t_lap), 1.0, pad,
-                                       corner)
+            got, ref = (solver._q_mode(v_next, boxes, 0, (d_soc, d_temp, t_lap), 1.0, pad,
+                                       corner, compiled=c) for c in (True, False))
             assert _same([got], [ref]), (pad, corner)

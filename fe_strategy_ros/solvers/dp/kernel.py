@@ -1,13 +1,13 @@
 """The DP step's inner loop compiled (numba): :func:`.solver._q_mode` with every candidate made
 and compared in registers instead of in whole-grid numpy temporaries.
 
-The same numbers, bit for bit, as the numpy recursion it replaces (kept as
-``solver._q_mode_numpy``, the reference, and what runs where numba is missing): every
+The same numbers, bit for bit, as the numpy recursion it replaces (``solver._best_numpy``,
+``_q_mode(..., compiled=False)``: the reference, and what runs where numba is missing): every
 candidate is the same products and sums in the same order (``lo * (1 - w) + hi * w``, then
 ``+ weight * lap time``), compiled without fast-math (no fused multiply-add, no
 reassociation), and a minimum is exact in whatever order it is taken
-(``tests/test_dp_kernel.py``). The ex-post bound of a race runs about 2.5 times faster
-(``fe-strategy bench --only bound``).
+(``tests/test_dp_kernel.py``). The ex-post bound of a race costs about 35 ms of CPU against
+0.11 s (``fe-strategy bench --only bound``).
 """
 
 from __future__ import annotations

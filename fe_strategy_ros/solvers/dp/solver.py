@@ -269,49 +269,17 @@ def backward(track: Track, scenario: Scenario, grid: DPGrid,
 
 
 def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
-            pad_value: float | None = np.inf, corner: tuple[int, int] = (0, 0)) -> np.ndarray:
-    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets:
-    [targets, nS, nT], on SOC nodes >= ``corner[0]`` and T nodes >= ``corner[1]`` (+inf
-    elsewhere). Compiled (:mod:`.kernel`), the same numbers bit for bit as
-    :func:`_q_mode_numpy`, the reference it falls back to without numba."""
-    if not kernel.AVAILABLE:
-        return _q_mode_numpy(v_next, boxes, k, terms, weight, pad_value, corner)
-    d_soc, d_temp, t_lap = terms
-    tg, ns, nt = v_next.shape
-    i0, j0 = int(corner[0]), int(corner[1])
-    if i0 >= ns or j0 >= nt:
-        return np.full(v_next.shape, np.inf)
-    s = (boxes.soc_lo[k] + d_soc - boxes.soc_lo[k + 1]) / boxes.h_soc
-    r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
-    pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
-    pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
-    end = max(int(np.floor(pad_s + s.max() + SNAP)) + 1 - pad_s, 0)
-    by_tm = kernel.t_shift(np.ascontiguousarray(v_next, dtype=float), np.asarray(r, float),
-                           pad_t, pad_s, end, 0.0 if pad_value is None else float(pad_value),
-                           pad_value is None, j0, SNAP)
-    best = kernel.be_min(by_tm, np.asarray(s, float), np.ascontiguousarray(weight * t_lap,
-                         dtype=float), pad_s, i0, ns, SNAP).reshape(ns - i0, tg, nt - j0)
-    if i0 == 0 and j0 == 0:
-        return np.ascontiguousarray(best.transpose(1, 0, 2))
-    out = np.full(v_next.shape, np.inf)
-    out[:, i0:, j0:] = best.transpose(1, 0, 2)
-    return out
-
-
-def _q_mode_numpy(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
-                  pad_value: float | None = np.inf,
-                  corner: tuple[int, int] = (0, 0)) -> np.ndarray:
-    """:func:`_q_mode` in numpy (the reference of :mod:`.kernel`, and its fallback).
+            pad_value: float | None = np.inf, corner: tuple[int, int] = (0, 0),
+            compiled: bool | None = None) -> np.ndarray:
+    """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
 
     ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT], computed on SOC nodes >=
-    ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). Each BE point's candidates
-    are :func:`_shift`'s two products and sum, then the lap cost, written into two buffers
-    reused across the BE points (the same operations on every value: the same numbers, bit for
-    bit); the T-shifted values are laid [TM, SOC, targets, T], so each BE point reads one
-    block per TM.
+    ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). ``compiled`` (default: where
+    numba is there): the inner loop of :mod:`.kernel`, else :func:`_best_numpy`, its reference;
+    the same numbers bit for bit.
     """
     d_soc, d_temp, t_lap = terms
-    ns, nt = v_next.shape[1], v_next.shape[2]
+    tg, ns, nt = v_next.shape
     i0, j0 = int(corner[0]), int(corner[1])
     if i0 >= ns or j0 >= nt:
         return np.full(v_next.shape, np.inf)
@@ -320,9 +288,33 @@ def _q_mode_numpy(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: 
     r = (boxes.temp_top[k + 1] - boxes.temp_top[k] - d_temp) / boxes.h_temp
     pad_s = int(np.ceil(max(0.0, -s.min()))) + 1
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
-    by_tm = _by_tm(v_next, r, pad_t, pad_s, int(np.floor(pad_s + s.max() + SNAP)), pad_value,
-                   j0)
+    f_max = int(np.floor(pad_s + s.max() + SNAP))
     cost = weight * t_lap  # [BE, TM]
+    use_kernel = kernel.AVAILABLE if compiled is None else compiled
+    if use_kernel:
+        by_tm = kernel.t_shift(np.ascontiguousarray(v_next, dtype=float), np.asarray(r, float),
+                               pad_t, pad_s, max(f_max + 1 - pad_s, 0),
+                               0.0 if pad_value is None else float(pad_value),
+                               pad_value is None, j0, SNAP)
+        best = kernel.be_min(by_tm, np.asarray(s, float), np.ascontiguousarray(cost, float),
+                             pad_s, i0, ns, SNAP).reshape(ns - i0, tg, nt - j0)
+    else:
+        best = _best_numpy(_by_tm(v_next, r, pad_t, pad_s, f_max, pad_value, j0), s, cost,
+                           pad_s, i0, ns)
+    if i0 == 0 and j0 == 0:
+        return np.ascontiguousarray(best.transpose(1, 0, 2))
+    out = np.full(v_next.shape, np.inf)
+    out[:, i0:, j0:] = best.transpose(1, 0, 2)
+    return out
+
+
+def _best_numpy(by_tm: np.ndarray, s: np.ndarray, cost: np.ndarray, pad_s: int, i0: int,
+                ns: int) -> np.ndarray:
+    """The min over (BE, TM) in numpy, [nS - i0, targets, T]: each BE point's candidates are
+    :func:`_shift`'s two products and sum, then the lap cost, written into two buffers reused
+    across the BE points (the same operations on every value: the same numbers, bit for bit);
+    ``by_tm`` (:func:`_by_tm`) is laid [TM, SOC, targets, T], so each BE point reads one block
+    per TM."""
     cand = np.empty((by_tm.shape[0], ns - i0) + by_tm.shape[2:])  # [TM, nS, tg, nT]
     upper = np.empty_like(cand)
     best_tm = np.empty(cand.shape[1:])
@@ -340,11 +332,7 @@ def _q_mode_numpy(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: 
         cand += cost[b][:, None, None, None]
         np.minimum.reduce(cand, axis=0, out=best_tm)
         np.minimum(best, best_tm, out=best)
-    if i0 == 0 and j0 == 0:
-        return np.ascontiguousarray(best.transpose(1, 0, 2))
-    out = np.full(v_next.shape, np.inf)
-    out[:, i0:, j0:] = best.transpose(1, 0, 2)
-    return out
+    return best
 
 
 def _by_tm(v_next: np.ndarray, r: np.ndarray, pad_t: int, pad_s: int, f_max: int,
