@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from fe_strategy_ros.nodes.lifecycle import StopFlag, in_import_machinery
+from fe_strategy_ros.nodes.lifecycle import StopFlag, in_import_machinery, in_jit_compiler
 
 IMPORTLIB_CODE = compile("def current():\n    return sys._getframe()\n",
                          "<frozen importlib._bootstrap>", "exec")
@@ -37,6 +37,24 @@ def test_frames_of_importlib_and_below_are_recognised():
     inner = frame_in_importlib()
     assert in_import_machinery(inner)
     assert not in_import_machinery(sys._getframe())
+
+
+def test_a_signal_inside_the_jit_compiler_is_deferred_then_raised(flag):
+    """CI saw ``Exception ignored on calling ctypes callback function: <function
+    ExecutionEngine._raw_object_cache_notify ...>`` and the KeyboardInterrupt of a SIGTERM
+    sent while the SDP node compiled its DP step: llvmlite's callback printed it and dropped
+    it. There the raise waits until Python is out of numba and llvmlite."""
+    code = compile("def current():\n    return sys._getframe()\n",
+                   "/venv/site-packages/llvmlite/binding/executionengine.py", "exec")
+    scope = {"sys": sys}
+    exec(code, scope)
+    inner = scope["current"]()
+    assert in_jit_compiler(inner) and not in_jit_compiler(sys._getframe())
+    flag.interruptible = True
+    flag._handler(signal.SIGTERM, inner)  # no raise here
+    assert flag.stop and flag.interruptible
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        time.sleep(1.0)  # the retry (SIGALRM) raises once out of it
 
 
 def test_signal_while_interruptible_raises_at_once(flag):

@@ -10,9 +10,11 @@ Node side (:class:`StopFlag`): handlers that only *record* the signal, then the 
 unblocked (a pending one is taken at once). The spin loop polls the flag; nothing is shut down
 under the executor's feet, so no "failed to initialize wait set: the given context is not
 valid". While the node is being built (``interruptible``) a signal raises KeyboardInterrupt so a
-long start (a DP solve) ends at once - but never inside the import machinery: a signal taken in
-one of importlib's weakref callbacks would print "Exception ignored ... KeyboardInterrupt" and be
-lost, so there the raise is retried every ``RETRY_S`` (SIGALRM) until Python is out of it.
+long start (a DP solve) ends at once - but never inside the import machinery or the JIT
+compiler of the DP step (numba, llvmlite): a signal taken in one of importlib's weakref callbacks
+or llvmlite's ctypes callbacks would print "Exception ignored ... KeyboardInterrupt" with a
+traceback and be lost, so there the raise is retried every ``RETRY_S`` (SIGALRM) until Python is
+out of it.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ class StopFlag:
         """Raise KeyboardInterrupt if still ``interruptible``; in importlib, retry shortly."""
         if not self.interruptible:
             return
-        if in_import_machinery(frame):
+        if in_import_machinery(frame) or in_jit_compiler(frame):
             signal.signal(signal.SIGALRM, lambda _s, f: self._interrupt(f))
             signal.setitimer(signal.ITIMER_REAL, RETRY_S)
             return
@@ -94,6 +96,20 @@ def in_import_machinery(frame) -> bool:
     """Is ``frame``, or a frame it was called from, importlib's own code?"""
     while frame is not None:
         if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+#: the packages of the DP step's JIT compiler (solvers/dp/kernel.py), whose C side calls back
+#: into Python through ctypes, where a raised exception is printed and dropped
+_JIT_PACKAGES = tuple(f"{os.sep}{name}{os.sep}" for name in ("llvmlite", "numba"))
+
+
+def in_jit_compiler(frame) -> bool:
+    """Is ``frame``, or a frame it was called from, numba's or llvmlite's code?"""
+    while frame is not None:
+        if any(p in frame.f_code.co_filename for p in _JIT_PACKAGES):
             return True
         frame = frame.f_back
     return False
