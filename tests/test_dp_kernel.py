@@ -20,6 +20,7 @@ GRID = DPGrid(11, 110, 15, 5)
 
 def _both(monkeypatch, run):
     """``run()`` compiled, then on the numpy reference."""
+    kernel.load()
     compiled = run()
     monkeypatch.setattr(kernel, "AVAILABLE", False)
     reference = run()
@@ -65,3 +66,20 @@ def test_integer_shifts_and_every_padding_match_the_reference():
             got, ref = (solver._q_mode(v_next, boxes, 0, (d_soc, d_temp, t_lap), 1.0, pad,
                                        corner, compiled=c) for c in (True, False))
             assert _same([got], [ref]), (pad, corner)
+
+
+def test_a_process_loads_the_compiler_only_after_enough_numpy_work(monkeypatch):
+    """A small DP (a node's tables) stays on numpy, without numba's ~0.8 s load; past
+    LOAD_AFTER_S of numpy step the process switches, to the same numbers."""
+    scen = Scenario(28.0, ((10, 2),))
+    monkeypatch.setattr(kernel, "_COMPILED", {})
+    monkeypatch.setattr(kernel, "_NUMPY_S", [0.0])
+    monkeypatch.setattr(kernel, "LOAD_AFTER_S", 1e9)
+    first = solver.backward(TRACK, scen, GRID).value
+    assert kernel._COMPILED == {} and kernel._NUMPY_S[0] > 0.0  # numpy, and counted
+    assert not kernel.wanted()
+    monkeypatch.setattr(kernel, "LOAD_AFTER_S", kernel._NUMPY_S[0])
+    assert kernel.wanted()
+    again = solver.backward(TRACK, scen, GRID).value
+    assert kernel._COMPILED  # loaded by the pass past the threshold
+    assert _same(first, again)

@@ -159,10 +159,16 @@ def _section(key: str, args, report: dict) -> list[str]:
 
 
 def _dp_section(args, report: dict) -> list[str]:
+    from fe_strategy_ros.solvers.dp import kernel
+
+    load_s = kernel.load()  # timed apart: a process pays it once (kernel.LOAD_AFTER_S)
+    report["dp_step"] = {"compiled": kernel.AVAILABLE, "load_s": load_s}
     dp = bench_dp(args.track, args.repeats)
     report["dp"] = dp
+    step = (f"the DP step compiled (numba), loaded in {load_s:.2f} s before the timings, once "
+            f"per process" if kernel.AVAILABLE else "the numpy DP step (numba not installed)")
     lines = ["DP (T0 = 30 C, SC laps 15-17). Paper: 21.2 min on its grid; 45.2 min with BE 31 "
-             "(T 31), a smaller grid than our fine one (T 101, TM 21)"]
+             f"(T 31), a smaller grid than our fine one (T 101, TM 21); {step}"]
     for name, r in dp.items():
         g = r["grid"]
         lines.append(f"  {name:<6} BE {g['n_be']:>2} SOC {g['n_soc']:>3} T {g['n_temp']:>3} "
@@ -172,7 +178,9 @@ def _dp_section(args, report: dict) -> list[str]:
                      f"{r['paper_s'] / 60:.1f} min, peak memory {r['peak_memory_mb']:.1f} MB")
     pol = bench_policies(args.track)
     report["policies"] = pol
-    lines.append("DP-based live strategists (built at start-up, then one-lap lookahead per lap)")
+    lines.append("DP-based live strategists (built at start-up, then one-lap lookahead per lap; "
+                 "built here with the compiled step, in a node's own process on numpy, which "
+                 "does not load the compiler for one build: about 1.3 s for the SDP)")
     for name, r in pol.items():
         lines.append(f"  {name:<9} build {r['build_s']:.2f} s, decision "
                      f"{r['decision_median_ms']:.2f} ms median")

@@ -217,11 +217,13 @@ def bench_bound(quick: bool = False, track_file: str | None = None, seed: int = 
     this process) beside the Monte Carlo's references on the same races (the model's car,
     shared by SC mask): what one worker does per race in ``fe-strategy robustness``."""
     from fe_strategy_ros.core import car as car_model
+    from fe_strategy_ros.solvers.dp import kernel
     from fe_strategy_ros.solvers.dp.batch import solve_many
     from fe_strategy_ros.solvers.dp.expost import expost_bound, race_time_track
     from fe_strategy_ros.studies.montecarlo import draw_cars
     from fe_strategy_ros.studies.robustness import scenarios
 
+    kernel.load()  # as a study's worker runs after its first few bounds
     track = load_track(track_file or resources.DEFAULT_TRACK)
     n = 16 if quick else 48
     scen = scenarios(track, n, seed)

@@ -27,7 +27,7 @@ from fe_strategy_ros.core.plant import CommandFlag
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import SC_LAWS, Scenario, ScenarioBatch, paper_scenarios
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp import DPGrid, solve
+from fe_strategy_ros.solvers.dp import DPGrid, kernel, solve
 from fe_strategy_ros.solvers.dp.batch import plan_tasks, solve_task
 from fe_strategy_ros.solvers.dp.expost import expost_bound
 from fe_strategy_ros.strategies import registry
@@ -266,6 +266,7 @@ def run_montecarlo(track: Track, n: int, seed: int, strategists: list[str],
     the ex-post bound of that car; None or exact: the model's car, today's report.
     ``sc_law``: the random races' SC law (:data:`~fe_strategy_ros.core.scenarios.SC_LAWS`;
     ``mc``, the default, is the SDP's model of the SC); the paper's 12 are as published."""
+    kernel.load()  # thousands of DPs: the compiled step from the start, before workers fork
     own = backend is None
     backend = backend or LocalBackend(workers)
     car = None if car is None or car.is_exact else car

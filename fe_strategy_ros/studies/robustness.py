@@ -22,7 +22,7 @@ from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import SC_LAWS, Scenario, ScenarioBatch
 from fe_strategy_ros.core.track import Track
-from fe_strategy_ros.solvers.dp import DPGrid
+from fe_strategy_ros.solvers.dp import DPGrid, kernel
 from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import bounds_shared, build_cached, car_bounds
 from fe_strategy_ros.studies.montecarlo import by_race_id as _cat
@@ -93,6 +93,7 @@ def run_robustness(track: Track, n: int, seed: int, cars: dict[str, car_model.Ca
                    workers: int = 2, strategy_options: dict[str, dict] | None = None,
                    progress: Callable | None = None, backend=None) -> dict:
     """The whole report (JSON-ready); the same seed gives the same report on any backend."""
+    kernel.load()  # thousands of DPs: the compiled step from the start, before workers fork
     own = backend is None
     backend = backend or LocalBackend(workers)
     try:

@@ -13,12 +13,40 @@ reassociation), and a minimum is exact in whatever order it is taken
 from __future__ import annotations
 
 import importlib.util
+import time
 
 import numpy as np
 
 #: numba is a dependency (setup.py, package.xml); without it the DP runs the numpy reference
 AVAILABLE = importlib.util.find_spec("numba") is not None
+#: seconds of the numpy DP step after which a process loads the compiled one. Loading costs
+#: about 0.8 s (numba's import and its first call, the machine code cached); a process that
+#: solves one small DP (a strategist node building its tables: 1.3 s on numpy, 1.6 s with the
+#: load) stays on numpy, a study or a fine grid switches early. The numbers are the same.
+LOAD_AFTER_S = 2.0
 _COMPILED: dict = {}
+_NUMPY_S = [0.0]  # this process's numpy DP-step time so far
+
+
+def wanted() -> bool:
+    """Does this process run the compiled step now (loaded, or enough numpy work done)?"""
+    return AVAILABLE and (bool(_COMPILED) or _NUMPY_S[0] >= LOAD_AFTER_S)
+
+
+def numpy_time(seconds: float) -> None:
+    """Count ``seconds`` of numpy DP step towards :data:`LOAD_AFTER_S`."""
+    _NUMPY_S[0] += seconds
+
+
+def load() -> float:
+    """Load the compiled step now (a caller that times it, or knows it will solve much);
+    the seconds it took (0 if loaded before or numba is missing)."""
+    t0 = time.perf_counter()
+    if AVAILABLE and not _COMPILED:
+        t_shift(np.zeros((1, 2, 2)), np.zeros(1), 1, 1, 1, 0.0, False, 0, 1e-9)
+        be_min(np.zeros((1, 4, 2)), np.zeros(1), np.zeros((1, 1)), 1, 0, 2, 1e-9)
+        return time.perf_counter() - t0
+    return 0.0
 
 
 def _compiled(fn):

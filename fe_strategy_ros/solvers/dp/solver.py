@@ -11,6 +11,7 @@ Infeasible successors (outside the box) have value +inf, exactly as DynaProg fla
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -274,9 +275,9 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
     """min over (BE, TM) of weight * lap_time + V_{k+1}(successor), for stacked targets.
 
     ``v_next`` is [targets, nS, nT]; returns [targets, nS, nT], computed on SOC nodes >=
-    ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). ``compiled`` (default: where
-    numba is there): the inner loop of :mod:`.kernel`, else :func:`_best_numpy`, its reference;
-    the same numbers bit for bit.
+    ``corner[0]`` and T nodes >= ``corner[1]`` (+inf elsewhere). ``compiled``: the inner loop
+    of :mod:`.kernel`, else :func:`_best_numpy`, its reference, the same numbers bit for bit
+    (default: :func:`.kernel.wanted`, the compiled one once this process has solved enough).
     """
     d_soc, d_temp, t_lap = terms
     tg, ns, nt = v_next.shape
@@ -290,7 +291,7 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
     pad_t = int(np.ceil(max(0.0, -r.min()))) + 1
     f_max = int(np.floor(pad_s + s.max() + SNAP))
     cost = weight * t_lap  # [BE, TM]
-    use_kernel = kernel.AVAILABLE if compiled is None else compiled
+    use_kernel = kernel.wanted() if compiled is None else compiled
     if use_kernel:
         by_tm = kernel.t_shift(np.ascontiguousarray(v_next, dtype=float), np.asarray(r, float),
                                pad_t, pad_s, max(f_max + 1 - pad_s, 0),
@@ -299,8 +300,10 @@ def _q_mode(v_next: np.ndarray, boxes: StateBoxes, k: int, terms, weight: float,
         best = kernel.be_min(by_tm, np.asarray(s, float), np.ascontiguousarray(cost, float),
                              pad_s, i0, ns, SNAP).reshape(ns - i0, tg, nt - j0)
     else:
+        t = time.perf_counter()
         best = _best_numpy(_by_tm(v_next, r, pad_t, pad_s, f_max, pad_value, j0), s, cost,
                            pad_s, i0, ns)
+        kernel.numpy_time(time.perf_counter() - t)
     if i0 == 0 and j0 == 0:
         return np.ascontiguousarray(best.transpose(1, 0, 2))
     out = np.full(v_next.shape, np.inf)
