@@ -220,6 +220,12 @@ CLI_CASES = [
     ("bench --track nosuch", NO_TRACK),
     # the commands that start a graph or read a recording, refused before either
     ("race --track nosuch --record {out}/r.mcap --json {out}/r.json", NO_TRACK),
+    ("race --sc-law nosuch --record {out}/r.mcap --json {out}/r.json",
+     "sc_law = 'nosuch': expected one of mc, long_late"),
+    ("race --sc 5:3 --sc-law long_late --record {out}/r.mcap --json {out}/r.json",
+     "random_sc / sc_law, not both"),
+    ("race --car name=c1,sc_law=nosuch --record {out}/r.mcap --json {out}/r.json",
+     "car c1: sc_law = 'nosuch'"),
     ("replay {out}/nosuch.mcap --out {out}/rp", "no such file or bag directory"),
     ("regulations --presets s9 --out {out}", "--presets 's9': expected names from paper, s6"),
     ("sdp-frontier --track nosuch --out {out}", NO_TRACK),
