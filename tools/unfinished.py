@@ -22,13 +22,14 @@ import numpy as np
 from fe_strategy_ros.core import car as car_model
 from fe_strategy_ros.core.race import simulate
 from fe_strategy_ros.core.scenarios import ScenarioBatch
+from fe_strategy_ros.core.scenarios import sc_law as sc_law_named
 from fe_strategy_ros.core.track import load_track
 from fe_strategy_ros.core.validation import ConfigError
 from fe_strategy_ros.solvers.dp import DPGrid
 from fe_strategy_ros.strategies import registry
 from fe_strategy_ros.studies.backend import LocalBackend
 from fe_strategy_ros.studies.montecarlo import build_cached, car_bounds, draw_cars
-from fe_strategy_ros.studies.robustness import SC_LAWS, scenarios
+from fe_strategy_ros.studies.robustness import scenarios
 
 CHUNK = 500  # races per strategist batch
 
@@ -39,8 +40,7 @@ def count(name: str, car: str, n: int, seed: int, sc_law: str = "mc") -> dict:
     prof = car_model.load_profile(base, sets or None, track=track.name, field="car")
     if name not in registry.names():
         raise ConfigError(f"strategist = {name!r}: expected one of {', '.join(registry.names())}")
-    if sc_law not in SC_LAWS:
-        raise ConfigError(f"--sc-law = {sc_law!r}: expected one of {', '.join(SC_LAWS)}")
+    sc_law_named(sc_law)  # an unknown law: ConfigError naming --sc-law
     if n < 1:
         raise ConfigError(f"N = {n}: expected a positive number of races")
     scen = scenarios(track, n, seed, sc_law)

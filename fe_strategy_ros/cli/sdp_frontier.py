@@ -59,9 +59,9 @@ def points(texts: list[str], track) -> list[tuple[str, dict]]:
 
 
 def run(args) -> int:
+    from fe_strategy_ros.core.scenarios import SC_LAWS
     from fe_strategy_ros.io.plots import plot_frontier, plot_sc_law_tradeoff
     from fe_strategy_ros.studies.backend import make_backend
-    from fe_strategy_ros.studies.robustness import SC_LAWS
     from fe_strategy_ros.studies.sdp_frontier import DEFAULT_POINTS, by_point, frontier
 
     if args.n < 1:

@@ -74,7 +74,8 @@ class StopFlag:
             self._interrupt(frame)
 
     def _interrupt(self, frame) -> None:
-        """Raise KeyboardInterrupt if still ``interruptible``; in importlib, retry shortly."""
+        """Raise KeyboardInterrupt if still ``interruptible``; in importlib or the JIT
+        compiler, retry shortly."""
         if not self.interruptible:
             return
         if in_import_machinery(frame) or in_jit_compiler(frame):
@@ -92,13 +93,18 @@ class StopFlag:
         return self.signum is not None
 
 
-def in_import_machinery(frame) -> bool:
-    """Is ``frame``, or a frame it was called from, importlib's own code?"""
+def _on_stack(frame, is_theirs) -> bool:
+    """Is ``frame``, or a frame it was called from, code whose file ``is_theirs``?"""
     while frame is not None:
-        if frame.f_code.co_filename.startswith("<frozen importlib"):
+        if is_theirs(frame.f_code.co_filename):
             return True
         frame = frame.f_back
     return False
+
+
+def in_import_machinery(frame) -> bool:
+    """Is ``frame``, or a frame it was called from, importlib's own code?"""
+    return _on_stack(frame, lambda f: f.startswith("<frozen importlib"))
 
 
 #: the packages of the DP step's JIT compiler (solvers/dp/kernel.py), whose C side calls back
@@ -108,11 +114,7 @@ _JIT_PACKAGES = tuple(f"{os.sep}{name}{os.sep}" for name in ("llvmlite", "numba"
 
 def in_jit_compiler(frame) -> bool:
     """Is ``frame``, or a frame it was called from, numba's or llvmlite's code?"""
-    while frame is not None:
-        if any(p in frame.f_code.co_filename for p in _JIT_PACKAGES):
-            return True
-        frame = frame.f_back
-    return False
+    return _on_stack(frame, lambda f: any(p in f for p in _JIT_PACKAGES))
 
 
 def _parent_to_watch() -> int | None:

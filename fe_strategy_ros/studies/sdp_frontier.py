@@ -3,7 +3,7 @@ clairvoyant DP, for each lever: the terminal penalty ``penalty_s`` of the expect
 cost, the SC model's longest period ``max_sc_laps`` and the chance constraint
 ``reserve_sc_laps`` (energy held back for the worst plausible SC from here). One set of
 references per SC law, every point on the same scenarios; with several SC laws
-(:data:`~fe_strategy_ros.studies.robustness.SC_LAWS`) every point is raced under each, so one
+(:data:`~fe_strategy_ros.core.scenarios.SC_LAWS`) every point is raced under each, so one
 setting's price under the law the SDP plans with sits beside its failures under another.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from fe_strategy_ros.core.scenarios import SC_LAWS
 from fe_strategy_ros.core.track import Track
 from fe_strategy_ros.solvers.dp import DPGrid
 from fe_strategy_ros.studies.montecarlo import (
@@ -19,7 +20,7 @@ from fe_strategy_ros.studies.montecarlo import (
     run_strategist,
     strategist_stats,
 )
-from fe_strategy_ros.studies.robustness import SC_LAWS, scenarios
+from fe_strategy_ros.studies.robustness import scenarios
 
 #: (lever, options) of the default sweep: the DNF price under the former SC model and under the
 #: default one, then the chance constraint (SC energy reserve) at a fixed price.
